@@ -1,0 +1,24 @@
+//! The robopt optimizer, as pure math: no I/O, no clock, no global RNG, no async.
+//!
+//! # Layout
+//! - [`space`]: the study's search space and the one mapping between user units and the
+//!   unit cube ([`space::UnitPoint`] vs [`space::UserPoint`]).
+//! - [`sobol`]: the unscrambled Sobol sequence (initial designs and the SOBOL strategy).
+//! - [`config`]: the algorithm settings a study chooses, with the paper's defaults.
+//! - [`strategy`]: the engine's API boundary. A [`strategy::Strategy`] is fitted to a
+//!   [`strategy::Dataset`] once per new data, and the resulting [`strategy::FittedModel`]
+//!   proposes any number of points and recommends an answer without changing state, so the
+//!   server can share one fit between concurrent Suggests.
+//! - [`rng`]: the named, portable RNG and the per-stage streams that make a study
+//!   reproducible from its seed and history.
+//!
+//! **Architecture invariant:** every random draw comes from an `&mut EngineRng` argument.
+
+pub mod config;
+pub mod error;
+pub mod rng;
+pub mod sobol;
+pub mod space;
+pub mod strategy;
+
+pub use error::EngineError;

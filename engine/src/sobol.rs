@@ -1,0 +1,72 @@
+//! The unscrambled Sobol sequence with Joe–Kuo direction numbers (`new-joe-kuo-6`, from the
+//! `sobol` crate), in Gray-code order, with the all-zero first point skipped — as the
+//! authors' BayesOpt and scipy's unscrambled `Sobol` do. Dimensions 1–2 match the authors'
+//! points exactly; dimensions ≥ 3 use Joe–Kuo rather than their Bratley–Fox numbers, which
+//! spec/algorithm.md §10 allows.
+
+use crate::space::UnitPoint;
+use std::sync::OnceLock;
+
+/// The largest dimension the embedded direction numbers cover.
+pub const MAX_DIM: usize = 1000;
+
+fn params() -> &'static sobol::params::JoeKuoD6 {
+    static PARAMS: OnceLock<sobol::params::JoeKuoD6> = OnceLock::new();
+    PARAMS.get_or_init(sobol::params::JoeKuoD6::standard)
+}
+
+/// Points `start .. start + count` (0-based, after skipping the zero point) of the
+/// `dim`-dimensional sequence. Point 0 is (0.5, …, 0.5).
+///
+/// Panics if `dim` is 0 or exceeds [`MAX_DIM`]; search spaces are validated long before.
+pub fn points(dim: usize, start: u64, count: usize) -> Vec<UnitPoint> {
+    assert!((1..=MAX_DIM).contains(&dim), "Sobol dimension {dim} outside 1..={MAX_DIM}");
+    let skip = usize::try_from(start).unwrap_or(usize::MAX).saturating_add(1);
+    sobol::Sobol::<f64>::new(dim, params()).skip(skip).take(count).map(UnitPoint).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn first_points_match_the_authors_sequence_in_the_first_two_dimensions() {
+        // spec/algorithm.md §10: BayesOpt's i8_sobol_generate with row 0 dropped.
+        let expected = [
+            [0.5, 0.5],
+            [0.75, 0.25],
+            [0.25, 0.75],
+            [0.375, 0.375],
+            [0.875, 0.875],
+            [0.625, 0.125],
+            [0.125, 0.625],
+            [0.1875, 0.3125],
+            [0.6875, 0.8125],
+            [0.9375, 0.0625],
+        ];
+        let got = points(4, 0, expected.len());
+        for (point, want) in got.iter().zip(expected) {
+            assert_eq!(&point.0[..2], &want[..]);
+        }
+    }
+
+    #[test]
+    fn an_offset_window_equals_the_tail_of_a_longer_run() {
+        let all = points(3, 0, 20);
+        let tail = points(3, 12, 8);
+        assert_eq!(&all[12..], &tail[..]);
+    }
+
+    #[test]
+    fn sixty_dimensional_points_are_distinct_and_inside_the_cube() {
+        let pts = points(60, 0, 64);
+        for p in &pts {
+            assert!(p.0.iter().all(|&v| (0.0..1.0).contains(&v)));
+        }
+        for i in 0..pts.len() {
+            for j in 0..i {
+                assert_ne!(pts[i], pts[j]);
+            }
+        }
+    }
+}
