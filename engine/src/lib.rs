@@ -15,6 +15,7 @@
 //! **Architecture invariant:** every random draw comes from an `&mut EngineRng` argument.
 
 pub mod config;
+pub mod posterior;
 pub mod error;
 pub mod rng;
 pub mod sobol;

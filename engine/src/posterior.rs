@@ -1,0 +1,24 @@
+//! The seam between models and acquisitions: an acquisition only ever sees a [`Posterior`],
+//! never a GP (as BoTorch's acquisitions see a `Posterior`). The GP ensemble of `gp`
+//! implements it; tests of acquisitions and samplers use closed-form fakes.
+
+use faer::MatRef;
+
+/// Predictive distribution of the latent objective of a fitted model, possibly an ensemble of
+/// several hyperparameter samples (MCMC) whose predictions are averaged by the caller.
+///
+/// Means and variances are in the units of the fitted dataset's values (minimization
+/// oriented, *not* standardized): an EI computed from them compares directly with observed
+/// values.
+pub trait Posterior: Send + Sync {
+    /// Input dimension d.
+    fn dim(&self) -> usize;
+
+    /// Number of hyperparameter samples in the ensemble (1 for MAP).
+    fn n_samples(&self) -> usize;
+
+    /// Latent mean and variance of sample `sample` at the rows of `xs` (`n × d`, one
+    /// unit-cube point per row; points outside the cube are allowed). Writes `mean[..n]` and
+    /// `variance[..n]`; variances are ≥ 0.
+    fn predict_sample(&self, sample: usize, xs: MatRef<'_, f64>, mean: &mut [f64], variance: &mut [f64]);
+}
