@@ -232,6 +232,10 @@ impl FittedModel for ModelFree {
             method: RecommendationMethod::BestObserved,
         })
     }
+
+    fn condition_on(&self, data: &Dataset) -> Result<Arc<dyn FittedModel>, EngineError> {
+        Ok(Arc::new(ModelFree::new(self.kind, self.dim, data)))
+    }
 }
 
 /// A uniform draw from [0, 1)^dim.
