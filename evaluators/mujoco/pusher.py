@@ -476,6 +476,31 @@ def _evaluate(x: tuple[float, ...], velocity_noise: tuple[float, float]) -> tupl
     return True, value
 
 
+#: How long a connection being closed for an over-long line may still send before it is cut.
+LINGER_SECONDS = 2.0
+
+
+async def _linger(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+    """Close our side for writing, then read and drop what the client still sends.
+
+    Closing a socket with unread input makes the kernel send a reset, which can destroy
+    the error reply before the client reads it; draining first lets the reply arrive.
+    """
+    if writer.can_write_eof():
+        writer.write_eof()
+    deadline = asyncio.get_running_loop().time() + LINGER_SECONDS
+    while True:
+        remaining = deadline - asyncio.get_running_loop().time()
+        if remaining <= 0:
+            return
+        try:
+            chunk = await asyncio.wait_for(reader.read(1 << 16), remaining)
+        except (asyncio.TimeoutError, ConnectionError, OSError):
+            return
+        if not chunk:
+            return
+
+
 class PushServer:
     """The TCP front end: frames lines, validates them and runs episodes on an executor.
 
@@ -587,6 +612,7 @@ class PushServer:
                             ErrorReply(None, f"line longer than {MAX_LINE_BYTES} bytes").to_json()
                         )
                     )
+                    await _linger(reader, writer)
                     break
                 if not line.strip():
                     continue  # blank lines are keep-alives, not requests
