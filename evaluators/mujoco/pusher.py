@@ -42,8 +42,10 @@ import dataclasses
 import json
 import math
 import multiprocessing
+import signal
 import sys
-from typing import Any, Callable, Optional, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import mujoco
 
@@ -257,9 +259,13 @@ class PushSimulator:
         start_x, start_y, push_duration = float(x[0]), float(x[1]), float(x[2])
         distance = math.hypot(start_x, start_y)
         if distance == 0.0:
-            raise EpisodeError("the hand starts at the object's centre (r_x = r_y = 0): no push direction")
+            raise EpisodeError(
+                "the hand starts at the object's centre (r_x = r_y = 0): no push direction"
+            )
         if push_duration > MAX_PUSH_DURATION:
-            raise EpisodeError(f"t_r = {push_duration} exceeds the served maximum {MAX_PUSH_DURATION}")
+            raise EpisodeError(
+                f"t_r = {push_duration} exceeds the served maximum {MAX_PUSH_DURATION}"
+            )
         if self.variant.angle_is_input:
             hand_angle = float(x[3])
         elif start_x == 0.0:
@@ -405,7 +411,7 @@ def parse_request(raw: Any, variant: Variant) -> Parsed:
     id_is_usable = _is_usable_id(request_id)
     if "describe" in raw:
         if raw["describe"] is not True:
-            return ErrorReply(request_id if id_is_usable else None, 'describe must be true')
+            return ErrorReply(request_id if id_is_usable else None, "describe must be true")
         if has_id and not id_is_usable:
             return ErrorReply(None, "id must be a string or a finite number")
         return DescribeRequest(request_id, has_id)
@@ -451,13 +457,20 @@ def encode_reply(reply: Any) -> bytes:
 
 #: The simulator of this executor thread or worker process, built once by `_init_simulator`.
 #: The thread executor has exactly one thread, so a module global is never shared.
-_simulator: Optional[PushSimulator] = None
+_simulator: PushSimulator | None = None
 
 
 def _init_simulator(variant_key: str, substeps: int) -> None:
     """Executor initializer: compile the model once per thread or process."""
     global _simulator
     _simulator = PushSimulator(VARIANTS[variant_key], substeps)
+
+
+def _init_worker_process(variant_key: str, substeps: int) -> None:
+    """Process-pool initializer: Ctrl-C reaches the whole process group, but only the parent
+    should react (it shuts the pool down), so workers ignore SIGINT."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _init_simulator(variant_key, substeps)
 
 
 def _evaluate(x: tuple[float, ...], velocity_noise: tuple[float, float]) -> tuple[bool, Any]:
@@ -495,7 +508,7 @@ async def _linger(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) ->
             return
         try:
             chunk = await asyncio.wait_for(reader.read(1 << 16), remaining)
-        except (asyncio.TimeoutError, ConnectionError, OSError):
+        except (TimeoutError, ConnectionError, OSError):
             return
         if not chunk:
             return
@@ -518,6 +531,8 @@ class PushServer:
         if substeps != 1:
             # A different time step is a different function: do not let it pass as the default.
             self.description["name"] = f"{self.variant.name}-sub{substeps}"
+        #: Writers of the open connections, so shutdown can drop them.
+        self._open_writers: set[asyncio.StreamWriter] = set()
         self.executor: concurrent.futures.Executor
         if workers == 1:
             self.executor = concurrent.futures.ThreadPoolExecutor(
@@ -528,7 +543,7 @@ class PushServer:
             self.executor = concurrent.futures.ProcessPoolExecutor(
                 max_workers=workers,
                 mp_context=multiprocessing.get_context("spawn"),
-                initializer=_init_simulator,
+                initializer=_init_worker_process,
                 initargs=(variant_key, substeps),
             )
 
@@ -536,7 +551,8 @@ class PushServer:
         """Start every worker and run one episode on each, blocking until they are ready."""
         # A quarter of the way up each range: the centre would put the hand on the object.
         probe = tuple(
-            low + 0.25 * (high - low) for low, high in zip(self.variant.lower, self.variant.upper)
+            low + 0.25 * (high - low)
+            for low, high in zip(self.variant.lower, self.variant.upper, strict=True)
         )
         futures = [self.executor.submit(_evaluate, probe, (0.0, 0.0)) for _ in range(self.workers)]
         for future in futures:
@@ -576,6 +592,7 @@ class PushServer:
         self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter
     ) -> None:
         """Serve one client until it closes, or until it sends an over-long line."""
+        self._open_writers.add(writer)
         write_lock = asyncio.Lock()
         in_flight = asyncio.Semaphore(MAX_IN_FLIGHT_PER_CONNECTION)
         tasks: set[asyncio.Task[None]] = set()
@@ -624,6 +641,7 @@ class PushServer:
         except (ConnectionError, OSError):
             pass
         finally:
+            self._open_writers.discard(writer)
             for task in tasks:
                 task.cancel()
             writer.close()
@@ -631,6 +649,11 @@ class PushServer:
                 await writer.wait_closed()
             except (ConnectionError, OSError):
                 pass
+
+    def abort_connections(self) -> None:
+        """Drop every open connection at once (shutdown: pending replies are lost)."""
+        for writer in list(self._open_writers):
+            writer.transport.abort()
 
     def close(self) -> None:
         """Stop the executor's threads or processes."""
@@ -654,8 +677,14 @@ async def serve(
     )
     bound_host, bound_port = listener.sockets[0].getsockname()[:2]
     on_listening(bound_host, bound_port)
-    async with listener:
+    try:
         await stop.wait()
+    finally:
+        # Stop accepting, then drop open connections: since Python 3.12, wait_closed()
+        # waits for every connection, and an idle client would otherwise hold the exit.
+        listener.close()
+        server.abort_connections()
+        await listener.wait_closed()
 
 
 def _print_listening(host: str, port: int) -> None:
@@ -663,7 +692,7 @@ def _print_listening(host: str, port: int) -> None:
     print(f"listening on {host}:{port}", flush=True)
 
 
-def main(argv: Optional[Sequence[str]] = None) -> int:
+def main(argv: Sequence[str] | None = None) -> int:
     """Command-line entry point: parse flags, serve until SIGINT / SIGTERM."""
     parser = argparse.ArgumentParser(
         description="Serve the MuJoCo robot-pushing benchmark over newline-delimited JSON/TCP."
@@ -690,8 +719,6 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     server.warm_up()
 
     async def run() -> None:
-        import signal
-
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
         for signal_number in (signal.SIGINT, signal.SIGTERM):

@@ -12,7 +12,8 @@ import pathlib
 import socket
 import subprocess
 import sys
-from typing import Any, Iterator
+from collections.abc import Iterator
+from typing import Any
 
 import pytest
 
@@ -49,7 +50,7 @@ class RunningServer:
         host, port = first_line.removeprefix("listening on ").strip().rsplit(":", 1)
         self.address = (host, int(port))
 
-    def connect(self) -> "Connection":
+    def connect(self) -> Connection:
         """A fresh client connection."""
         return Connection(self.address)
 
@@ -57,6 +58,7 @@ class RunningServer:
         """SIGTERM, then wait: the server must exit by itself."""
         self.process.terminate()
         self.process.communicate(timeout=30)
+        assert self.process.returncode == 0
 
 
 class Connection:
@@ -326,7 +328,9 @@ def test_noise_field_is_optional_and_zero_noise_is_no_noise(push3):
 def test_pipelined_requests_and_a_final_line_without_newline_are_answered(push3_server):
     connection = push3_server.connect()
     for request_id in range(5):
-        connection.send_line(json.dumps({"id": request_id, "x": [2.0, -1.0, 3.0 + request_id]}).encode())
+        connection.send_line(
+            json.dumps({"id": request_id, "x": [2.0, -1.0, 3.0 + request_id]}).encode()
+        )
     connection.stream.write(b'{"id": "last", "x": [2.0, -1.0, 9.0]}')  # no newline, then EOF
     connection.stream.flush()
     connection.socket.shutdown(socket.SHUT_WR)
@@ -360,6 +364,15 @@ def test_worker_processes_give_the_values_of_the_single_thread_server(push3):
         connection.close()
     finally:
         server.stop()
+
+
+def test_sigterm_stops_a_server_with_an_idle_connection_open():
+    server = RunningServer("--variant", "push3")
+    connection = server.connect()
+    assert "value" in connection.ask({"id": 1, "x": REFERENCE_PUSH3_X})
+    server.stop()  # asserts a clean exit within the timeout
+    assert connection.stream.readline() == b""
+    connection.close()
 
 
 def test_substeps_flag_renames_the_benchmark():
