@@ -174,13 +174,17 @@ def model_xml(substeps: int) -> str:
     closest point to the box is always at z = 0, where it is exactly Box2D's circle; MuJoCo
     also has an analytic sphere-box collider, while cylinder-box needs general convex
     collision. The contact is soft with time constant 2 dt and damping ratio 1, the stiffest
-    that MuJoCo integrates stably, and without restitution.
+    that MuJoCo integrates stably, and without restitution. Auto-reset is off: MuJoCo would
+    otherwise reset a diverging episode to its start and carry on, returning a finite but
+    meaningless position; without it the NaN reaches the result and is reported.
     """
     timestep = CONTROL_DT / substeps
     hx, hy = HAND_HALF_EXTENTS
     return f"""
 <mujoco model="robopt-pusher">
-  <option timestep="{timestep!r}" gravity="0 0 0" integrator="Euler" cone="elliptic"/>
+  <option timestep="{timestep!r}" gravity="0 0 0" integrator="Euler" cone="elliptic">
+    <flag autoreset="disable"/>
+  </option>
   <worldbody>
     <body name="object">
       <joint name="object_x" type="slide" axis="1 0 0"/>
@@ -254,7 +258,8 @@ class PushSimulator:
         Timing as the original (spec §1.3): n = floor(10 t_r) control periods of servo
         pushing, then 100 periods of coasting; each period is `substeps` MuJoCo steps.
         Raises :class:`EpisodeError` for r = (0, 0), where the push direction is undefined
-        (the original returns NaN there), and for t_r above :data:`MAX_PUSH_DURATION`.
+        (the original returns NaN there), for t_r above :data:`MAX_PUSH_DURATION`, and when
+        the simulation diverges (absurd velocity noise, say).
         """
         start_x, start_y, push_duration = float(x[0]), float(x[1]), float(x[2])
         distance = math.hypot(start_x, start_y)
@@ -322,6 +327,8 @@ class PushSimulator:
                 applied[:] = (obj_fx, obj_fy, obj_torque, hand_fx, hand_fy, hand_torque)
                 mujoco.mj_step(model, data)
         qpos = data.qpos
+        if not all(math.isfinite(value) for value in qpos.tolist()):
+            raise EpisodeError("the simulation diverged (non-finite body positions)")
         return Episode(
             object_final=(float(qpos[0]), float(qpos[1])),
             hand_final=(float(qpos[3]), float(qpos[4]), float(qpos[5])),
@@ -484,8 +491,6 @@ def _evaluate(x: tuple[float, ...], velocity_noise: tuple[float, float]) -> tupl
         value = _simulator.episode(x, velocity_noise).distance_to_goal
     except EpisodeError as error:
         return False, str(error)
-    if not math.isfinite(value):
-        return False, "the simulation diverged (non-finite object position)"
     return True, value
 
 

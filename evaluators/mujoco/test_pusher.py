@@ -12,6 +12,7 @@ import pathlib
 import socket
 import subprocess
 import sys
+import tempfile
 from collections.abc import Iterator
 from typing import Any
 
@@ -35,18 +36,22 @@ class RunningServer:
     """A pusher.py subprocess and the address it announced on its first stdout line."""
 
     def __init__(self, *flags: str) -> None:
+        # stderr goes to a file, not a pipe: nobody reads a pipe while tests run, and MuJoCo's
+        # warnings could fill it and block the server.
+        self.stderr = tempfile.TemporaryFile(mode="w+")
         self.process = subprocess.Popen(
             [sys.executable, str(HERE / "pusher.py"), "--port", "0", *flags],
             stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
+            stderr=self.stderr,
             text=True,
         )
         assert self.process.stdout is not None
         first_line = self.process.stdout.readline()
         if not first_line.startswith("listening on "):
             self.process.kill()
-            _, stderr = self.process.communicate()
-            raise RuntimeError(f"server did not start: {first_line!r} {stderr}")
+            self.process.wait()
+            self.stderr.seek(0)
+            raise RuntimeError(f"server did not start: {first_line!r} {self.stderr.read()}")
         host, port = first_line.removeprefix("listening on ").strip().rsplit(":", 1)
         self.address = (host, int(port))
 
@@ -58,6 +63,7 @@ class RunningServer:
         """SIGTERM, then wait: the server must exit by itself."""
         self.process.terminate()
         self.process.communicate(timeout=30)
+        self.stderr.close()
         assert self.process.returncode == 0
 
 
@@ -268,6 +274,7 @@ BAD_REQUESTS = [
     (b'{"id": 11, "x": [1.0, 2.0, 3.0], "noise": [0.1]}', 11, "noise has 1"),
     (b'{"id": 12, "x": [0.0, 0.0, 3.0]}', 12, "no push direction"),
     (b'{"id": 13, "x": [1.0, 2.0, 1e6]}', 13, "exceeds"),
+    (b'{"id": 14, "x": [2.0, 1.0, 3.0], "noise": [1e300, 0.0]}', 14, "diverged"),
     (b'{"x": [1.0, 2.0, 3.0]}', None, "missing id"),
     (b'{"id": null, "x": [1.0, 2.0, 3.0]}', None, "missing id"),
     (b'{"id": [1], "x": [1.0, 2.0, 3.0]}', None, "id must be"),
