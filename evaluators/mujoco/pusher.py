@@ -467,9 +467,19 @@ def encode_reply(reply: Any) -> bytes:
 _simulator: PushSimulator | None = None
 
 
+def _warn_on_stderr(message: str) -> None:
+    """MuJoCo warning handler: one stderr line per warning."""
+    print(f"pusher: MuJoCo warning: {message}", file=sys.stderr, flush=True)
+
+
 def _init_simulator(variant_key: str, substeps: int) -> None:
-    """Executor initializer: compile the model once per thread or process."""
+    """Executor initializer: compile the model once per thread or process.
+
+    Also sends MuJoCo's warnings to stderr: its default handler appends them to
+    MUJOCO_LOG.TXT in the working directory, which would litter wherever the server runs.
+    """
     global _simulator
+    mujoco.set_mju_user_warning(_warn_on_stderr)
     _simulator = PushSimulator(VARIANTS[variant_key], substeps)
 
 

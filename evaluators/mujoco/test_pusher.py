@@ -35,7 +35,7 @@ REFERENCE_PUSH3_X = [-4.377313999106695, 3.864770417766195, 17.685996083279758]
 class RunningServer:
     """A pusher.py subprocess and the address it announced on its first stdout line."""
 
-    def __init__(self, *flags: str) -> None:
+    def __init__(self, *flags: str, cwd: pathlib.Path | None = None) -> None:
         # stderr goes to a file, not a pipe: nobody reads a pipe while tests run, and MuJoCo's
         # warnings could fill it and block the server.
         self.stderr = tempfile.TemporaryFile(mode="w+")
@@ -44,6 +44,7 @@ class RunningServer:
             stdout=subprocess.PIPE,
             stderr=self.stderr,
             text=True,
+            cwd=cwd,
         )
         assert self.process.stdout is not None
         first_line = self.process.stdout.readline()
@@ -63,8 +64,13 @@ class RunningServer:
         """SIGTERM, then wait: the server must exit by itself."""
         self.process.terminate()
         self.process.communicate(timeout=30)
-        self.stderr.close()
         assert self.process.returncode == 0
+
+    def stderr_text(self) -> str:
+        """Everything the server wrote to stderr so far."""
+        self.stderr.flush()
+        self.stderr.seek(0)
+        return self.stderr.read()
 
 
 class Connection:
@@ -380,6 +386,20 @@ def test_sigterm_stops_a_server_with_an_idle_connection_open():
     server.stop()  # asserts a clean exit within the timeout
     assert connection.stream.readline() == b""
     connection.close()
+
+
+@pytest.mark.parametrize("workers", ["1", "2"])
+def test_mujoco_warnings_go_to_stderr_not_a_log_file(tmp_path, workers):
+    server = RunningServer("--variant", "push3", "--workers", workers, cwd=tmp_path)
+    try:
+        connection = server.connect()
+        reply = connection.ask({"id": 1, "x": [2.0, 1.0, 3.0], "noise": [1e300, 0.0]})
+        assert "diverged" in reply["error"]
+        connection.close()
+    finally:
+        server.stop()
+    assert "MuJoCo warning" in server.stderr_text()
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_substeps_flag_renames_the_benchmark():
