@@ -1,0 +1,57 @@
+//! A minimal `f32` port of the parts of Box2D 2.3.0 that the robot-pushing task runs.
+//!
+//! Box2D is Erin Catto's 2-D physics engine (<https://box2d.org>, zlib licence, © 2006–2013
+//! Erin Catto). This module follows its algorithms and operation order function by function
+//! (the Box2D names are given in each doc comment); it is an altered, partial version of
+//! Box2D, not the original software.
+//!
+//! # Layout
+//! A [`World`] owns bodies (created from a [`BodyDef`], given shapes by a [`FixtureDef`]),
+//! friction joints ([`FrictionJointDef`]) and the contacts between fixtures. [`World::step`]
+//! updates every contact's manifold ([`collision`]), finds the islands of touching contacts and
+//! joints, and solves each island (`island.rs`): velocity integration, the joint and contact
+//! velocity iterations with warm starting (`friction_joint.rs`, `contact_solver.rs`), position
+//! integration and the position iterations.
+//!
+//! # What is ported, and what is not
+//! Ported: rigid bodies (static and dynamic), circle and box-polygon shapes with their mass
+//! data, friction joints, the polygon–circle manifold, the contact solver on its one-point
+//! path, the island search and `b2Island::Solve`, all in `f32` with Box2D's operation order.
+//!
+//! Not ported, because the push task never reaches them (benchmarks.md §1.7 checked each on
+//! the reference runs):
+//! * **Sleeping.** Every body is always awake; turning sleep off in Box2D gives bit-identical
+//!   push results.
+//! * **Continuous collision (TOI).** Box2D runs it only for bullets and for pairs with a
+//!   static or kinematic body, and the push task's only static body collides with nothing.
+//! * **The broad phase.** Every registered fixture pair has a contact whose manifold is
+//!   evaluated each step, which gives Box2D's manifolds and warm starting.
+//! * **Other shape pairs.** Only polygon–circle has a collide function, so other pairs never
+//!   collide (Box2D likewise leaves some pairs, such as edge–edge, unregistered). With it go
+//!   the two-point manifold and the block solver, kinematic bodies, sensors, filters, listeners
+//!   and every joint type other than the friction joint.
+//!
+//! Bit-exactness also needs glibc's `sinf`/`cosf`, which `f32::sin`/`f32::cos` call on
+//! linux-gnu; elsewhere the results can differ in the last bits.
+
+mod body;
+pub mod collision;
+mod contact;
+mod contact_solver;
+mod friction_joint;
+mod island;
+pub mod math;
+pub mod settings;
+pub mod shapes;
+mod time_step;
+mod world;
+
+pub use body::{BodyDef, BodyType, FixtureDef};
+pub use friction_joint::FrictionJointDef;
+pub use math::Vec2;
+pub use shapes::{CircleShape, MassData, PolygonShape, Shape};
+pub use world::World;
+
+/// Handle of a body in its [`World`] (an index in creation order).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub struct BodyId(pub(crate) usize);
