@@ -4,6 +4,13 @@
 use super::math::{cross_sv, dot, mul_rot, mul_transform, Rot, Transform, Vec2};
 use super::shapes::Shape;
 
+/// A fixture as the world stores it: its definition and its broad-phase proxy.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Fixture {
+    pub def: FixtureDef,
+    pub proxy: usize,
+}
+
 /// How a body moves (`b2BodyType`). Kinematic bodies are not ported.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum BodyType {
@@ -28,6 +35,8 @@ pub struct BodyDef {
     pub angular_damping: f32,
     /// Multiplier of the world gravity (1 by default).
     pub gravity_scale: f32,
+    /// Whether the body may fall asleep when it rests (true by default).
+    pub allow_sleep: bool,
 }
 
 impl Default for BodyDef {
@@ -39,6 +48,7 @@ impl Default for BodyDef {
             linear_damping: 0.0,
             angular_damping: 0.0,
             gravity_scale: 1.0,
+            allow_sleep: true,
         }
     }
 }
@@ -100,7 +110,13 @@ pub(crate) struct Body {
     pub angular_damping: f32,
     pub gravity_scale: f32,
     /// Fixtures in creation order (Box2D's list is newest first; loops that care run backwards).
-    pub fixtures: Vec<FixtureDef>,
+    pub fixtures: Vec<Fixture>,
+    /// `e_awakeFlag`: simulated this step. Bodies start awake.
+    pub awake: bool,
+    /// `e_autoSleepFlag`: may fall asleep.
+    pub auto_sleep: bool,
+    /// How long the body has been resting (`m_sleepTime`).
+    pub sleep_time: f32,
     /// Index in the island being solved.
     pub island_index: usize,
     /// `e_islandFlag`: already placed in an island this step.
@@ -137,6 +153,9 @@ impl Body {
             angular_damping: def.angular_damping,
             gravity_scale: def.gravity_scale,
             fixtures: Vec::new(),
+            awake: true,
+            auto_sleep: def.allow_sleep,
+            sleep_time: 0.0,
             island_index: 0,
             in_island: false,
         }
@@ -160,6 +179,7 @@ impl Body {
 
         let mut local_center = Vec2::ZERO;
         for fixture in self.fixtures.iter().rev() {
+            let fixture = &fixture.def;
             if fixture.density == 0.0 {
                 continue;
             }
@@ -191,6 +211,31 @@ impl Body {
         self.sweep.c = mul_transform(self.xf, self.sweep.local_center);
         self.sweep.c0 = self.sweep.c;
         self.linear_velocity += cross_sv(self.angular_velocity, self.sweep.c - old_center);
+    }
+
+    /// `b2Body::SetAwake`: waking restarts the rest timer; putting to sleep also zeroes the
+    /// velocities and the accumulated force and torque.
+    pub fn set_awake(&mut self, awake: bool) {
+        if awake {
+            if !self.awake {
+                self.awake = true;
+                self.sleep_time = 0.0;
+            }
+        } else {
+            self.awake = false;
+            self.sleep_time = 0.0;
+            self.linear_velocity = Vec2::ZERO;
+            self.angular_velocity = 0.0;
+            self.force = Vec2::ZERO;
+            self.torque = 0.0;
+        }
+    }
+
+    /// The transform at the start of the step, from `c0`, `a0` (as `SynchronizeFixtures`
+    /// builds it).
+    pub fn start_transform(&self) -> Transform {
+        let q = Rot::from_angle(self.sweep.a0);
+        Transform { q, p: self.sweep.c0 - mul_rot(q, self.sweep.local_center) }
     }
 
     /// `b2Body::SynchronizeTransform`: the body-origin transform from the sweep.

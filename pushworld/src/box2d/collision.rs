@@ -1,14 +1,51 @@
-//! Narrow phase: the contact [`Manifold`] (`b2Manifold`), Box2D's
-//! `b2CollidePolygonAndCircle` ([`collide_polygon_and_circle`]) and the world-space view of a
-//! manifold ([`WorldManifold`], `b2WorldManifold::Initialize`).
+//! Collision geometry: axis-aligned boxes ([`Aabb`], `b2AABB`) for the broad phase, the
+//! contact [`Manifold`] (`b2Manifold`), Box2D's `b2CollidePolygonAndCircle`
+//! ([`collide_polygon_and_circle`]) and the world-space view of a manifold ([`WorldManifold`],
+//! `b2WorldManifold::Initialize`).
 //!
 //! Every manifold the ported collider produces is Box2D's `e_faceA` type: the normal and the
 //! plane point are stored in polygon A's frame and the single contact point in circle B's
 //! frame. Only that type is represented.
 
-use super::math::{distance_squared, dot, mul_rot, mul_t_transform, mul_transform, Transform, Vec2};
+use super::math::{
+    distance_squared, dot, max, min, mul_rot, mul_t_transform, mul_transform, Transform, Vec2,
+};
 use super::settings::{EPSILON, MAX_FLOAT, MAX_MANIFOLD_POINTS};
 use super::shapes::{CircleShape, PolygonShape};
+
+/// An axis-aligned bounding box (`b2AABB`).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Aabb {
+    /// Lower-left corner.
+    pub lower: Vec2,
+    /// Upper-right corner.
+    pub upper: Vec2,
+}
+
+impl Aabb {
+    /// The smallest box holding both boxes (`b2AABB::Combine`).
+    pub fn combine(a: Aabb, b: Aabb) -> Aabb {
+        Aabb {
+            lower: Vec2::new(min(a.lower.x, b.lower.x), min(a.lower.y, b.lower.y)),
+            upper: Vec2::new(max(a.upper.x, b.upper.x), max(a.upper.y, b.upper.y)),
+        }
+    }
+
+    /// Whether `other` lies inside this box, boundary included (`b2AABB::Contains`).
+    pub fn contains(&self, other: &Aabb) -> bool {
+        self.lower.x <= other.lower.x
+            && self.lower.y <= other.lower.y
+            && other.upper.x <= self.upper.x
+            && other.upper.y <= self.upper.y
+    }
+
+    /// Whether the two boxes overlap, touching included (`b2TestOverlap(b2AABB, b2AABB)`).
+    pub fn overlaps(&self, other: &Aabb) -> bool {
+        let d1 = other.lower - self.upper;
+        let d2 = self.lower - other.upper;
+        !(d1.x > 0.0 || d1.y > 0.0 || d2.x > 0.0 || d2.y > 0.0)
+    }
+}
 
 /// One contact point with the impulses that warm-start the next step (`b2ManifoldPoint`).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]

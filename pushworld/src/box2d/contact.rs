@@ -41,7 +41,7 @@ pub(crate) fn registered_pair(
     first: FixtureRef,
     second: FixtureRef,
 ) -> Option<(FixtureRef, FixtureRef)> {
-    let shape = |f: FixtureRef| &bodies[f.body].fixtures[f.fixture].shape;
+    let shape = |f: FixtureRef| &bodies[f.body].fixtures[f.fixture].def.shape;
     match (shape(first), shape(second)) {
         (Shape::Polygon(_), Shape::Circle(_)) => Some((first, second)),
         (Shape::Circle(_), Shape::Polygon(_)) => Some((second, first)),
@@ -52,8 +52,8 @@ pub(crate) fn registered_pair(
 impl Contact {
     /// `b2Contact::b2Contact`: mixes the materials; the manifold starts empty.
     pub fn new(bodies: &[Body], fixture_a: FixtureRef, fixture_b: FixtureRef) -> Self {
-        let def_a = &bodies[fixture_a.body].fixtures[fixture_a.fixture];
-        let def_b = &bodies[fixture_b.body].fixtures[fixture_b.fixture];
+        let def_a = &bodies[fixture_a.body].fixtures[fixture_a.fixture].def;
+        let def_b = &bodies[fixture_b.body].fixtures[fixture_b.fixture].def;
         Contact {
             fixture_a,
             fixture_b,
@@ -72,18 +72,20 @@ impl Contact {
 
     /// Radii of shape A and shape B (`m_radius`).
     pub fn radii(&self, bodies: &[Body]) -> (f32, f32) {
-        let radius = |f: FixtureRef| bodies[f.body].fixtures[f.fixture].shape.radius();
+        let radius = |f: FixtureRef| bodies[f.body].fixtures[f.fixture].def.shape.radius();
         (radius(self.fixture_a), radius(self.fixture_b))
     }
 
     /// `b2Contact::Update`: re-evaluates the manifold at the bodies' current transforms and
     /// carries each point's impulses over when the new point has the same id as an old one.
-    pub fn update(&mut self, bodies: &[Body]) {
+    /// Returns whether the touching state changed (Box2D then wakes both bodies).
+    pub fn update(&mut self, bodies: &[Body]) -> bool {
+        let was_touching = self.touching;
         let old_manifold = self.manifold;
         let body_a = &bodies[self.fixture_a.body];
         let body_b = &bodies[self.fixture_b.body];
-        let shape_a = &body_a.fixtures[self.fixture_a.fixture].shape;
-        let shape_b = &body_b.fixtures[self.fixture_b.fixture].shape;
+        let shape_a = &body_a.fixtures[self.fixture_a.fixture].def.shape;
+        let shape_b = &body_b.fixtures[self.fixture_b.fixture].def.shape;
 
         match (shape_a, shape_b) {
             (Shape::Polygon(polygon), Shape::Circle(circle)) => {
@@ -105,5 +107,6 @@ impl Contact {
             }
         }
         self.touching = self.manifold.point_count > 0;
+        self.touching != was_touching
     }
 }

@@ -4,14 +4,18 @@
 //! contact constraints and warm-start them, initialise (and warm-start) the joints, run the
 //! velocity iterations (all joints, then all contacts), store the contact impulses, integrate
 //! positions with Box2D's per-step translation and rotation caps, run the position iterations
-//! with early exit, and write the results back to the bodies.
+//! with early exit, write the results back to the bodies, and put the island to sleep once
+//! every body in it has rested for [`TIME_TO_SLEEP`].
 
 use super::body::{Body, BodyType};
 use super::contact::Contact;
 use super::contact_solver::ContactSolver;
 use super::friction_joint::FrictionJoint;
-use super::math::{abs, clamp, dot, Vec2};
-use super::settings::{MAX_ROTATION, MAX_ROTATION_SQUARED, MAX_TRANSLATION, MAX_TRANSLATION_SQUARED};
+use super::math::{abs, clamp, dot, min, Vec2};
+use super::settings::{
+    ANGULAR_SLEEP_TOLERANCE, LINEAR_SLEEP_TOLERANCE, MAX_FLOAT, MAX_ROTATION, MAX_ROTATION_SQUARED,
+    MAX_TRANSLATION, MAX_TRANSLATION_SQUARED, TIME_TO_SLEEP,
+};
 use super::time_step::{Position, SolverData, TimeStep, Velocity};
 
 /// The bodies, contacts and joints of one island, by index into the world's arrays, and the
@@ -40,11 +44,12 @@ impl Island {
         self.bodies.push(body);
     }
 
-    /// `b2Island::Solve` without sleeping (see the module doc of [`super`]).
+    /// `b2Island::Solve`.
     pub fn solve(
         &mut self,
         step: &TimeStep,
         gravity: Vec2,
+        allow_sleep: bool,
         bodies: &mut [Body],
         contacts: &mut [Contact],
         joints: &mut [FrictionJoint],
@@ -129,6 +134,7 @@ impl Island {
         }
 
         // Position iterations, stopping once contacts and joints are within tolerance.
+        let mut position_solved = false;
         for _ in 0..step.position_iterations {
             let contacts_okay = self.contact_solver.solve_position_constraints(&mut self.positions);
             let mut joints_okay = true;
@@ -139,6 +145,7 @@ impl Island {
                 joints_okay = joints_okay && joint_okay;
             }
             if contacts_okay && joints_okay {
+                position_solved = true;
                 break;
             }
         }
@@ -151,6 +158,33 @@ impl Island {
             body.linear_velocity = self.velocities[i].v;
             body.angular_velocity = self.velocities[i].w;
             body.synchronize_transform();
+        }
+
+        if allow_sleep {
+            let mut min_sleep_time = MAX_FLOAT;
+            let lin_tol_sqr = LINEAR_SLEEP_TOLERANCE * LINEAR_SLEEP_TOLERANCE;
+            let ang_tol_sqr = ANGULAR_SLEEP_TOLERANCE * ANGULAR_SLEEP_TOLERANCE;
+            for &body_index in &self.bodies {
+                let body = &mut bodies[body_index];
+                if body.body_type == BodyType::Static {
+                    continue;
+                }
+                if !body.auto_sleep
+                    || body.angular_velocity * body.angular_velocity > ang_tol_sqr
+                    || dot(body.linear_velocity, body.linear_velocity) > lin_tol_sqr
+                {
+                    body.sleep_time = 0.0;
+                    min_sleep_time = 0.0;
+                } else {
+                    body.sleep_time += h;
+                    min_sleep_time = min(min_sleep_time, body.sleep_time);
+                }
+            }
+            if min_sleep_time >= TIME_TO_SLEEP && position_solved {
+                for &body_index in &self.bodies {
+                    bodies[body_index].set_awake(false);
+                }
+            }
         }
     }
 }

@@ -8,24 +8,27 @@
 //! # Layout
 //! A [`World`] owns bodies (created from a [`BodyDef`], given shapes by a [`FixtureDef`]),
 //! friction joints ([`FrictionJointDef`]) and the contacts between fixtures. [`World::step`]
-//! updates every contact's manifold ([`collision`]), finds the islands of touching contacts and
-//! joints, and solves each island (`island.rs`): velocity integration, the joint and contact
-//! velocity iterations with warm starting (`friction_joint.rs`, `contact_solver.rs`), position
-//! integration and the position iterations.
+//! destroys contacts whose broad-phase boxes separated and updates the others' manifolds
+//! ([`collision`]), finds the islands of touching contacts and joints among the awake bodies,
+//! and solves each island (`island.rs`): velocity integration, the joint and contact velocity
+//! iterations with warm starting (`friction_joint.rs`, `contact_solver.rs`), position
+//! integration, the position iterations and sleeping. It then moves the bodies' broad-phase
+//! boxes and creates contacts for new overlaps (`broad_phase.rs`).
 //!
 //! # What is ported, and what is not
 //! Ported: rigid bodies (static and dynamic), circle and box-polygon shapes with their mass
-//! data, friction joints, the polygon–circle manifold, the contact solver on its one-point
-//! path, the island search and `b2Island::Solve`, all in `f32` with Box2D's operation order.
+//! data and bounding boxes, friction joints, the polygon–circle manifold, the contact solver
+//! on its one-point path, contact lifetimes from fat bounding boxes, the island search,
+//! `b2Island::Solve` and sleeping (with every way Box2D wakes a body on this path), all in
+//! `f32` with Box2D's operation order. Sleep matters: a slowly creeping body that falls asleep
+//! has its velocity zeroed, which moves final positions by up to about 10⁻⁶.
 //!
-//! Not ported, because the push task never reaches them (benchmarks.md §1.7 checked each on
-//! the reference runs):
-//! * **Sleeping.** Every body is always awake; turning sleep off in Box2D gives bit-identical
-//!   push results.
+//! Not ported, because the push task never reaches them:
 //! * **Continuous collision (TOI).** Box2D runs it only for bullets and for pairs with a
-//!   static or kinematic body, and the push task's only static body collides with nothing.
-//! * **The broad phase.** Every registered fixture pair has a contact whose manifold is
-//!   evaluated each step, which gives Box2D's manifolds and warm starting.
+//!   static or kinematic body, and the push task's only static body collides with nothing
+//!   (benchmarks.md §1.7). A world with static–dynamic contacts would differ from Box2D here.
+//! * **The dynamic tree.** Pairs are found by scanning all proxies, with the same fat boxes;
+//!   only the order of several contacts created in one step can differ.
 //! * **Other shape pairs.** Only polygon–circle has a collide function, so other pairs never
 //!   collide (Box2D likewise leaves some pairs, such as edge–edge, unregistered). With it go
 //!   the two-point manifold and the block solver, kinematic bodies, sensors, filters, listeners
@@ -35,6 +38,7 @@
 //! linux-gnu; elsewhere the results can differ in the last bits.
 
 mod body;
+mod broad_phase;
 pub mod collision;
 mod contact;
 mod contact_solver;

@@ -14,6 +14,12 @@ pub const MAX_FLOAT: f32 = f32::MAX;
 #[allow(clippy::approx_constant, clippy::excessive_precision)]
 pub const PI: f32 = 3.14159265359;
 
+/// Margin by which the broad phase fattens every bounding box (`b2_aabbExtension`).
+pub const AABB_EXTENSION: f32 = 0.1;
+
+/// How many steps of displacement the broad phase adds to a moving box (`b2_aabbMultiplier`).
+pub const AABB_MULTIPLIER: f32 = 2.0;
+
 /// Collision and constraint tolerance in metres (`b2_linearSlop`).
 pub const LINEAR_SLOP: f32 = 0.005;
 
@@ -40,6 +46,15 @@ pub const MAX_ROTATION_SQUARED: f32 = MAX_ROTATION * MAX_ROTATION;
 
 /// Fraction of the overlap removed per position iteration (`b2_baumgarte`).
 pub const BAUMGARTE: f32 = 0.2;
+
+/// Time a body must rest before it may sleep (`b2_timeToSleep`).
+pub const TIME_TO_SLEEP: f32 = 0.5;
+
+/// Speed below which a body counts as resting (`b2_linearSleepTolerance`).
+pub const LINEAR_SLEEP_TOLERANCE: f32 = 0.01;
+
+/// Angular speed below which a body counts as resting (`b2_angularSleepTolerance`).
+pub const ANGULAR_SLEEP_TOLERANCE: f32 = 2.0 / 180.0 * PI;
 
 /// Box2D's `b2_maxManifoldPoints` is 2. The shape pairs this port registers (polygon–circle)
 /// produce at most one point, so the manifold stores one and the two-point block solver is

@@ -4,7 +4,8 @@
 //! [`MassData`] is what `ComputeMass` returns; [`super::World::create_fixture`] folds it into
 //! the body as `b2Body::ResetMassData` does.
 
-use super::math::{cross, dot, Vec2};
+use super::collision::Aabb;
+use super::math::{cross, dot, max, min, mul_rot, mul_transform, Transform, Vec2};
 use super::settings::{PI, POLYGON_RADIUS};
 
 /// Mass, centre of mass (local) and rotational inertia about the local origin (`b2MassData`).
@@ -31,6 +32,15 @@ impl CircleShape {
     /// A circle of `radius` centred on the body origin.
     pub fn new(radius: f32) -> Self {
         CircleShape { radius, position: Vec2::ZERO }
+    }
+
+    /// The bounding box at `xf` (`b2CircleShape::ComputeAABB`).
+    pub fn compute_aabb(&self, xf: Transform) -> Aabb {
+        let p = xf.p + mul_rot(xf.q, self.position);
+        Aabb {
+            lower: Vec2::new(p.x - self.radius, p.y - self.radius),
+            upper: Vec2::new(p.x + self.radius, p.y + self.radius),
+        }
     }
 
     /// `b2CircleShape::ComputeMass`: m = ρπr², I = m(r²/2 + |p|²).
@@ -71,6 +81,19 @@ impl PolygonShape {
             centroid: Vec2::ZERO,
             radius: POLYGON_RADIUS,
         }
+    }
+
+    /// The bounding box of the vertices at `xf`, grown by the skin (`b2PolygonShape::ComputeAABB`).
+    pub fn compute_aabb(&self, xf: Transform) -> Aabb {
+        let mut lower = mul_transform(xf, self.vertices[0]);
+        let mut upper = lower;
+        for vertex in &self.vertices[1..] {
+            let v = mul_transform(xf, *vertex);
+            lower = Vec2::new(min(lower.x, v.x), min(lower.y, v.y));
+            upper = Vec2::new(max(upper.x, v.x), max(upper.y, v.y));
+        }
+        let r = Vec2::new(self.radius, self.radius);
+        Aabb { lower: lower - r, upper: upper + r }
     }
 
     /// `b2PolygonShape::ComputeMass`: a triangle fan around the vertex mean `s`, giving the
@@ -130,6 +153,14 @@ impl Shape {
         match self {
             Shape::Circle(circle) => circle.radius,
             Shape::Polygon(polygon) => polygon.radius,
+        }
+    }
+
+    /// The bounding box at `xf` (`b2Shape::ComputeAABB`).
+    pub fn compute_aabb(&self, xf: Transform) -> Aabb {
+        match self {
+            Shape::Circle(circle) => circle.compute_aabb(xf),
+            Shape::Polygon(polygon) => polygon.compute_aabb(xf),
         }
     }
 
