@@ -217,3 +217,84 @@ impl PushWorld {
         world.apply_force(hand, force, point);
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn is_undefined(episode: &Episode) -> bool {
+        episode.obj_final.iter().chain(&episode.hand_final).all(|v| v.is_nan()) && episode.n_steps == 0
+    }
+
+    #[test]
+    fn non_finite_inputs_give_an_undefined_episode_without_simulating() {
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            assert!(is_undefined(&push3([bad, 1.0, 5.0], [0.0, 0.0])));
+            assert!(is_undefined(&push3([1.0, 1.0, bad], [0.0, 0.0])));
+            assert!(is_undefined(&push3([1.0, 1.0, 5.0], [0.0, bad])));
+            assert!(is_undefined(&push4([1.0, 1.0, 5.0, bad], [0.0, 0.0])));
+            assert!(is_undefined(&push4([1.0, bad, 5.0, 0.0], [0.0, 0.0])));
+        }
+        // Finite in f64 but not in f32: the pose cannot be represented.
+        assert!(is_undefined(&push3([1e39, 1.0, 5.0], [0.0, 0.0])));
+        assert!(is_undefined(&push4([1.0, 1.0, 5.0, 1e39], [0.0, 0.0])));
+        assert!(push3([f64::NAN, 1.0, 5.0], [0.0, 0.0]).distance_to(GOAL).is_nan());
+    }
+
+    #[test]
+    fn hand_starting_at_the_object_centre_has_no_push_direction() {
+        assert!(is_undefined(&push3([0.0, 0.0, 5.0], [0.0, 0.0])));
+        assert!(is_undefined(&push4([0.0, 0.0, 5.0, 1.0], [0.0, 0.0])));
+    }
+
+    #[test]
+    fn zero_r_x_uses_ieee_division_for_the_push3_angle() {
+        // arctan(3/0) = π/2: the hand stands across the push, which heads straight down.
+        let episode = push3([0.0, 3.0, 10.0], [0.0, 0.0]);
+        assert_eq!(episode.n_steps, 100);
+        assert!(episode.obj_final[1] < -1.0, "object at {:?}", episode.obj_final);
+        assert!(episode.obj_final[0].abs() < 1e-6);
+        assert!((episode.hand_final[2] - std::f64::consts::FRAC_PI_2).abs() < 1e-6);
+    }
+
+    #[test]
+    fn push_count_is_the_truncated_tenfold_duration() {
+        assert_eq!(push3([-4.0, 0.5, 1.0], [0.0, 0.0]).n_steps, 10);
+        assert_eq!(push3([-4.0, 0.5, 1.09], [0.0, 0.0]).n_steps, 10);
+        assert_eq!(push4([-4.0, 0.5, 17.65, 2.0], [0.0, 0.0]).n_steps, 176);
+    }
+
+    #[test]
+    fn durations_under_a_tenth_push_through_every_step_as_the_original_does() {
+        // n = 0: `t == n - 1` never holds, so the servo stays on for all 100 steps.
+        assert_eq!(push3([-4.0, 0.5, 0.05], [0.0, 0.0]).n_steps, 100);
+        // n = −50: 50 steps in all, every one pushing.
+        assert_eq!(push3([-4.0, 0.5, -5.0], [0.0, 0.0]).n_steps, 50);
+        // n ≤ −100: no step at all; nothing moves.
+        let idle = push4([-4.0, 0.5, -20.0, 0.3], [0.0, 0.0]);
+        assert_eq!(idle.n_steps, 0);
+        assert_eq!(idle.obj_final, [0.0, 0.0]);
+        assert_eq!(idle.hand_final, [-4.0, 0.5, 0.3_f32 as f64]);
+    }
+
+    #[test]
+    fn very_long_durations_are_clamped() {
+        let episode = push4([-4.0, 0.5, 1e12, 0.0], [0.0, 0.0]);
+        assert_eq!(episode.n_steps, (MAX_PUSH_DURATION * 10.0) as usize);
+        assert!(episode.obj_final.iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn head_on_push_moves_the_object_away_from_the_hand() {
+        // Hand at (−4, 0) pushing along +x at speed 5 for 2 s: the object ends on the +x axis.
+        let episode = push3([-4.0, 0.0, 20.0], [0.0, 0.0]);
+        assert!(episode.obj_final[0] > 2.0, "object at {:?}", episode.obj_final);
+        assert!(episode.obj_final[1].abs() < 1e-6);
+        // The hand stays behind the object.
+        assert!(episode.hand_final[0] < episode.obj_final[0]);
+        let goal_distance = episode.distance_to(GOAL);
+        let dx = GOAL[0] - episode.obj_final[0];
+        let dy = GOAL[1] - episode.obj_final[1];
+        assert_eq!(goal_distance, (dx * dx + dy * dy).sqrt());
+    }
+}

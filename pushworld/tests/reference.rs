@@ -1,6 +1,8 @@
 //! Every sample of the reference files (computed by the original `push_world.py` on pybox2d
 //! 2.3.10, copied from shared/reference into `tests/reference/`) against this port: object and
-//! hand positions, push-step counts and costs, noise-free and noisy.
+//! hand positions, push-step counts and costs, noise-free and noisy. Then 600 more episodes
+//! computed by Box2D 2.3.0's own C++ (`tests/oracle/`), over the domain, the overlapping-start
+//! regime and out-of-domain durations.
 
 use robopt_pushworld::{push3, push4, Episode, GOAL};
 use serde::Deserialize;
@@ -105,4 +107,71 @@ fn push4_matches_every_reference_sample() {
         push4([x[0], x[1], x[2], x[3]], noise)
     });
     assert_eq!(tally.exact, tally.runs, "push4 is no longer bit-exact");
+}
+
+/// One line of `box2d_cpp_oracle.txt`: `mode r_x r_y t_r theta n_x n_y` followed by Box2D's
+/// `obj_x obj_y hand_x hand_y hand_angle n` (positions as `f32`, n = int(10·t_r)).
+struct OracleCase {
+    line: String,
+    mode: u8,
+    inputs: [f64; 6],
+    expected: [f32; 5],
+    n: i64,
+}
+
+fn oracle_cases() -> Vec<OracleCase> {
+    include_str!("reference/box2d_cpp_oracle.txt")
+        .lines()
+        .map(|line| {
+            let fields: Vec<&str> = line.split_whitespace().collect();
+            assert_eq!(fields.len(), 13, "malformed oracle line {line:?}");
+            let number = |i: usize| fields[i].parse::<f64>().expect("oracle input parses");
+            let position = |i: usize| fields[i].parse::<f32>().expect("oracle output parses");
+            OracleCase {
+                line: line.to_owned(),
+                mode: fields[0].parse().expect("oracle mode parses"),
+                inputs: [number(1), number(2), number(3), number(4), number(5), number(6)],
+                expected: [position(7), position(8), position(9), position(10), position(11)],
+                n: fields[12].parse().expect("oracle step count parses"),
+            }
+        })
+        .collect()
+}
+
+#[test]
+fn box2d_cpp_oracle_episodes_are_reproduced_bit_for_bit() {
+    let cases = oracle_cases();
+    assert!(cases.len() >= 500, "oracle file is too short to mean anything");
+    let regimes_covered = [
+        cases.iter().any(|c| c.n <= 0),
+        cases.iter().any(|c| c.inputs[0].hypot(c.inputs[1]) < 1.3),
+        cases.iter().any(|c| c.mode == 3) && cases.iter().any(|c| c.mode == 4),
+    ];
+    assert_eq!(regimes_covered, [true; 3], "oracle file misses a regime");
+
+    for case in &cases {
+        let [r_x, r_y, t_r, theta, n_x, n_y] = case.inputs;
+        let episode = match case.mode {
+            3 => push3([r_x, r_y, t_r], [n_x, n_y]),
+            4 => push4([r_x, r_y, t_r, theta], [n_x, n_y]),
+            other => panic!("unknown mode {other} in {:?}", case.line),
+        };
+        let actual = [
+            episode.obj_final[0] as f32,
+            episode.obj_final[1] as f32,
+            episode.hand_final[0] as f32,
+            episode.hand_final[1] as f32,
+            episode.hand_final[2] as f32,
+        ];
+        assert_eq!(
+            actual.map(f32::to_bits),
+            case.expected.map(f32::to_bits),
+            "{:?}: port gives {actual:?}",
+            case.line
+        );
+        // The original's stop test `t == n - 1` never fires for n <= 0, so it then pushes
+        // through all max(n + 100, 0) steps.
+        let expected_pushes = if case.n >= 1 { case.n } else { (case.n + 100).max(0) };
+        assert_eq!(episode.n_steps as i64, expected_pushes, "{:?}", case.line);
+    }
 }

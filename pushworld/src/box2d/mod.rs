@@ -34,8 +34,10 @@
 //!   the two-point manifold and the block solver, kinematic bodies, sensors, filters, listeners
 //!   and every joint type other than the friction joint.
 //!
-//! Bit-exactness also needs glibc's `sinf`/`cosf`, which `f32::sin`/`f32::cos` call on
-//! linux-gnu; elsewhere the results can differ in the last bits.
+//! Bit-exactness also needs glibc's `sinf`/`cosf` (LLVM may merge a pair into `sincosf`,
+//! which glibc computes with the same kernel), which `f32::sin`/`f32::cos` reach on
+//! linux-gnu; with another libm the last bits can differ. Rust never fuses multiply-adds on
+//! its own, so no build flag is needed.
 
 mod body;
 mod broad_phase;
@@ -56,6 +58,7 @@ pub use math::Vec2;
 pub use shapes::{CircleShape, MassData, PolygonShape, Shape};
 pub use world::World;
 
-/// Handle of a body in its [`World`] (an index in creation order).
+/// Handle of a body in its [`World`] (an index in creation order). Only the world that
+/// created it knows it: another world's id addresses another body or panics.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct BodyId(pub(crate) usize);
