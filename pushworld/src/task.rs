@@ -59,8 +59,8 @@ impl Episode {
     }
 }
 
-/// push3: the hand starts at (r_x, r_y) = (x[0], x[1]) facing arctan(r_y/r_x) and is pushed at
-/// speed 5 towards the object for ⌊10·t_r⌋ steps, t_r = x[2] (domain [−5, 5]² × [1, 30]).
+/// push3: the hand starts at (r_x, r_y) = (`x[0]`, `x[1]`) facing arctan(r_y/r_x) and is pushed at
+/// speed 5 towards the object for ⌊10·t_r⌋ steps, t_r = `x[2]` (domain [−5, 5]² × [1, 30]).
 /// `velocity_noise` is added to the commanded velocity, as the original's N(0, 0.1²) draw;
 /// pass `[0.0, 0.0]` for the noise-free benchmark.
 ///
@@ -96,7 +96,7 @@ pub fn push3(x: [f64; 3], velocity_noise: [f64; 2]) -> Episode {
     push_world.run(command, push_duration)
 }
 
-/// push4: as [`push3`], but the hand's initial angle is the free parameter θ = x[3] (domain
+/// push4: as [`push3`], but the hand's initial angle is the free parameter θ = `x[3]` (domain
 /// [0, 2π]) and the speed is 10. The motion still heads at the origin: θ only turns the hand.
 /// Out-of-domain and degenerate inputs are handled as in [`push3`].
 pub fn push4(x: [f64; 4], velocity_noise: [f64; 2]) -> Episode {
@@ -107,7 +107,9 @@ pub fn push4(x: [f64; 4], velocity_noise: [f64; 2]) -> Episode {
     let Some(mut push_world) = PushWorld::new(r_x, r_y, hand_angle) else {
         return Episode::undefined();
     };
-    // `generate_simudata4.py` computes the command entirely in f64 from the inputs.
+    // `generate_simudata4.py` computes the command entirely in f64 from the inputs. NumPy's
+    // norm is sqrt(x·x) through BLAS; a BLAS dot that fuses multiply-adds could differ in the
+    // last f64 bit, which survives the cast to f32 about once in 10⁸ inputs.
     let (x_velocity, y_velocity) = (-r_x, -r_y);
     let norm = (x_velocity * x_velocity + y_velocity * y_velocity).sqrt();
     let command = Vec2::new(
