@@ -65,9 +65,9 @@ impl Episode {
 /// pass `[0.0, 0.0]` for the noise-free benchmark.
 ///
 /// Inputs outside the domain run as the original runs them, with these exceptions:
-/// * any non-finite input, or r = (0, 0) (no direction to push in), returns an episode whose
-///   positions are NaN and `n_steps` is 0, without simulating (the original raises or
-///   produces NaN there);
+/// * a non-finite input, a pose or commanded velocity that overflows `f32`, or r = (0, 0)
+///   (no direction to push in) returns an episode whose positions are NaN and `n_steps` is 0,
+///   without simulating (the original raises or produces NaN there);
 /// * r_x = 0 with r_y ≠ 0 uses IEEE division, θ = ±π/2 (the original raises
 ///   `ZeroDivisionError`);
 /// * t_r is clamped to [−10, [`MAX_PUSH_DURATION`]].
