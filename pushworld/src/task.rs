@@ -237,9 +237,10 @@ mod tests {
             assert!(is_undefined(&push4([1.0, 1.0, 5.0, bad], [0.0, 0.0])));
             assert!(is_undefined(&push4([1.0, bad, 5.0, 0.0], [0.0, 0.0])));
         }
-        // Finite in f64 but not in f32: the pose cannot be represented.
+        // Finite in f64 but not in f32: the pose or the command cannot be represented.
         assert!(is_undefined(&push3([1e39, 1.0, 5.0], [0.0, 0.0])));
         assert!(is_undefined(&push4([1.0, 1.0, 5.0, 1e39], [0.0, 0.0])));
+        assert!(is_undefined(&push4([1.0, 1.0, 5.0, 0.0], [1e300, 0.0])));
         assert!(push3([f64::NAN, 1.0, 5.0], [0.0, 0.0]).distance_to(GOAL).is_nan());
     }
 
