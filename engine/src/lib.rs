@@ -11,13 +11,18 @@
 //!   server can share one fit between concurrent Suggests.
 //! - [`rng`]: the named, portable RNG and the per-stage streams that make a study
 //!   reproducible from its seed and history.
+//! - [`acquisition`]: expected improvement (and its stable log), the scaled unscented
+//!   transform, UEI and the unscented incumbent, all seen through a [`posterior::Posterior`].
+//! - [`selection`]: greedy maximization and Boltzmann sampling of an acquisition on the cube.
 //!
 //! **Architecture invariant:** every random draw comes from an `&mut EngineRng` argument.
 
+pub mod acquisition;
 pub mod config;
 pub mod posterior;
 pub mod error;
 pub mod rng;
+pub mod selection;
 pub mod sobol;
 pub mod space;
 pub mod strategy;

@@ -1,0 +1,428 @@
+//! Acquisition functions, seen through a [`Posterior`] only (never a GP), as in BoTorch.
+//!
+//! - [`ei`]: expected improvement for minimization and its numerically stable logarithm.
+//! - [`unscented`]: the scaled unscented transform (sigma points and weights).
+//! - [`EiAcquisition`]: UEI(x) = Σ_k w_k EI_avg(X_k), EI averaged over the posterior's
+//!   hyperparameter samples and integrated over the sigma points X_k of x (algorithm.md §7.2).
+//!   With [`UnscentedTransform::identity`] it is plain EI_avg (BO, or UBO without input noise).
+//! - [`unscented_outcome`] and [`unscented_incumbent`]: ĝ(x) = Σ_k w_k μ̄(X_k) and its
+//!   minimizer over the observed points, x̃, whose value ρ̃ is the incumbent of UEI and whose
+//!   index is the UBO recommendation (algorithm.md §7.3).
+//!
+//! Evaluation is batched in matrix form: the sigma points of up to [`CANDIDATES_PER_CALL`]
+//! candidates go to the posterior in one `predict_sample` call per hyperparameter sample,
+//! into buffers of an [`AcquisitionWorkspace`] that is reused across calls.
+
+pub mod ei;
+pub mod unscented;
+
+use crate::posterior::Posterior;
+use crate::space::UnitPoint;
+use crate::EngineError;
+use faer::MatRef;
+pub use unscented::UnscentedTransform;
+
+/// Candidates per `predict_sample` call: large enough to amortize the call, small enough that
+/// the posterior's `(rows × n)` cross-covariance stays in cache-friendly sizes.
+pub const CANDIDATES_PER_CALL: usize = 128;
+
+/// Reusable buffers for batched acquisition evaluation; sized on first use, never shrunk.
+#[derive(Debug, Default, Clone)]
+pub struct AcquisitionWorkspace {
+    points: Vec<f64>,
+    mean: Vec<f64>,
+    variance: Vec<f64>,
+    running_max: Vec<f64>,
+    running_sum: Vec<f64>,
+}
+
+impl AcquisitionWorkspace {
+    fn reserve(&mut self, rows: usize, dim: usize, candidates: usize) {
+        if self.points.len() < rows * dim {
+            self.points.resize(rows * dim, 0.0);
+        }
+        if self.mean.len() < rows {
+            self.mean.resize(rows, 0.0);
+            self.variance.resize(rows, 0.0);
+        }
+        if self.running_max.len() < candidates {
+            self.running_max.resize(candidates, 0.0);
+            self.running_sum.resize(candidates, 0.0);
+        }
+    }
+}
+
+/// EI averaged over the posterior's samples, integrated over sigma points: UEI with an
+/// unscented transform, EI_avg with the identity transform. Always positive where defined;
+/// evaluated in log space so that values far below 1e-300 still rank correctly.
+pub struct EiAcquisition<'p> {
+    posterior: &'p dyn Posterior,
+    transform: UnscentedTransform,
+    incumbent: f64,
+    /// ln(w_k / S) per evaluated point (−∞ for zero weights).
+    log_weights: Vec<f64>,
+}
+
+impl<'p> EiAcquisition<'p> {
+    /// The acquisition of `posterior` with sigma-point rule `transform` and incumbent ρ
+    /// (minimization: improvement is ρ − y). Fails if the dimensions disagree, the posterior
+    /// has no samples, or ρ is not finite.
+    pub fn new(
+        posterior: &'p dyn Posterior,
+        transform: UnscentedTransform,
+        incumbent: f64,
+    ) -> Result<Self, EngineError> {
+        if posterior.dim() != transform.dim() {
+            return Err(EngineError::DimensionMismatch { expected: posterior.dim(), got: transform.dim() });
+        }
+        if posterior.n_samples() == 0 {
+            return Err(EngineError::Numerical("the posterior has no hyperparameter samples".into()));
+        }
+        if !incumbent.is_finite() {
+            return Err(EngineError::Numerical(format!("the EI incumbent is {incumbent}")));
+        }
+        let log_samples = (posterior.n_samples() as f64).ln();
+        let log_weights = transform.point_weights().iter().map(|w| w.ln() - log_samples).collect();
+        Ok(Self { posterior, transform, incumbent, log_weights })
+    }
+
+    /// Input dimension d.
+    pub fn dim(&self) -> usize {
+        self.transform.dim()
+    }
+
+    /// The incumbent ρ.
+    pub fn incumbent(&self) -> f64 {
+        self.incumbent
+    }
+
+    /// ln A at each candidate: `candidates` is `m × d` row-major, `out` has length m.
+    /// A is computed as a log-sum-exp of ln(w_k/S) + ln EI_s(X_k) over points and samples, so
+    /// it neither underflows nor loses the ranking of tiny values. With negative sigma-point
+    /// weights (α < 1/√2 under the paper rule) the sum is taken in linear space and clamped at
+    /// 0. Non-finite posterior outputs count as zero acquisition (−∞), so they never win.
+    pub fn log_values(&self, candidates: &[f64], out: &mut [f64], ws: &mut AcquisitionWorkspace) {
+        let dim = self.dim();
+        let n_candidates = candidates.len() / dim;
+        debug_assert_eq!(out.len(), n_candidates);
+        let n_points = self.transform.n_points();
+        let n_samples = self.posterior.n_samples();
+        let linear = self.transform.has_negative_weights();
+        for chunk_start in (0..n_candidates).step_by(CANDIDATES_PER_CALL) {
+            let chunk_len = CANDIDATES_PER_CALL.min(n_candidates - chunk_start);
+            let rows = chunk_len * n_points;
+            ws.reserve(rows, dim, chunk_len);
+            for (i, centre) in
+                candidates[chunk_start * dim..(chunk_start + chunk_len) * dim].chunks_exact(dim).enumerate()
+            {
+                self.transform
+                    .write_points(centre, &mut ws.points[i * n_points * dim..(i + 1) * n_points * dim]);
+            }
+            ws.running_max[..chunk_len].fill(f64::NEG_INFINITY);
+            ws.running_sum[..chunk_len].fill(0.0);
+            let xs = MatRef::from_row_major_slice(&ws.points[..rows * dim], rows, dim);
+            for sample in 0..n_samples {
+                self.posterior.predict_sample(sample, xs, &mut ws.mean[..rows], &mut ws.variance[..rows]);
+                for i in 0..chunk_len {
+                    for k in 0..n_points {
+                        let row = i * n_points + k;
+                        let std_dev = ws.variance[row].max(0.0).sqrt();
+                        if linear {
+                            let value = ei::expected_improvement(ws.mean[row], std_dev, self.incumbent);
+                            if value.is_finite() {
+                                ws.running_sum[i] += self.transform.point_weights()[k] * value;
+                            }
+                        } else {
+                            let term = self.log_weights[k]
+                                + ei::log_expected_improvement(ws.mean[row], std_dev, self.incumbent);
+                            accumulate_log_sum(&mut ws.running_max[i], &mut ws.running_sum[i], term);
+                        }
+                    }
+                }
+            }
+            for i in 0..chunk_len {
+                out[chunk_start + i] = if linear {
+                    let value = ws.running_sum[i] / n_samples as f64;
+                    if value > 0.0 {
+                        value.ln()
+                    } else {
+                        f64::NEG_INFINITY
+                    }
+                } else if ws.running_max[i] == f64::NEG_INFINITY {
+                    f64::NEG_INFINITY
+                } else {
+                    ws.running_max[i] + ws.running_sum[i].ln()
+                };
+            }
+        }
+    }
+
+    /// A at each candidate (`exp` of [`Self::log_values`]; underflows to 0 far from the action).
+    pub fn values(&self, candidates: &[f64], out: &mut [f64], ws: &mut AcquisitionWorkspace) {
+        self.log_values(candidates, out, ws);
+        for value in out.iter_mut() {
+            *value = value.exp();
+        }
+    }
+}
+
+/// One step of an online log-sum-exp: (max, Σ exp(t − max)) absorbs term `t`. Terms that are
+/// −∞ or NaN are skipped.
+fn accumulate_log_sum(max: &mut f64, sum: &mut f64, term: f64) {
+    if term.is_nan() || term == f64::NEG_INFINITY {
+        return;
+    }
+    if term > *max {
+        *sum = *sum * (*max - term).exp() + 1.0;
+        *max = term;
+    } else {
+        *sum += (term - *max).exp();
+    }
+}
+
+/// The unscented outcome ĝ(x) = Σ_k w_k μ̄(X_k) at each row of `xs` (`m × d` row-major), μ̄ the
+/// posterior mean averaged over hyperparameter samples (algorithm.md §7.3 and §5 REC: all
+/// samples, not the authors' particle 0). With the identity transform it is μ̄ itself.
+pub fn unscented_outcome(
+    posterior: &dyn Posterior,
+    transform: &UnscentedTransform,
+    xs: &[f64],
+    out: &mut [f64],
+    ws: &mut AcquisitionWorkspace,
+) -> Result<(), EngineError> {
+    let dim = transform.dim();
+    if posterior.dim() != dim {
+        return Err(EngineError::DimensionMismatch { expected: posterior.dim(), got: dim });
+    }
+    let n_samples = posterior.n_samples();
+    if n_samples == 0 {
+        return Err(EngineError::Numerical("the posterior has no hyperparameter samples".into()));
+    }
+    let n_points = transform.n_points();
+    let n_rows = xs.len() / dim;
+    for chunk_start in (0..n_rows).step_by(CANDIDATES_PER_CALL) {
+        let chunk_len = CANDIDATES_PER_CALL.min(n_rows - chunk_start);
+        let rows = chunk_len * n_points;
+        ws.reserve(rows, dim, chunk_len);
+        for (i, centre) in
+            xs[chunk_start * dim..(chunk_start + chunk_len) * dim].chunks_exact(dim).enumerate()
+        {
+            transform.write_points(centre, &mut ws.points[i * n_points * dim..(i + 1) * n_points * dim]);
+        }
+        let totals = &mut out[chunk_start..chunk_start + chunk_len];
+        totals.fill(0.0);
+        let points = MatRef::from_row_major_slice(&ws.points[..rows * dim], rows, dim);
+        for sample in 0..n_samples {
+            posterior.predict_sample(sample, points, &mut ws.mean[..rows], &mut ws.variance[..rows]);
+            for (i, total) in totals.iter_mut().enumerate() {
+                for (k, &weight) in transform.point_weights().iter().enumerate() {
+                    *total += weight * ws.mean[i * n_points + k];
+                }
+            }
+        }
+        for total in totals {
+            *total /= n_samples as f64;
+        }
+    }
+    Ok(())
+}
+
+/// The unscented optimal incumbent: which observed point minimizes ĝ, and ĝ there.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Incumbent {
+    /// Index into the observed points.
+    pub index: usize,
+    /// ĝ at that point (ρ̃), in the dataset's units.
+    pub value: f64,
+}
+
+/// x̃ = argmin over the *observed* points of ĝ, and ρ̃ = ĝ(x̃) (algorithm.md §7.3: the search
+/// covers the observed points only, not the continuum). `None` if there are no points or ĝ
+/// is nowhere finite.
+pub fn unscented_incumbent(
+    posterior: &dyn Posterior,
+    transform: &UnscentedTransform,
+    observed: &[UnitPoint],
+) -> Result<Option<Incumbent>, EngineError> {
+    let dim = transform.dim();
+    if let Some(bad) = observed.iter().find(|x| x.0.len() != dim) {
+        return Err(EngineError::DimensionMismatch { expected: dim, got: bad.0.len() });
+    }
+    let flat: Vec<f64> = observed.iter().flat_map(|x| x.0.iter().copied()).collect();
+    let mut outcome = vec![0.0; observed.len()];
+    unscented_outcome(posterior, transform, &flat, &mut outcome, &mut AcquisitionWorkspace::default())?;
+    Ok(outcome
+        .iter()
+        .enumerate()
+        .filter(|(_, value)| value.is_finite())
+        .min_by(|a, b| a.1.total_cmp(b.1))
+        .map(|(index, &value)| Incumbent { index, value }))
+}
+
+#[cfg(test)]
+pub(crate) mod testing {
+    //! Closed-form fake posteriors for tests of acquisitions and selection.
+    use crate::posterior::Posterior;
+    use faer::MatRef;
+
+    /// Each sample s has mean μ_s(x) = offset_s + Σ_i slope_i x_i + curvature·Σ_i x_i² and a
+    /// constant variance, so every UEI and ĝ value has a closed form the tests recompute.
+    pub struct QuadraticPosterior {
+        pub dim: usize,
+        pub offsets: Vec<f64>,
+        pub slope: Vec<f64>,
+        pub curvature: f64,
+        pub variances: Vec<f64>,
+    }
+
+    impl QuadraticPosterior {
+        pub fn mean(&self, sample: usize, x: &[f64]) -> f64 {
+            self.offsets[sample]
+                + x.iter().zip(&self.slope).map(|(v, s)| v * s).sum::<f64>()
+                + self.curvature * x.iter().map(|v| v * v).sum::<f64>()
+        }
+    }
+
+    impl Posterior for QuadraticPosterior {
+        fn dim(&self) -> usize {
+            self.dim
+        }
+
+        fn n_samples(&self) -> usize {
+            self.offsets.len()
+        }
+
+        fn predict_sample(&self, sample: usize, xs: MatRef<'_, f64>, mean: &mut [f64], variance: &mut [f64]) {
+            let mut x = vec![0.0; self.dim];
+            for row in 0..xs.nrows() {
+                for (j, slot) in x.iter_mut().enumerate() {
+                    *slot = xs[(row, j)];
+                }
+                mean[row] = self.mean(sample, &x);
+                variance[row] = self.variances[sample];
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::testing::QuadraticPosterior;
+    use super::*;
+    use crate::config::UnscentedVariant;
+    use approx::assert_relative_eq;
+
+    fn posterior() -> QuadraticPosterior {
+        QuadraticPosterior {
+            dim: 2,
+            offsets: vec![0.1, -0.2, 0.05],
+            slope: vec![0.5, -1.0],
+            curvature: 2.0,
+            variances: vec![0.04, 0.09, 0.01],
+        }
+    }
+
+    #[test]
+    fn uei_is_the_weighted_average_of_ei_over_points_and_samples() {
+        let posterior = posterior();
+        let transform = UnscentedTransform::new(&[0.02, 0.05], 1.0, 0.0, UnscentedVariant::Paper).unwrap();
+        let acquisition = EiAcquisition::new(&posterior, transform.clone(), 0.3).unwrap();
+        let candidates = [0.2, 0.7, 0.9, 0.1, 0.5, 0.5];
+        let mut got = [0.0; 3];
+        acquisition.values(&candidates, &mut got, &mut AcquisitionWorkspace::default());
+        for (centre, &value) in candidates.chunks_exact(2).zip(&got) {
+            let expected = transform.integrate(centre, |x| {
+                (0..3)
+                    .map(|s| {
+                        ei::expected_improvement(posterior.mean(s, x), posterior.variances[s].sqrt(), 0.3)
+                    })
+                    .sum::<f64>()
+                    / 3.0
+            });
+            assert_relative_eq!(value, expected, max_relative = 1e-12);
+        }
+    }
+
+    #[test]
+    fn many_candidates_span_several_posterior_calls_with_the_same_result() {
+        let posterior = posterior();
+        let transform = UnscentedTransform::new(&[0.03, 0.03], 1.0, 0.0, UnscentedVariant::Paper).unwrap();
+        let acquisition = EiAcquisition::new(&posterior, transform, 0.0).unwrap();
+        let candidates: Vec<f64> = (0..2 * 300).map(|i| (i as f64 * 0.618).fract()).collect();
+        let mut batched = vec![0.0; 300];
+        let mut ws = AcquisitionWorkspace::default();
+        acquisition.log_values(&candidates, &mut batched, &mut ws);
+        for (i, centre) in candidates.chunks_exact(2).enumerate().step_by(37) {
+            let mut single = [0.0];
+            acquisition.log_values(centre, &mut single, &mut ws);
+            assert_eq!(single[0], batched[i]);
+        }
+    }
+
+    #[test]
+    fn log_values_rank_acquisitions_that_underflow() {
+        // Mean far above the incumbent: EI ≈ e^{-1000}, zero in linear space, but the log
+        // values stay finite and ordered.
+        let far = QuadraticPosterior {
+            dim: 1,
+            offsets: vec![100.0],
+            slope: vec![10.0],
+            curvature: 0.0,
+            variances: vec![4.0],
+        };
+        let acquisition = EiAcquisition::new(&far, UnscentedTransform::identity(1), 0.0).unwrap();
+        let mut log_values = [0.0; 2];
+        acquisition.log_values(&[0.2, 0.1], &mut log_values, &mut AcquisitionWorkspace::default());
+        assert!(log_values[0].is_finite() && log_values[1].is_finite());
+        assert!(log_values[1] > log_values[0]);
+        assert_relative_eq!(
+            log_values[0],
+            ei::log_expected_improvement(102.0, 2.0, 0.0),
+            max_relative = 1e-14
+        );
+        let mut linear = [1.0; 2];
+        acquisition.values(&[0.2, 0.1], &mut linear, &mut AcquisitionWorkspace::default());
+        assert_eq!(linear, [0.0, 0.0]);
+    }
+
+    #[test]
+    fn negative_sigma_point_weights_fall_back_to_a_linear_sum() {
+        let posterior = posterior();
+        let transform = UnscentedTransform::new(&[0.05, 0.05], 0.6, 0.0, UnscentedVariant::Paper).unwrap();
+        assert!(transform.has_negative_weights());
+        let acquisition = EiAcquisition::new(&posterior, transform.clone(), 0.3).unwrap();
+        let mut got = [0.0];
+        acquisition.values(&[0.4, 0.6], &mut got, &mut AcquisitionWorkspace::default());
+        let expected = transform.integrate(&[0.4, 0.6], |x| {
+            (0..3)
+                .map(|s| ei::expected_improvement(posterior.mean(s, x), posterior.variances[s].sqrt(), 0.3))
+                .sum::<f64>()
+                / 3.0
+        });
+        assert_relative_eq!(got[0], expected.max(0.0), max_relative = 1e-12);
+    }
+
+    #[test]
+    fn the_unscented_incumbent_minimizes_the_integrated_mean_over_observed_points() {
+        let posterior = posterior();
+        let transform = UnscentedTransform::new(&[0.1, 0.1], 1.0, 0.0, UnscentedVariant::Paper).unwrap();
+        let observed = vec![UnitPoint(vec![0.9, 0.9]), UnitPoint(vec![0.0, 0.5]), UnitPoint(vec![0.1, 0.6])];
+        let incumbent = unscented_incumbent(&posterior, &transform, &observed).unwrap().unwrap();
+        // ĝ of a quadratic mean under N(x, σ²I) is its mean at x plus curvature·Σσ²,
+        // averaged over samples: the unscented rule is exact for quadratics.
+        let g = |x: &[f64]| (0..3).map(|s| posterior.mean(s, x)).sum::<f64>() / 3.0 + 2.0 * 0.02;
+        let values: Vec<f64> = observed.iter().map(|x| g(&x.0)).collect();
+        let best = values.iter().enumerate().min_by(|a, b| a.1.total_cmp(b.1)).unwrap();
+        assert_eq!(incumbent.index, best.0);
+        assert_relative_eq!(incumbent.value, *best.1, max_relative = 1e-12);
+        assert!(unscented_incumbent(&posterior, &transform, &[]).unwrap().is_none());
+        assert!(unscented_incumbent(&posterior, &transform, &[UnitPoint(vec![0.1])]).is_err());
+    }
+
+    #[test]
+    fn mismatched_dimensions_and_bad_incumbents_are_errors_not_panics() {
+        let posterior = posterior();
+        assert!(EiAcquisition::new(&posterior, UnscentedTransform::identity(3), 0.0).is_err());
+        assert!(EiAcquisition::new(&posterior, UnscentedTransform::identity(2), f64::NAN).is_err());
+    }
+}

@@ -1,0 +1,498 @@
+//! Boltzmann selection: draws from p(x) ∝ exp(ln p(x)) on [0, 1]^d (algorithm.md §8.2).
+//!
+//! Two samplers of the same density:
+//! - [`metropolis_hastings_draw`], the paper's sampler exactly: one chain started at the
+//!   greedy maximizer, proposals an equal five-way mixture of U[0, 1]^d and Gaussian steps of
+//!   std 0.3, 0.1, 0.01 and 0.001, out-of-cube proposals rejected, 1000·d steps, the last
+//!   state is the draw. Accurate but sequential: 4000 acquisition evaluations per draw at
+//!   d = 4, each of them 9 sigma points × 10 GP samples.
+//! - [`ImportanceResampler`], the default: sampling–importance–resampling over a weighted
+//!   candidate set built once per fitted model, followed by a few steps of the same
+//!   Metropolis–Hastings kernel. The candidates come from two stages, each an exact
+//!   importance sample of p: a randomly shifted Sobol set (proposal U[0,1]^d) and draws from a
+//!   defensive mixture q = δ·U[0,1]^d + (1 − δ)·(Gaussians around the greedy maximizer, the
+//!   good observed points and resampled stage-1 points, at several widths). Weights are
+//!   p/q per stage (never larger than p/δ, which bounds their variance). A draw picks a
+//!   candidate with probability ∝ its weight and then moves it with
+//!   [`ResamplerSettings::move_steps`] kernel steps, which leave p invariant, remove the
+//!   discreteness of the candidate set, and make k draws from one set distinct.
+//!
+//! Both run on log densities, so acquisitions far below 1e-300 neither underflow nor stall
+//! the chain. `tests::*_matches_the_exact_density` show by chi-square against the exact bin
+//! probabilities that both samplers draw from p.
+
+use super::{in_unit_cube, LogTarget};
+use crate::rng::EngineRng;
+use crate::EngineError;
+use rand::Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+/// Standard deviations of the paper's Gaussian proposal components (the fifth component is
+/// an independent uniform draw).
+pub const PAPER_STEP_SIZES: [f64; 4] = [0.3, 0.1, 0.01, 0.001];
+
+/// Steps per dimension of the paper's chain (the RA-L runner's `burnout_mcmc_parallel`).
+pub const PAPER_STEPS_PER_DIM: usize = 1000;
+
+/// One step of the paper's Metropolis–Hastings kernel, in place. `log_value` is ln p at
+/// `state`; `scratch` has length d. Accepts with probability min(1, p(x′)/p(x)), and always
+/// when p(x) = 0 (the authors' `a = 1 if A(x) = 0`); out-of-cube proposals are rejected.
+/// The proposal is symmetric (the uniform component is an independence proposal with equal
+/// density everywhere), so no Hastings correction is needed.
+pub fn kernel_step(
+    target: &mut dyn LogTarget,
+    state: &mut [f64],
+    log_value: &mut f64,
+    scratch: &mut [f64],
+    rng: &mut EngineRng,
+) {
+    let component = rng.random_range(0..=PAPER_STEP_SIZES.len());
+    if component == PAPER_STEP_SIZES.len() {
+        for slot in scratch.iter_mut() {
+            *slot = rng.random::<f64>();
+        }
+    } else {
+        let step = PAPER_STEP_SIZES[component];
+        for (slot, &v) in scratch.iter_mut().zip(state.iter()) {
+            let noise: f64 = StandardNormal.sample(rng);
+            *slot = v + step * noise;
+        }
+    }
+    // The uniform is drawn even for rejected proposals, so the RNG stream does not depend on
+    // whether a proposal left the cube.
+    let u: f64 = rng.random();
+    if !in_unit_cube(scratch) {
+        return;
+    }
+    let mut proposed = [0.0];
+    target.log_values(scratch, &mut proposed);
+    let accept = *log_value == f64::NEG_INFINITY || u.ln() < proposed[0] - *log_value;
+    if accept {
+        state.copy_from_slice(scratch);
+        *log_value = proposed[0];
+    }
+}
+
+/// The paper's sampler: `n_steps` kernel steps from `start` (the greedy maximizer); the last
+/// state is the draw. The RA-L setting is `n_steps` = 1000·d ([`PAPER_STEPS_PER_DIM`]).
+pub fn metropolis_hastings_draw(
+    target: &mut dyn LogTarget,
+    start: &[f64],
+    n_steps: usize,
+    rng: &mut EngineRng,
+) -> Vec<f64> {
+    let mut state: Vec<f64> = start.iter().map(|v| v.clamp(0.0, 1.0)).collect();
+    let mut log_value = [0.0];
+    target.log_values(&state, &mut log_value);
+    let mut log_value = log_value[0];
+    let mut scratch = vec![0.0; state.len()];
+    for _ in 0..n_steps {
+        kernel_step(target, &mut state, &mut log_value, &mut scratch, rng);
+    }
+    state
+}
+
+/// Sizes and shape of the importance-resampling sampler.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ResamplerSettings {
+    /// Stage-1 (uniform, shifted Sobol) candidates per dimension.
+    pub uniform_per_dim: usize,
+    /// Stage-2 (mixture) candidates per dimension.
+    pub mixture_per_dim: usize,
+    /// Share δ of the uniform component in the stage-2 mixture (bounds weights by p/δ).
+    pub defensive_share: f64,
+    /// Standard deviations of the Gaussian components, each used around every centre.
+    pub widths: Vec<f64>,
+    /// Stage-1 candidates resampled (∝ weight) as extra centres.
+    pub resampled_centres: usize,
+    /// Kernel steps applied to each draw.
+    pub move_steps: usize,
+}
+
+impl Default for ResamplerSettings {
+    /// Sizes chosen so that at n = 100, d = 4 the set costs about as much as one greedy
+    /// search; the chi-square tests pass with these values.
+    fn default() -> Self {
+        Self {
+            uniform_per_dim: 64,
+            mixture_per_dim: 128,
+            defensive_share: 0.2,
+            widths: vec![0.1, 0.03, 0.01],
+            resampled_centres: 8,
+            move_steps: 10,
+        }
+    }
+}
+
+/// A weighted candidate set representing p, built once per fitted model and shared by every
+/// draw from it.
+#[derive(Debug, Clone)]
+pub struct ImportanceResampler {
+    dim: usize,
+    /// Candidates (`n × d`, row-major), all inside the cube.
+    candidates: Vec<f64>,
+    /// ln p at each candidate (the move steps start from it).
+    log_values: Vec<f64>,
+    /// Cumulative normalized weights, last entry 1.
+    cumulative: Vec<f64>,
+    /// Effective sample size (Σw)²/Σw² of the set, a diagnostic.
+    effective_size: f64,
+    move_steps: usize,
+}
+
+impl ImportanceResampler {
+    /// Builds the weighted set for `target`. `centres` are points where p is believed to be
+    /// large (the greedy maximizer, the best observed points). Fails if p is zero at every
+    /// candidate.
+    pub fn build(
+        target: &mut dyn LogTarget,
+        centres: &[Vec<f64>],
+        settings: &ResamplerSettings,
+        rng: &mut EngineRng,
+    ) -> Result<Self, EngineError> {
+        let dim = target.dim();
+        let n_uniform = (settings.uniform_per_dim * dim).max(1);
+        let n_mixture = settings.mixture_per_dim * dim;
+        let delta = settings.defensive_share.clamp(1e-3, 1.0);
+
+        // Stage 1: proposal U[0,1]^d (density 1), so the weight is p itself.
+        let uniform = super::greedy::shifted_sobol(dim, n_uniform, rng);
+        let mut uniform_logs = vec![0.0; n_uniform];
+        target.log_values(&uniform, &mut uniform_logs);
+
+        // Stage 2 centres: the caller's plus stage-1 points resampled ∝ p.
+        let mut mixture_centres: Vec<Vec<f64>> = centres
+            .iter()
+            .filter(|c| c.len() == dim)
+            .map(|c| c.iter().map(|v| v.clamp(0.0, 1.0)).collect())
+            .collect();
+        if let Some(cumulative) = cumulative_weights(&uniform_logs) {
+            for _ in 0..settings.resampled_centres {
+                let idx = pick(&cumulative, rng);
+                mixture_centres.push(uniform[idx * dim..(idx + 1) * dim].to_vec());
+            }
+        }
+        let components: Vec<(usize, f64)> = (0..mixture_centres.len())
+            .flat_map(|c| settings.widths.iter().map(move |&w| (c, w)))
+            .filter(|(_, w)| *w > 0.0)
+            .collect();
+
+        let mut mixture = Vec::with_capacity(n_mixture * dim);
+        let mut mixture_log_q = Vec::with_capacity(n_mixture);
+        let mut point = vec![0.0; dim];
+        for _ in 0..n_mixture {
+            if components.is_empty() || rng.random::<f64>() < delta {
+                for slot in point.iter_mut() {
+                    *slot = rng.random::<f64>();
+                }
+            } else {
+                let (centre, width) = components[rng.random_range(0..components.len())];
+                for (slot, &c) in point.iter_mut().zip(&mixture_centres[centre]) {
+                    let noise: f64 = StandardNormal.sample(rng);
+                    *slot = c + width * noise;
+                }
+            }
+            // Draws outside the cube have p = 0: they count as draws (the weights stay
+            // unbiased) but are dropped instead of evaluated.
+            if in_unit_cube(&point) {
+                mixture_log_q.push(log_mixture_density(&point, delta, &mixture_centres, &components));
+                mixture.extend_from_slice(&point);
+            }
+        }
+        let mut mixture_logs = vec![0.0; mixture_log_q.len()];
+        target.log_values(&mixture, &mut mixture_logs);
+
+        // Each stage is an unbiased importance sample of p (E_q[p/q] = Z); pooling them with
+        // their own weights stays a consistent weighted sample of p.
+        let mut candidates = uniform;
+        candidates.extend_from_slice(&mixture);
+        let mut log_values = uniform_logs.clone();
+        log_values.extend_from_slice(&mixture_logs);
+        let log_weights: Vec<f64> = uniform_logs
+            .iter()
+            .copied()
+            .chain(mixture_logs.iter().zip(&mixture_log_q).map(|(lp, lq)| lp - lq))
+            .collect();
+        let cumulative = cumulative_weights(&log_weights).ok_or_else(|| {
+            EngineError::Numerical("the Boltzmann density is zero at every candidate".into())
+        })?;
+        let max = log_weights.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let (sum, sum_sq) =
+            log_weights.iter().map(|lw| (lw - max).exp()).fold((0.0, 0.0), |(s, s2), w| (s + w, s2 + w * w));
+        Ok(Self {
+            dim,
+            candidates,
+            log_values,
+            cumulative,
+            effective_size: sum * sum / sum_sq,
+            move_steps: settings.move_steps,
+        })
+    }
+
+    /// Number of candidates in the set.
+    pub fn len(&self) -> usize {
+        self.log_values.len()
+    }
+
+    /// Whether the set is empty (never, once built).
+    pub fn is_empty(&self) -> bool {
+        self.log_values.is_empty()
+    }
+
+    /// Effective sample size (Σw)²/Σw² of the weighted set.
+    pub fn effective_size(&self) -> f64 {
+        self.effective_size
+    }
+
+    /// One draw from p: a candidate picked ∝ weight, then moved by the kernel steps.
+    /// Repeated calls give independent draws given the set.
+    pub fn draw(&self, target: &mut dyn LogTarget, rng: &mut EngineRng) -> Vec<f64> {
+        let idx = pick(&self.cumulative, rng);
+        let mut state = self.candidates[idx * self.dim..(idx + 1) * self.dim].to_vec();
+        let mut log_value = self.log_values[idx];
+        let mut scratch = vec![0.0; self.dim];
+        for _ in 0..self.move_steps {
+            kernel_step(target, &mut state, &mut log_value, &mut scratch, rng);
+        }
+        state
+    }
+}
+
+/// ln q(x) of the stage-2 mixture δ·U + (1 − δ)/J·Σ_j N(c_j, w_j² I) (untruncated Gaussians:
+/// draws outside the cube are discarded after being counted, which keeps p/q exact).
+fn log_mixture_density(point: &[f64], delta: f64, centres: &[Vec<f64>], components: &[(usize, f64)]) -> f64 {
+    if components.is_empty() {
+        return 0.0;
+    }
+    let dim = point.len() as f64;
+    let mut terms: Vec<f64> = Vec::with_capacity(components.len() + 1);
+    terms.push(delta.ln());
+    let log_share = (1.0 - delta).ln() - (components.len() as f64).ln();
+    for &(centre, width) in components {
+        let d2: f64 = point.iter().zip(&centres[centre]).map(|(a, b)| (a - b) * (a - b)).sum();
+        terms.push(
+            log_share
+                - 0.5 * d2 / (width * width)
+                - dim * (width.ln() + 0.5 * (2.0 * std::f64::consts::PI).ln()),
+        );
+    }
+    let max = terms.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    max + terms.iter().map(|t| (t - max).exp()).sum::<f64>().ln()
+}
+
+/// Normalized cumulative weights from log weights, or `None` if every weight is zero.
+fn cumulative_weights(log_weights: &[f64]) -> Option<Vec<f64>> {
+    let max = log_weights.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    if !max.is_finite() {
+        return None;
+    }
+    let mut running = 0.0;
+    let mut cumulative: Vec<f64> = log_weights
+        .iter()
+        .map(|lw| {
+            running += if lw.is_nan() { 0.0 } else { (lw - max).exp() };
+            running
+        })
+        .collect();
+    let total = running;
+    for c in cumulative.iter_mut() {
+        *c /= total;
+    }
+    Some(cumulative)
+}
+
+/// An index drawn with probability ∝ its weight, by binary search in `cumulative`.
+fn pick(cumulative: &[f64], rng: &mut EngineRng) -> usize {
+    let u: f64 = rng.random();
+    cumulative.partition_point(|&c| c <= u).min(cumulative.len() - 1)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::selection::greedy::{self, GreedySettings};
+    use crate::selection::FnTarget;
+    use rand::SeedableRng;
+
+    /// An EI-like landscape on [0, 1]: a narrow peak, a broad bump and a small floor.
+    fn acquisition_1d(x: f64) -> f64 {
+        1.5 * (-(x - 0.3).powi(2) / (2.0 * 0.02f64.powi(2))).exp()
+            + 0.5 * (-(x - 0.75).powi(2) / (2.0 * 0.1f64.powi(2))).exp()
+            + 0.02
+    }
+
+    /// A 2-D landscape: a narrow elongated peak and a broad bump.
+    fn acquisition_2d(x: &[f64]) -> f64 {
+        let narrow = (-(x[0] - 0.2).powi(2) / (2.0 * 0.03f64.powi(2))
+            - (x[1] - 0.7).powi(2) / (2.0 * 0.06f64.powi(2)))
+        .exp();
+        let broad = 0.3 * (-((x[0] - 0.7).powi(2) + (x[1] - 0.3).powi(2)) / (2.0 * 0.15f64.powi(2))).exp();
+        narrow + broad + 0.01
+    }
+
+    /// Exact probabilities of `bins` equal bins per axis under p ∝ density, by a fine
+    /// midpoint rule (independent of both samplers).
+    fn exact_bin_probabilities(dim: usize, bins: usize, density: &dyn Fn(&[f64]) -> f64) -> Vec<f64> {
+        let fine: usize = if dim == 1 { 20_000 } else { 400 };
+        let mut mass = vec![0.0; bins.pow(dim as u32)];
+        let mut point = vec![0.0; dim];
+        for cell in 0..fine.pow(dim as u32) {
+            let mut rest = cell;
+            let mut bin = 0;
+            for coordinate in point.iter_mut() {
+                let i = rest % fine;
+                rest /= fine;
+                *coordinate = (i as f64 + 0.5) / fine as f64;
+                bin = bin * bins + i * bins / fine;
+            }
+            mass[bin] += density(&point);
+        }
+        let total: f64 = mass.iter().sum();
+        mass.iter().map(|m| m / total).collect()
+    }
+
+    fn bin_of(point: &[f64], bins: usize) -> usize {
+        point.iter().fold(0, |bin, &v| bin * bins + ((v * bins as f64) as usize).min(bins - 1))
+    }
+
+    /// Pearson's chi-square statistic of `draws` against `probabilities`.
+    fn chi_square(draws: &[Vec<f64>], bins: usize, probabilities: &[f64]) -> f64 {
+        let mut counts = vec![0usize; probabilities.len()];
+        for draw in draws {
+            counts[bin_of(draw, bins)] += 1;
+        }
+        let n = draws.len() as f64;
+        counts.iter().zip(probabilities).map(|(&c, &p)| (c as f64 - n * p).powi(2) / (n * p)).sum()
+    }
+
+    // Critical values of the chi-square distribution at p = 0.001 (tables): 19 dof and 63
+    // dof (an 8 × 8 grid).
+    const CHI2_19_DOF_999: f64 = 43.82;
+    const CHI2_63_DOF_999: f64 = 103.44;
+
+    fn greedy_start(target: &mut dyn LogTarget, rng: &mut EngineRng) -> Vec<f64> {
+        let settings = GreedySettings { evaluations_per_dim: 300, ..GreedySettings::default() };
+        greedy::maximize(target, &[], &settings, rng).unwrap().point
+    }
+
+    fn paper_draws(dim: usize, density: fn(&[f64]) -> f64, n_draws: usize, seed: u64) -> Vec<Vec<f64>> {
+        let mut target = FnTarget::new(dim, |x: &[f64]| density(x).ln());
+        let mut rng = EngineRng::seed_from_u64(seed);
+        let start = greedy_start(&mut target, &mut rng);
+        (0..n_draws)
+            .map(|_| metropolis_hastings_draw(&mut target, &start, PAPER_STEPS_PER_DIM * dim, &mut rng))
+            .collect()
+    }
+
+    /// One draw per freshly built set: the marginal law of a draw, which is what each
+    /// Suggest after a refit sees.
+    fn resampler_draws(dim: usize, density: fn(&[f64]) -> f64, n_draws: usize, seed: u64) -> Vec<Vec<f64>> {
+        let mut target = FnTarget::new(dim, |x: &[f64]| density(x).ln());
+        let mut rng = EngineRng::seed_from_u64(seed);
+        let start = greedy_start(&mut target, &mut rng);
+        let settings = ResamplerSettings::default();
+        (0..n_draws)
+            .map(|_| {
+                let set = ImportanceResampler::build(
+                    &mut target,
+                    std::slice::from_ref(&start),
+                    &settings,
+                    &mut rng,
+                )
+                .unwrap();
+                set.draw(&mut target, &mut rng)
+            })
+            .collect()
+    }
+
+    fn density_1d(x: &[f64]) -> f64 {
+        acquisition_1d(x[0])
+    }
+
+    #[test]
+    #[cfg_attr(debug_assertions, ignore = "2M density evaluations; run with --release")]
+    fn paper_sampler_matches_the_exact_density_in_1d() {
+        let probabilities = exact_bin_probabilities(1, 20, &density_1d);
+        let draws = paper_draws(1, density_1d, 3000, 1);
+        let statistic = chi_square(&draws, 20, &probabilities);
+        assert!(statistic < CHI2_19_DOF_999, "chi-square {statistic}");
+    }
+
+    #[test]
+    fn resampler_matches_the_exact_density_in_1d() {
+        let probabilities = exact_bin_probabilities(1, 20, &density_1d);
+        let draws = resampler_draws(1, density_1d, 3000, 2);
+        let statistic = chi_square(&draws, 20, &probabilities);
+        assert!(statistic < CHI2_19_DOF_999, "chi-square {statistic}");
+    }
+
+    #[test]
+    #[cfg_attr(debug_assertions, ignore = "6M density evaluations; run with --release")]
+    fn paper_sampler_matches_the_exact_density_in_2d() {
+        let probabilities = exact_bin_probabilities(2, 8, &acquisition_2d);
+        let draws = paper_draws(2, acquisition_2d, 3000, 3);
+        let statistic = chi_square(&draws, 8, &probabilities);
+        assert!(statistic < CHI2_63_DOF_999, "chi-square {statistic}");
+    }
+
+    #[test]
+    fn resampler_matches_the_exact_density_in_2d() {
+        let probabilities = exact_bin_probabilities(2, 8, &acquisition_2d);
+        let draws = resampler_draws(2, acquisition_2d, 3000, 4);
+        let statistic = chi_square(&draws, 8, &probabilities);
+        assert!(statistic < CHI2_63_DOF_999, "chi-square {statistic}");
+    }
+
+    #[test]
+    fn the_chi_square_check_rejects_a_wrong_density() {
+        // Draws from p² instead of p must fail the same test, or the tests above prove
+        // nothing.
+        fn squared(x: &[f64]) -> f64 {
+            acquisition_1d(x[0]).powi(2)
+        }
+        let probabilities = exact_bin_probabilities(1, 20, &density_1d);
+        let draws = resampler_draws(1, squared, 3000, 5);
+        assert!(chi_square(&draws, 20, &probabilities) > CHI2_19_DOF_999);
+    }
+
+    #[test]
+    fn draws_from_one_set_are_distinct_and_inside_the_cube() {
+        let mut target = FnTarget::new(2, |x: &[f64]| acquisition_2d(x).ln());
+        let mut rng = EngineRng::seed_from_u64(6);
+        let set = ImportanceResampler::build(
+            &mut target,
+            &[vec![0.2, 0.7]],
+            &ResamplerSettings::default(),
+            &mut rng,
+        )
+        .unwrap();
+        assert!(set.effective_size() > 20.0, "effective size {}", set.effective_size());
+        let draws: Vec<Vec<f64>> = (0..8).map(|_| set.draw(&mut target, &mut rng)).collect();
+        for (i, a) in draws.iter().enumerate() {
+            assert!(in_unit_cube(a));
+            for b in &draws[..i] {
+                assert_ne!(a, b);
+            }
+        }
+    }
+
+    #[test]
+    fn tiny_log_densities_do_not_stall_the_chain() {
+        // p ∝ e^{-2000·(x − 0.6)²}·1e-400: every value underflows in linear space.
+        let mut target = FnTarget::new(1, |x: &[f64]| -2000.0 * (x[0] - 0.6).powi(2) - 921.0);
+        let mut rng = EngineRng::seed_from_u64(7);
+        let draws: Vec<f64> =
+            (0..200).map(|_| metropolis_hastings_draw(&mut target, &[0.1], 1000, &mut rng)[0]).collect();
+        let mean = draws.iter().sum::<f64>() / draws.len() as f64;
+        assert!((mean - 0.6).abs() < 0.01, "mean {mean}");
+    }
+
+    #[test]
+    fn a_density_that_is_zero_everywhere_is_an_error() {
+        let mut target = FnTarget::new(1, |_: &[f64]| f64::NEG_INFINITY);
+        let mut rng = EngineRng::seed_from_u64(8);
+        assert!(
+            ImportanceResampler::build(&mut target, &[], &ResamplerSettings::default(), &mut rng).is_err()
+        );
+    }
+}
