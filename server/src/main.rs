@@ -1,1 +1,135 @@
-fn main() {}
+//! `robopt-server`: parses flags, opens the store, binds the socket and runs the server until
+//! SIGINT or SIGTERM. All the logic lives in the library (`robopt_server::run`).
+
+use anyhow::Context;
+use clap::Parser;
+use robopt_server::service::Limits;
+use robopt_server::store::Store;
+use robopt_server::ServerConfig;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// The robopt gRPC server: robust Bayesian optimization as a service.
+#[derive(Debug, Parser)]
+#[command(version, about)]
+struct Args {
+    /// Address to listen on. Binds loopback unless told otherwise; port 0 picks a free port.
+    #[arg(long, default_value = "127.0.0.1:50051")]
+    listen: SocketAddr,
+    /// Directory of the sled database (created if missing).
+    #[arg(long, default_value = "./robopt-data")]
+    data_dir: PathBuf,
+    /// File holding the bearer token clients must send; no auth if omitted.
+    #[arg(long)]
+    auth_token_file: Option<PathBuf>,
+    /// PEM certificate for TLS (with --tls-key).
+    #[arg(long, requires = "tls_key")]
+    tls_cert: Option<PathBuf>,
+    /// PEM private key for TLS (with --tls-cert).
+    #[arg(long, requires = "tls_cert")]
+    tls_key: Option<PathBuf>,
+    /// Largest request or response message, in bytes.
+    #[arg(long, default_value_t = 4 * 1024 * 1024)]
+    max_message_bytes: usize,
+    /// Largest `count` of one Suggest.
+    #[arg(long, default_value_t = 100)]
+    max_suggest_count: u32,
+    /// Most studies the server holds.
+    #[arg(long, default_value_t = 10_000)]
+    max_studies: usize,
+    /// Most trials per study.
+    #[arg(long, default_value_t = 100_000)]
+    max_trials_per_study: u64,
+    /// Request timeout in seconds.
+    #[arg(long, default_value_t = 300)]
+    request_timeout_seconds: u64,
+    /// Threads for optimizer work (default: the number of cores).
+    #[arg(long)]
+    cpu_threads: Option<usize>,
+    /// Log as JSON lines instead of text.
+    #[arg(long)]
+    log_json: bool,
+}
+
+#[tokio::main]
+async fn main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    if args.log_json {
+        tracing_subscriber::fmt().json().with_env_filter(filter).with_writer(std::io::stderr).init();
+    } else {
+        tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
+    }
+
+    let auth_token = match &args.auth_token_file {
+        Some(path) => {
+            let token = std::fs::read_to_string(path)
+                .with_context(|| format!("reading --auth-token-file {}", path.display()))?
+                .trim()
+                .to_string();
+            anyhow::ensure!(!token.is_empty(), "--auth-token-file {} is empty", path.display());
+            Some(token)
+        }
+        None => None,
+    };
+    let tls = match (&args.tls_cert, &args.tls_key) {
+        (Some(cert), Some(key)) => Some((
+            std::fs::read(cert).with_context(|| format!("reading --tls-cert {}", cert.display()))?,
+            std::fs::read(key).with_context(|| format!("reading --tls-key {}", key.display()))?,
+        )),
+        _ => None,
+    };
+    let mut config = ServerConfig {
+        auth_token,
+        tls,
+        max_message_bytes: args.max_message_bytes,
+        request_timeout: Duration::from_secs(args.request_timeout_seconds),
+        limits: Limits {
+            max_suggest_count: args.max_suggest_count,
+            max_studies: args.max_studies,
+            max_trials_per_study: args.max_trials_per_study,
+            ..Limits::default()
+        },
+        ..ServerConfig::default()
+    };
+    if let Some(threads) = args.cpu_threads {
+        config.cpu_threads = threads;
+    }
+
+    let store = Store::open(&args.data_dir)
+        .with_context(|| format!("opening the store in --data-dir {}", args.data_dir.display()))?;
+    let listener = tokio::net::TcpListener::bind(args.listen)
+        .await
+        .with_context(|| format!("binding --listen {}", args.listen))?;
+    let addr = listener.local_addr()?;
+    // Tests and scripts read this line to learn the port.
+    println!("listening on {addr}");
+    tracing::info!(%addr, data_dir = %args.data_dir.display(), "robopt-server ready");
+    robopt_server::run(listener, store, config, shutdown_signal()).await
+}
+
+/// Completes on SIGINT or SIGTERM.
+async fn shutdown_signal() {
+    let interrupt = tokio::signal::ctrl_c();
+    #[cfg(unix)]
+    {
+        let mut terminate = match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(signal) => signal,
+            Err(err) => {
+                tracing::warn!(error = %err, "cannot listen for SIGTERM; only SIGINT stops the server");
+                let _ = interrupt.await;
+                return;
+            }
+        };
+        tokio::select! {
+            _ = interrupt => {}
+            _ = terminate.recv() => {}
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        let _ = interrupt.await;
+    }
+}

@@ -1,0 +1,99 @@
+//! The service's one error type, mapped to `tonic::Status` in one place so that handlers
+//! use `?` and never build a status by hand.
+
+use crate::store::StoreError;
+use robopt_engine::EngineError;
+use tonic::Status;
+
+/// Everything a handler can fail with.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    /// The request is malformed; the message says what to fix.
+    #[error("{0}")]
+    InvalidArgument(String),
+    /// No study of that name.
+    #[error("no study named {0:?} (list studies with `robopt study list`)")]
+    StudyNotFound(String),
+    /// No trial of that id in the study.
+    #[error("study {study:?} has no trial {trial_id}")]
+    TrialNotFound {
+        /// Study name.
+        study: String,
+        /// Requested trial id.
+        trial_id: u64,
+    },
+    /// A study of that name exists with a different spec.
+    #[error("study {0:?} already exists with a different spec; choose another name or delete it first")]
+    StudyConflict(String),
+    /// The trial already has a different outcome.
+    #[error("trial {trial_id} of study {study:?} was already reported as {stored}; a report is final")]
+    ConflictingReport {
+        /// Study name.
+        study: String,
+        /// Trial id.
+        trial_id: u64,
+        /// The stored outcome, e.g. `value 1.5` or `failure "timeout"`.
+        stored: String,
+    },
+    /// The operation is not valid in the trial's or study's current state.
+    #[error("{0}")]
+    FailedPrecondition(String),
+    /// A server limit was hit.
+    #[error("{0}")]
+    ResourceExhausted(String),
+    /// The study asked for something this server does not implement.
+    #[error("{0}")]
+    Unimplemented(String),
+    /// The server is shutting down.
+    #[error("server is shutting down; retry against another server or later")]
+    ShuttingDown,
+    /// Storage failed.
+    #[error(transparent)]
+    Storage(#[from] StoreError),
+    /// An invariant of the stored data is broken (a bug or a corrupted store).
+    #[error("internal error: {0}")]
+    Internal(String),
+    /// The engine failed on valid input (a bug or a numerical breakdown).
+    #[error("optimizer error: {0}")]
+    Engine(EngineError),
+}
+
+impl From<EngineError> for ServiceError {
+    fn from(err: EngineError) -> Self {
+        match err {
+            EngineError::StrategyUnavailable(name) => ServiceError::Unimplemented(format!(
+                "strategy {name} is not implemented by this server yet; use SOBOL or RANDOM, or upgrade the server"
+            )),
+            other => ServiceError::Engine(other),
+        }
+    }
+}
+
+impl From<ServiceError> for Status {
+    fn from(err: ServiceError) -> Self {
+        let message = err.to_string();
+        match err {
+            ServiceError::InvalidArgument(_) => Status::invalid_argument(message),
+            ServiceError::StudyNotFound(_) | ServiceError::TrialNotFound { .. } => Status::not_found(message),
+            ServiceError::StudyConflict(_) | ServiceError::ConflictingReport { .. } => {
+                Status::already_exists(message)
+            }
+            ServiceError::FailedPrecondition(_) => Status::failed_precondition(message),
+            ServiceError::ResourceExhausted(_) => Status::resource_exhausted(message),
+            ServiceError::Unimplemented(_) => Status::unimplemented(message),
+            ServiceError::ShuttingDown => Status::unavailable(message),
+            ServiceError::Storage(err) => {
+                tracing::error!(error = %err, "storage failure");
+                Status::internal("storage error; see the server log")
+            }
+            ServiceError::Internal(detail) => {
+                tracing::error!(%detail, "internal error");
+                Status::internal(message)
+            }
+            ServiceError::Engine(err) => {
+                tracing::error!(error = %err, "engine failure");
+                Status::internal(format!("optimizer error: {err}"))
+            }
+        }
+    }
+}

@@ -1,0 +1,140 @@
+//! The robopt server: serves `robopt.v1.Optimizer` over gRPC, with server reflection and
+//! gRPC health, on top of a sled store.
+//!
+//! # Layout
+//! - [`store`]: the durable sled store (studies, trials, schema version).
+//! - [`spec`]: validation of study specs at the edge, and their engine view.
+//! - [`service`]: the Optimizer service: trial state machine, leases, affinity, model cache.
+//! - [`error`]: the one error type and its mapping to gRPC status codes.
+//! - [`run`]: wires the service, auth, limits, reflection and health into a tonic server and
+//!   runs it until a shutdown signal, then flushes the store.
+//!
+//! **Architecture invariant:** only this crate touches sled; the engine is called with owned
+//! snapshots on a bounded CPU pool.
+
+pub mod error;
+pub mod service;
+pub mod spec;
+pub mod store;
+
+use service::{Limits, OptimizerService};
+use std::future::Future;
+use std::sync::Arc;
+use std::time::Duration;
+use store::Store;
+use subtle::ConstantTimeEq;
+use tokio::net::TcpListener;
+use tokio_stream::wrappers::TcpListenerStream;
+use tonic::transport::{Identity, Server, ServerTlsConfig};
+use tonic::{Request, Status};
+
+/// Everything the server needs besides its listener.
+#[derive(Debug, Clone)]
+pub struct ServerConfig {
+    /// Bearer token clients must send (`authorization: Bearer <token>`); `None` = no auth.
+    pub auth_token: Option<String>,
+    /// PEM certificate and key for TLS; `None` = plaintext.
+    pub tls: Option<(Vec<u8>, Vec<u8>)>,
+    /// Largest request or response message, in bytes.
+    pub max_message_bytes: usize,
+    /// Longest a request may take before it fails with DEADLINE_EXCEEDED.
+    pub request_timeout: Duration,
+    /// Most concurrent requests per connection.
+    pub concurrency_per_connection: usize,
+    /// Service limits (count, studies, trials, page size).
+    pub limits: Limits,
+    /// Threads for engine work (fits and proposals).
+    pub cpu_threads: usize,
+}
+
+impl Default for ServerConfig {
+    fn default() -> Self {
+        Self {
+            auth_token: None,
+            tls: None,
+            max_message_bytes: 4 * 1024 * 1024,
+            request_timeout: Duration::from_secs(300),
+            concurrency_per_connection: 256,
+            limits: Limits::default(),
+            cpu_threads: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2),
+        }
+    }
+}
+
+/// Checks the bearer token in constant time, so response timing leaks nothing about it.
+#[derive(Clone)]
+struct BearerAuth {
+    expected: Option<Arc<Vec<u8>>>,
+}
+
+impl tonic::service::Interceptor for BearerAuth {
+    fn call(&mut self, request: Request<()>) -> Result<Request<()>, Status> {
+        let Some(expected) = &self.expected else { return Ok(request) };
+        let presented = request
+            .metadata()
+            .get("authorization")
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.strip_prefix("Bearer "))
+            .ok_or_else(|| Status::unauthenticated("missing `authorization: Bearer <token>` metadata"))?;
+        if bool::from(presented.as_bytes().ct_eq(expected.as_slice())) {
+            Ok(request)
+        } else {
+            Err(Status::unauthenticated("invalid bearer token"))
+        }
+    }
+}
+
+/// Serves on `listener` until `shutdown` completes, then finishes in-flight calls and
+/// flushes the store. Tests call this directly with an ephemeral port.
+pub async fn run(
+    listener: TcpListener,
+    store: Store,
+    config: ServerConfig,
+    shutdown: impl Future<Output = ()> + Send,
+) -> anyhow::Result<()> {
+    // One level of parallelism only: requests and MCMC run concurrently on the CPU pool, so
+    // faer's own routines stay sequential.
+    faer::set_global_parallelism(faer::Par::Seq);
+    let service = OptimizerService::new(store.clone(), config.limits.clone(), config.cpu_threads);
+    let (health_reporter, health_service) = tonic_health::server::health_reporter();
+    health_reporter.set_serving::<robopt_proto::v1::optimizer_server::OptimizerServer<OptimizerService>>().await;
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(robopt_proto::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()?;
+    let optimizer = robopt_proto::v1::optimizer_server::OptimizerServer::new(service.clone())
+        .max_decoding_message_size(config.max_message_bytes)
+        .max_encoding_message_size(config.max_message_bytes);
+    let auth = BearerAuth { expected: config.auth_token.map(|t| Arc::new(t.into_bytes())) };
+    let optimizer = tonic::service::interceptor::InterceptedService::new(optimizer, auth);
+
+    let mut builder = Server::builder()
+        .timeout(config.request_timeout)
+        .concurrency_limit_per_connection(config.concurrency_per_connection)
+        .trace_fn(|request| tracing::info_span!("rpc", method = %request.uri().path()));
+    if let Some((cert, key)) = &config.tls {
+        builder = builder.tls_config(ServerTlsConfig::new().identity(Identity::from_pem(cert, key)))?;
+    }
+    let drained = {
+        let service = service.clone();
+        let health_reporter = health_reporter.clone();
+        async move {
+            shutdown.await;
+            tracing::info!("shutdown requested: refusing new work, finishing in-flight calls");
+            health_reporter
+                .set_not_serving::<robopt_proto::v1::optimizer_server::OptimizerServer<OptimizerService>>()
+                .await;
+            let _ = &service;
+        }
+    };
+    builder
+        .add_service(health_service)
+        .add_service(reflection)
+        .add_service(optimizer)
+        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), drained)
+        .await?;
+    service.close();
+    store.flush().await?;
+    tracing::info!("store flushed; bye");
+    Ok(())
+}

@@ -1,0 +1,783 @@
+//! The `robopt.v1.Optimizer` service: the study and trial state machine on top of the
+//! store, with the engine behind one seam.
+//!
+//! # Concurrency
+//! Each study has a [`StudyState`] with two async locks:
+//! - `mutation` serializes every write to the study (Suggest's allocation, Report,
+//!   Heartbeat, AddTrials, Delete), so sled transactions never race within a study and trial
+//!   ids stay dense. It is released *before* the flush, so concurrent reports share fsyncs
+//!   (group commit) while each reply still waits for its own write to be durable.
+//! - `model` holds the cached fit. Fitting happens while holding it, so concurrent Suggests
+//!   share one fit (single flight), and it happens on the bounded CPU pool, never on the
+//!   reactor. Reports that land during a fit are folded in with
+//!   [`FittedModel::condition_on`] (hyperparameters fixed) before the model proposes.
+//!
+//! # Leases
+//! A PENDING trial whose lease has passed is STALE. Reads apply expiry on the fly; writes of
+//! the study persist it, so the stored state catches up at the next mutation.
+
+use crate::error::ServiceError;
+use crate::spec;
+use crate::store::{Store, StudyRecord};
+use robopt_engine::rng::{stage_rng, Stage};
+use robopt_engine::space::{SearchSpace, UnitPoint, UserPoint};
+use robopt_engine::strategy::{build_strategy, Dataset, FittedModel, Observation, ProposalContext, Strategy};
+use robopt_proto::v1 as pb;
+use std::collections::{HashMap, HashSet};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use tokio::sync::Semaphore;
+use tonic::{Request, Response, Status};
+
+/// Limits that keep one client from exhausting the server.
+#[derive(Debug, Clone)]
+pub struct Limits {
+    /// Largest `count` a Suggest may ask for.
+    pub max_suggest_count: u32,
+    /// Most studies the server holds.
+    pub max_studies: usize,
+    /// Most trials one study holds.
+    pub max_trials_per_study: u64,
+    /// Largest page of ListTrials/ListStudies.
+    pub max_page_size: u32,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self { max_suggest_count: 100, max_studies: 10_000, max_trials_per_study: 100_000, max_page_size: 1000 }
+    }
+}
+
+const DEFAULT_PAGE_SIZE: u32 = 100;
+const MAX_WORKER_ID_BYTES: usize = 256;
+const MAX_METADATA_ENTRIES: usize = 64;
+const MAX_METADATA_BYTES: usize = 4096;
+
+/// The cached fit of one study.
+#[derive(Clone)]
+struct CachedModel {
+    /// The study's `data_version` the model was conditioned on.
+    data_version: u64,
+    model: Arc<dyn FittedModel>,
+    /// Trial id of each observation of the dataset, in dataset order.
+    trial_ids: Vec<u64>,
+}
+
+/// Per-study coordination (see the module docs).
+#[derive(Default)]
+struct StudyState {
+    mutation: tokio::sync::Mutex<()>,
+    model: tokio::sync::Mutex<Option<CachedModel>>,
+}
+
+/// The Optimizer service.
+#[derive(Clone)]
+pub struct OptimizerService {
+    store: Store,
+    limits: Limits,
+    /// Bounds engine work to the number of cores, whatever the number of requests.
+    cpu_slots: Arc<Semaphore>,
+    studies: Arc<Mutex<HashMap<u64, Arc<StudyState>>>>,
+    /// Serializes study creation, so the name check and the limit check are atomic.
+    create_lock: Arc<tokio::sync::Mutex<()>>,
+}
+
+/// Current time as a protobuf timestamp.
+fn timestamp(time: SystemTime) -> prost_types::Timestamp {
+    let since = time.duration_since(UNIX_EPOCH).unwrap_or_default();
+    prost_types::Timestamp { seconds: since.as_secs() as i64, nanos: since.subsec_nanos() as i32 }
+}
+
+fn to_system_time(ts: &prost_types::Timestamp) -> SystemTime {
+    UNIX_EPOCH + Duration::new(ts.seconds.max(0) as u64, ts.nanos.clamp(0, 999_999_999) as u32)
+}
+
+/// Applies lease expiry: a PENDING trial past its lease is STALE. Returns whether it changed.
+fn expire(trial: &mut pb::Trial, now: SystemTime) -> bool {
+    let expired = trial.state == pb::TrialState::Pending as i32
+        && trial.lease_expire_time.as_ref().is_some_and(|ts| to_system_time(ts) <= now);
+    if expired {
+        trial.state = pb::TrialState::Stale as i32;
+    }
+    expired
+}
+
+fn parameters_map(space: &SearchSpace, x: &UserPoint) -> HashMap<String, f64> {
+    space.parameters().iter().zip(&x.0).map(|(p, &v)| (p.name.clone(), v)).collect()
+}
+
+/// The user point of a parameter map, or what is missing/unknown.
+fn user_point(space: &SearchSpace, values: &HashMap<String, f64>) -> Result<UserPoint, String> {
+    let names: HashSet<&str> = space.parameters().iter().map(|p| p.name.as_str()).collect();
+    if let Some(unknown) = values.keys().find(|k| !names.contains(k.as_str())) {
+        return Err(format!("unknown parameter {unknown:?}; the study has {:?}", sorted(&names)));
+    }
+    let mut point = Vec::with_capacity(space.dim());
+    for parameter in space.parameters() {
+        match values.get(&parameter.name) {
+            Some(&v) => point.push(v),
+            None => return Err(format!("missing parameter {:?}", parameter.name)),
+        }
+    }
+    Ok(UserPoint(point))
+}
+
+fn sorted<'a>(names: &HashSet<&'a str>) -> Vec<&'a str> {
+    let mut names: Vec<_> = names.iter().copied().collect();
+    names.sort_unstable();
+    names
+}
+
+fn outcome_description(trial: &pb::Trial) -> String {
+    match trial.value {
+        Some(value) if trial.state == pb::TrialState::Completed as i32 => format!("COMPLETED with value {value}"),
+        _ => format!("FAILED with reason {:?}", trial.failure_reason),
+    }
+}
+
+fn check_metadata(metadata: &HashMap<String, String>) -> Result<(), ServiceError> {
+    let bytes: usize = metadata.iter().map(|(k, v)| k.len() + v.len()).sum();
+    if metadata.len() > MAX_METADATA_ENTRIES || bytes > MAX_METADATA_BYTES {
+        return Err(ServiceError::InvalidArgument(format!(
+            "metadata is limited to {MAX_METADATA_ENTRIES} entries and {MAX_METADATA_BYTES} bytes; got {} entries, {bytes} bytes",
+            metadata.len()
+        )));
+    }
+    Ok(())
+}
+
+fn decode_page_token(token: &str) -> Result<Option<String>, ServiceError> {
+    if token.is_empty() {
+        return Ok(None);
+    }
+    let invalid = || ServiceError::InvalidArgument(format!("page_token {token:?} is not a token this server issued; pass the previous response's next_page_token, or empty for the first page"));
+    if token.len() % 2 != 0 {
+        return Err(invalid());
+    }
+    let bytes: Result<Vec<u8>, _> =
+        (0..token.len()).step_by(2).map(|i| u8::from_str_radix(&token[i..i + 2], 16)).collect();
+    String::from_utf8(bytes.map_err(|_| invalid())?).map(Some).map_err(|_| invalid())
+}
+
+fn encode_page_token(value: &str) -> String {
+    value.bytes().map(|b| format!("{b:02x}")).collect()
+}
+
+fn page_size(requested: u32, limits: &Limits) -> Result<usize, ServiceError> {
+    if requested > limits.max_page_size {
+        return Err(ServiceError::InvalidArgument(format!(
+            "page_size {requested} exceeds the limit {}",
+            limits.max_page_size
+        )));
+    }
+    Ok(if requested == 0 { DEFAULT_PAGE_SIZE } else { requested } as usize)
+}
+
+impl OptimizerService {
+    /// A service over `store`, running engine work on at most `cpu_slots` threads at once.
+    pub fn new(store: Store, limits: Limits, cpu_slots: usize) -> Self {
+        Self {
+            store,
+            limits,
+            cpu_slots: Arc::new(Semaphore::new(cpu_slots.max(1))),
+            studies: Arc::default(),
+            create_lock: Arc::default(),
+        }
+    }
+
+    /// Stops engine work from starting: calls that need the CPU pool get UNAVAILABLE.
+    pub fn close(&self) {
+        self.cpu_slots.close();
+    }
+
+    fn state(&self, study_id: u64) -> Arc<StudyState> {
+        let mut studies = self.studies.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+        studies.entry(study_id).or_default().clone()
+    }
+
+    /// Runs CPU-bound engine work on the blocking pool, behind the CPU semaphore.
+    async fn cpu<T: Send + 'static>(&self, work: impl FnOnce() -> T + Send + 'static) -> Result<T, ServiceError> {
+        let _permit = self.cpu_slots.acquire().await.map_err(|_| ServiceError::ShuttingDown)?;
+        tokio::task::spawn_blocking(work)
+            .await
+            .map_err(|err| ServiceError::Internal(format!("engine task failed: {err}")))
+    }
+
+    fn load(&self, name: &str) -> Result<StudyRecord, ServiceError> {
+        self.store.study(name)?.ok_or_else(|| ServiceError::StudyNotFound(name.to_string()))
+    }
+
+    fn study_message(record: &StudyRecord) -> pb::Study {
+        pb::Study {
+            name: record.name.clone(),
+            spec: record.spec.clone(),
+            state: pb::StudyState::Active as i32,
+            trial_count: record.trial_count(),
+            create_time: record.create_time,
+            completed_count: record.completed_count,
+        }
+    }
+
+    fn engine_parts(record: &StudyRecord) -> Result<(SearchSpace, Arc<dyn Strategy>, u64, bool), ServiceError> {
+        let spec = record
+            .spec
+            .as_ref()
+            .ok_or_else(|| ServiceError::Internal(format!("study {:?} has no stored spec", record.name)))?;
+        let (space, settings) = spec::engine_view(spec).map_err(ServiceError::InvalidArgument)?;
+        let strategy = build_strategy(&settings, &space)?;
+        let maximize = spec.goal == pb::Goal::Maximize as i32;
+        Ok((space, strategy, settings.seed, maximize))
+    }
+
+    /// The completed data of a study as the engine sees it (minimization oriented), with the
+    /// trial id of each observation.
+    fn dataset(space: &SearchSpace, maximize: bool, trials: &[pb::Trial]) -> (Dataset, Vec<u64>) {
+        let mut data = Dataset::default();
+        let mut ids = Vec::new();
+        for trial in trials {
+            if trial.state != pb::TrialState::Completed as i32 {
+                continue;
+            }
+            let (Some(value), Ok(x)) = (trial.value, user_point(space, &trial.parameters)) else { continue };
+            data.observations.push(Observation { x: space.to_unit(&x), y: if maximize { -value } else { value } });
+            ids.push(trial.id);
+        }
+        (data, ids)
+    }
+
+    /// The study's model, fitted to its current data: from the cache if nothing changed,
+    /// else refitted (warm-started) once, however many callers ask at the same time.
+    async fn fitted_model(&self, record: &StudyRecord) -> Result<CachedModel, ServiceError> {
+        let (space, strategy, seed, maximize) = Self::engine_parts(record)?;
+        let state = self.state(record.id);
+        let mut cache = state.model.lock().await;
+        let current = self.load(&record.name)?;
+        if let Some(cached) = cache.as_ref() {
+            if cached.data_version == current.data_version {
+                return Ok(cached.clone());
+            }
+        }
+        let trials = self.store.trials(current.id)?;
+        let (data, trial_ids) = Self::dataset(&space, maximize, &trials);
+        let warm_start = cache.as_ref().and_then(|c| c.model.warm_start());
+        let n_observations = data.observations.len() as u64;
+        let span = tracing::info_span!("fit", study = %record.name, n_observations);
+        let model = self
+            .cpu(move || {
+                let _enter = span.enter();
+                let mut rng = stage_rng(seed, n_observations, Stage::Fit, 0);
+                strategy.fit(&data, warm_start.as_ref(), &mut rng)
+            })
+            .await??;
+        let fitted = CachedModel { data_version: current.data_version, model, trial_ids };
+        *cache = Some(fitted.clone());
+        Ok(fitted)
+    }
+
+    /// Brings a cached fit up to the study's current data with its hyperparameters fixed.
+    async fn condition(
+        &self,
+        cached: CachedModel,
+        record: &StudyRecord,
+        space: &SearchSpace,
+        maximize: bool,
+        trials: &[pb::Trial],
+    ) -> Result<CachedModel, ServiceError> {
+        if cached.data_version == record.data_version {
+            return Ok(cached);
+        }
+        let (data, trial_ids) = Self::dataset(space, maximize, trials);
+        let model = cached.model.clone();
+        let model = self.cpu(move || model.condition_on(&data)).await??;
+        Ok(CachedModel { data_version: record.data_version, model, trial_ids })
+    }
+
+    async fn commit_and_flush(
+        &self,
+        record: &StudyRecord,
+        trials: &[pb::Trial],
+        guard: tokio::sync::MutexGuard<'_, ()>,
+    ) -> Result<(), ServiceError> {
+        self.store.commit(record, trials)?;
+        drop(guard);
+        self.store.flush().await?;
+        Ok(())
+    }
+
+    async fn create_study(&self, request: pb::CreateStudyRequest) -> Result<pb::Study, ServiceError> {
+        let raw = request
+            .spec
+            .ok_or_else(|| ServiceError::InvalidArgument("spec: required (the study to create)".into()))?;
+        let resolved = spec::resolve(&raw).map_err(ServiceError::InvalidArgument)?;
+        let record = StudyRecord {
+            version: 1,
+            id: 0,
+            name: resolved.name.clone(),
+            spec: Some(resolved),
+            create_time: Some(timestamp(SystemTime::now())),
+            next_trial_id: 1,
+            completed_count: 0,
+            data_version: 0,
+        };
+        // Refuse strategies the engine lacks now, not at the first Suggest.
+        Self::engine_parts(&record)?;
+        let _guard = self.create_lock.lock().await;
+        if let Some(existing) = self.store.study(&record.name)? {
+            return if existing.spec == record.spec {
+                Ok(Self::study_message(&existing))
+            } else {
+                Err(ServiceError::StudyConflict(record.name))
+            };
+        }
+        if self.store.study_count() >= self.limits.max_studies {
+            return Err(ServiceError::ResourceExhausted(format!(
+                "the server holds its limit of {} studies; delete some first",
+                self.limits.max_studies
+            )));
+        }
+        let stored = self.store.insert_study(record)?;
+        self.store.flush().await?;
+        tracing::info!(study = %stored.name, id = stored.id, "study created");
+        Ok(Self::study_message(&stored))
+    }
+
+    fn list_studies(&self, request: pb::ListStudiesRequest) -> Result<pb::ListStudiesResponse, ServiceError> {
+        let size = page_size(request.page_size, &self.limits)?;
+        let after = decode_page_token(&request.page_token)?;
+        let mut records = self.store.studies_after(after.as_deref(), size + 1)?;
+        let next_page_token = if records.len() > size {
+            records.truncate(size);
+            records.last().map(|r| encode_page_token(&r.name)).unwrap_or_default()
+        } else {
+            String::new()
+        };
+        Ok(pb::ListStudiesResponse { studies: records.iter().map(Self::study_message).collect(), next_page_token })
+    }
+
+    async fn delete_study(&self, name: &str) -> Result<pb::DeleteStudyResponse, ServiceError> {
+        let record = self.load(name)?;
+        let state = self.state(record.id);
+        let _guard = state.mutation.lock().await;
+        let record = self.load(name)?;
+        let deleted_trials = self.store.delete_study(&record)?;
+        self.store.flush().await?;
+        self.studies.lock().unwrap_or_else(|p| p.into_inner()).remove(&record.id);
+        tracing::info!(study = %name, deleted_trials, "study deleted");
+        Ok(pb::DeleteStudyResponse { deleted_trials })
+    }
+
+    async fn suggest(&self, request: pb::SuggestRequest) -> Result<Vec<pb::Trial>, ServiceError> {
+        if request.worker_id.is_empty() || request.worker_id.len() > MAX_WORKER_ID_BYTES {
+            return Err(ServiceError::InvalidArgument(format!(
+                "worker_id must be 1 to {MAX_WORKER_ID_BYTES} bytes (e.g. host/pid/slot), got {} bytes",
+                request.worker_id.len()
+            )));
+        }
+        if request.count == 0 || request.count > self.limits.max_suggest_count {
+            return Err(ServiceError::InvalidArgument(format!(
+                "count must be in [1, {}], got {}",
+                self.limits.max_suggest_count, request.count
+            )));
+        }
+        let count = request.count as usize;
+        let record = self.load(&request.study)?;
+        let (space, _, seed, maximize) = Self::engine_parts(&record)?;
+        let spec = record.spec.clone().unwrap_or_default();
+        let lease = Duration::from_secs(u64::from(spec.lease_seconds.unwrap_or(spec::DEFAULT_LEASE_SECONDS)));
+        let state = self.state(record.id);
+
+        // Affinity first: a worker that still holds trials gets them back without a fit.
+        let fitted = if self.holds_enough(&record, &request.worker_id, count)? {
+            None
+        } else {
+            Some(self.fitted_model(&record).await?)
+        };
+
+        let guard = state.mutation.lock().await;
+        let mut record = self.load(&request.study)?;
+        let mut trials = self.store.trials(record.id)?;
+        let now = SystemTime::now();
+        let lease_expire_time = Some(timestamp(now + lease));
+        let mut changed: Vec<pb::Trial> = Vec::new();
+        for trial in &mut trials {
+            if expire(trial, now) {
+                changed.push(trial.clone());
+            }
+        }
+        let mut leased: Vec<pb::Trial> = Vec::new();
+        for trial in &mut trials {
+            if leased.len() < count
+                && trial.state == pb::TrialState::Pending as i32
+                && trial.worker_id == request.worker_id
+            {
+                trial.lease_expire_time = lease_expire_time;
+                leased.push(trial.clone());
+            }
+        }
+        changed.retain(|t| !leased.iter().any(|l| l.id == t.id));
+        changed.extend(leased.iter().cloned());
+        let need = count - leased.len();
+        if need > 0 {
+            if record.trial_count() + need as u64 > self.limits.max_trials_per_study {
+                return Err(ServiceError::ResourceExhausted(format!(
+                    "study {:?} has {} trials; the limit per study is {}",
+                    record.name,
+                    record.trial_count(),
+                    self.limits.max_trials_per_study
+                )));
+            }
+            let cached = match fitted {
+                Some(cached) => cached,
+                None => self.fitted_model(&record).await?,
+            };
+            let cached = self.condition(cached, &record, &space, maximize, &trials).await?;
+            let pending: Vec<UnitPoint> = trials
+                .iter()
+                .filter(|t| t.state == pb::TrialState::Pending as i32)
+                .filter_map(|t| user_point(&space, &t.parameters).ok())
+                .map(|x| space.to_unit(&x))
+                .collect();
+            let next_trial_index = record.trial_count();
+            let model = cached.model.clone();
+            let points = self
+                .cpu(move || {
+                    let ctx = ProposalContext { next_trial_index, pending: &pending };
+                    let mut rng = stage_rng(seed, next_trial_index, Stage::Propose, 0);
+                    model.propose(&ctx, need, &mut rng)
+                })
+                .await??;
+            let create_time = Some(timestamp(now));
+            for point in points {
+                let trial = pb::Trial {
+                    id: record.next_trial_id,
+                    study: record.name.clone(),
+                    state: pb::TrialState::Pending as i32,
+                    parameters: parameters_map(&space, &space.to_user(&point)),
+                    worker_id: request.worker_id.clone(),
+                    lease_expire_time,
+                    create_time,
+                    ..Default::default()
+                };
+                record.next_trial_id += 1;
+                leased.push(trial.clone());
+                changed.push(trial);
+            }
+        }
+        self.commit_and_flush(&record, &changed, guard).await?;
+        Ok(leased)
+    }
+
+    /// Whether `worker_id` already holds at least `count` unexpired PENDING trials.
+    fn holds_enough(&self, record: &StudyRecord, worker_id: &str, count: usize) -> Result<bool, ServiceError> {
+        let now = SystemTime::now();
+        let mut held = 0;
+        self.store.trials_from(record.id, 1, |mut trial| {
+            if !expire(&mut trial, now) && trial.state == pb::TrialState::Pending as i32 && trial.worker_id == worker_id
+            {
+                held += 1;
+            }
+            held < count
+        })?;
+        Ok(held >= count)
+    }
+
+    async fn heartbeat(&self, request: pb::HeartbeatRequest) -> Result<pb::Trial, ServiceError> {
+        let record = self.load(&request.study)?;
+        let state = self.state(record.id);
+        let guard = state.mutation.lock().await;
+        let record = self.load(&request.study)?;
+        let mut trial = self.store.trial(record.id, request.trial_id)?.ok_or_else(|| {
+            ServiceError::TrialNotFound { study: record.name.clone(), trial_id: request.trial_id }
+        })?;
+        let now = SystemTime::now();
+        if expire(&mut trial, now) {
+            self.commit_and_flush(&record, std::slice::from_ref(&trial), guard).await?;
+            return Err(ServiceError::FailedPrecondition(format!(
+                "trial {} lease expired (it is STALE); report its result anyway, or ask Suggest for a new trial",
+                trial.id
+            )));
+        }
+        if trial.state != pb::TrialState::Pending as i32 {
+            return Err(ServiceError::FailedPrecondition(format!(
+                "trial {} is {}, not PENDING; only pending trials have leases",
+                trial.id,
+                pb::TrialState::try_from(trial.state).map(|s| s.as_str_name()).unwrap_or("UNKNOWN")
+            )));
+        }
+        if trial.worker_id != request.worker_id {
+            return Err(ServiceError::FailedPrecondition(format!(
+                "trial {} is leased to worker {:?}, not {:?}",
+                trial.id, trial.worker_id, request.worker_id
+            )));
+        }
+        let lease_seconds = record.spec.as_ref().and_then(|s| s.lease_seconds).unwrap_or(spec::DEFAULT_LEASE_SECONDS);
+        trial.lease_expire_time = Some(timestamp(now + Duration::from_secs(u64::from(lease_seconds))));
+        self.commit_and_flush(&record, std::slice::from_ref(&trial), guard).await?;
+        Ok(trial)
+    }
+
+    async fn report(&self, request: pb::ReportRequest) -> Result<pb::Trial, ServiceError> {
+        let outcome = request.outcome.clone().ok_or_else(|| {
+            ServiceError::InvalidArgument("outcome: set `value` (a finite number) or `failure`".into())
+        })?;
+        if let pb::report_request::Outcome::Value(value) = outcome {
+            if !value.is_finite() {
+                return Err(ServiceError::InvalidArgument(format!(
+                    "value must be finite, got {value}; report a failure instead if the evaluation broke"
+                )));
+            }
+        }
+        check_metadata(&request.metadata)?;
+        let record = self.load(&request.study)?;
+        let (space, ..) = Self::engine_parts(&record)?;
+        let names: HashSet<&str> = space.parameters().iter().map(|p| p.name.as_str()).collect();
+        for (name, value) in &request.executed_parameters {
+            if !names.contains(name.as_str()) {
+                return Err(ServiceError::InvalidArgument(format!(
+                    "executed_parameters: unknown parameter {name:?}; the study has {:?}",
+                    sorted(&names)
+                )));
+            }
+            if !value.is_finite() {
+                return Err(ServiceError::InvalidArgument(format!(
+                    "executed_parameters[{name:?}] must be finite, got {value}"
+                )));
+            }
+        }
+        let state = self.state(record.id);
+        let guard = state.mutation.lock().await;
+        let mut record = self.load(&request.study)?;
+        let mut trial = self.store.trial(record.id, request.trial_id)?.ok_or_else(|| {
+            ServiceError::TrialNotFound { study: record.name.clone(), trial_id: request.trial_id }
+        })?;
+        let (state_after, value, failure_reason) = match &outcome {
+            pb::report_request::Outcome::Value(v) => (pb::TrialState::Completed, Some(*v), String::new()),
+            pb::report_request::Outcome::Failure(f) => (pb::TrialState::Failed, None, f.reason.clone()),
+        };
+        let finished =
+            trial.state == pb::TrialState::Completed as i32 || trial.state == pb::TrialState::Failed as i32;
+        if finished {
+            let identical = trial.state == state_after as i32
+                && trial.value.map(f64::to_bits) == value.map(f64::to_bits)
+                && trial.failure_reason == failure_reason
+                && trial.executed_parameters == request.executed_parameters
+                && trial.metadata == request.metadata;
+            drop(guard);
+            return if identical {
+                Ok(trial)
+            } else {
+                Err(ServiceError::ConflictingReport {
+                    study: record.name.clone(),
+                    trial_id: trial.id,
+                    stored: outcome_description(&trial),
+                })
+            };
+        }
+        trial.state = state_after as i32;
+        trial.value = value;
+        trial.failure_reason = failure_reason;
+        trial.executed_parameters = request.executed_parameters;
+        trial.metadata = request.metadata;
+        trial.complete_time = Some(timestamp(SystemTime::now()));
+        if value.is_some() {
+            record.completed_count += 1;
+            record.data_version += 1;
+        }
+        self.commit_and_flush(&record, std::slice::from_ref(&trial), guard).await?;
+        Ok(trial)
+    }
+
+    async fn add_trials(&self, request: pb::AddTrialsRequest) -> Result<Vec<pb::Trial>, ServiceError> {
+        let record = self.load(&request.study)?;
+        let (space, ..) = Self::engine_parts(&record)?;
+        let mut points = Vec::with_capacity(request.trials.len());
+        for (idx, trial) in request.trials.iter().enumerate() {
+            let point = user_point(&space, &trial.parameters)
+                .and_then(|x| space.check_in_bounds(&x).map(|()| x))
+                .map_err(|msg| ServiceError::InvalidArgument(format!("trials[{idx}]: {msg}")))?;
+            if !trial.value.is_finite() {
+                return Err(ServiceError::InvalidArgument(format!(
+                    "trials[{idx}].value must be finite, got {}",
+                    trial.value
+                )));
+            }
+            check_metadata(&trial.metadata)?;
+            points.push(point);
+        }
+        let state = self.state(record.id);
+        let guard = state.mutation.lock().await;
+        let mut record = self.load(&request.study)?;
+        if record.trial_count() + request.trials.len() as u64 > self.limits.max_trials_per_study {
+            return Err(ServiceError::ResourceExhausted(format!(
+                "adding {} trials would exceed the limit of {} per study",
+                request.trials.len(),
+                self.limits.max_trials_per_study
+            )));
+        }
+        let now = Some(timestamp(SystemTime::now()));
+        let mut stored = Vec::with_capacity(points.len());
+        for (input, point) in request.trials.iter().zip(&points) {
+            stored.push(pb::Trial {
+                id: record.next_trial_id,
+                study: record.name.clone(),
+                state: pb::TrialState::Completed as i32,
+                parameters: parameters_map(&space, point),
+                value: Some(input.value),
+                create_time: now,
+                complete_time: now,
+                metadata: input.metadata.clone(),
+                ..Default::default()
+            });
+            record.next_trial_id += 1;
+            record.completed_count += 1;
+        }
+        if !stored.is_empty() {
+            record.data_version += 1;
+        }
+        self.commit_and_flush(&record, &stored, guard).await?;
+        Ok(stored)
+    }
+
+    fn list_trials(&self, request: pb::ListTrialsRequest) -> Result<pb::ListTrialsResponse, ServiceError> {
+        let record = self.load(&request.study)?;
+        let size = page_size(request.page_size, &self.limits)?;
+        for &state in &request.states {
+            if pb::TrialState::try_from(state).is_err() {
+                return Err(ServiceError::InvalidArgument(format!(
+                    "states: unknown state {state}; use PENDING, COMPLETED, FAILED or STALE"
+                )));
+            }
+        }
+        let from_id = match decode_page_token(&request.page_token)? {
+            Some(id) => id.parse::<u64>().map_err(|_| {
+                ServiceError::InvalidArgument("page_token is not a token this server issued".into())
+            })?,
+            None => 1,
+        };
+        let now = SystemTime::now();
+        let mut trials = Vec::with_capacity(size.min(1024));
+        let mut next_page_token = String::new();
+        self.store.trials_from(record.id, from_id, |mut trial| {
+            expire(&mut trial, now);
+            if !request.states.is_empty() && !request.states.contains(&trial.state) {
+                return true;
+            }
+            if trials.len() == size {
+                next_page_token = encode_page_token(&trial.id.to_string());
+                return false;
+            }
+            trials.push(trial);
+            true
+        })?;
+        Ok(pb::ListTrialsResponse { trials, next_page_token })
+    }
+
+    fn get_trial(&self, request: pb::GetTrialRequest) -> Result<pb::Trial, ServiceError> {
+        let record = self.load(&request.study)?;
+        let mut trial = self.store.trial(record.id, request.trial_id)?.ok_or_else(|| {
+            ServiceError::TrialNotFound { study: record.name.clone(), trial_id: request.trial_id }
+        })?;
+        expire(&mut trial, SystemTime::now());
+        Ok(trial)
+    }
+
+    async fn recommendation(&self, name: &str) -> Result<pb::Recommendation, ServiceError> {
+        let record = self.load(name)?;
+        if record.completed_count == 0 {
+            return Err(ServiceError::FailedPrecondition(format!(
+                "study {name:?} has no completed trials yet; report some first"
+            )));
+        }
+        let (.., maximize) = Self::engine_parts(&record)?;
+        let cached = self.fitted_model(&record).await?;
+        let recommendation = cached.model.recommend().ok_or_else(|| {
+            ServiceError::FailedPrecondition(format!("study {name:?} has no completed trials yet"))
+        })?;
+        let trial_id = *cached.trial_ids.get(recommendation.index).ok_or_else(|| {
+            ServiceError::Internal(format!(
+                "recommendation index {} outside the {} observations",
+                recommendation.index,
+                cached.trial_ids.len()
+            ))
+        })?;
+        let trial = self
+            .store
+            .trial(record.id, trial_id)?
+            .ok_or(ServiceError::TrialNotFound { study: name.to_string(), trial_id })?;
+        let orient = |v: f64| if maximize { -v } else { v };
+        Ok(pb::Recommendation {
+            trial_id,
+            parameters: trial.parameters,
+            robust_value: recommendation.robust_value.map(orient),
+            observed_value: trial.value.unwrap_or(f64::NAN),
+            method: recommendation.method.name().to_string(),
+        })
+    }
+}
+
+type RpcResult<T> = Result<Response<T>, Status>;
+
+fn reply<T>(result: Result<T, ServiceError>) -> RpcResult<T> {
+    result.map(Response::new).map_err(Status::from)
+}
+
+#[tonic::async_trait]
+impl pb::optimizer_server::Optimizer for OptimizerService {
+    #[tracing::instrument(skip_all, fields(study = request.get_ref().spec.as_ref().map(|s| s.name.as_str()).unwrap_or("")))]
+    async fn create_study(&self, request: Request<pb::CreateStudyRequest>) -> RpcResult<pb::Study> {
+        reply(OptimizerService::create_study(self, request.into_inner()).await)
+    }
+
+    #[tracing::instrument(skip_all, fields(study = %request.get_ref().name))]
+    async fn get_study(&self, request: Request<pb::GetStudyRequest>) -> RpcResult<pb::Study> {
+        reply(self.load(&request.get_ref().name).map(|r| Self::study_message(&r)))
+    }
+
+    #[tracing::instrument(skip_all)]
+    async fn list_studies(&self, request: Request<pb::ListStudiesRequest>) -> RpcResult<pb::ListStudiesResponse> {
+        reply(OptimizerService::list_studies(self, request.into_inner()))
+    }
+
+    #[tracing::instrument(skip_all, fields(study = %request.get_ref().name))]
+    async fn delete_study(&self, request: Request<pb::DeleteStudyRequest>) -> RpcResult<pb::DeleteStudyResponse> {
+        reply(OptimizerService::delete_study(self, &request.get_ref().name).await)
+    }
+
+    #[tracing::instrument(skip_all, fields(study = %request.get_ref().study, worker = %request.get_ref().worker_id, count = request.get_ref().count))]
+    async fn suggest(&self, request: Request<pb::SuggestRequest>) -> RpcResult<pb::SuggestResponse> {
+        reply(OptimizerService::suggest(self, request.into_inner()).await.map(|trials| pb::SuggestResponse { trials }))
+    }
+
+    #[tracing::instrument(skip_all, fields(study = %request.get_ref().study, trial = request.get_ref().trial_id))]
+    async fn heartbeat(&self, request: Request<pb::HeartbeatRequest>) -> RpcResult<pb::Trial> {
+        reply(OptimizerService::heartbeat(self, request.into_inner()).await)
+    }
+
+    #[tracing::instrument(skip_all, fields(study = %request.get_ref().study, trial = request.get_ref().trial_id))]
+    async fn report(&self, request: Request<pb::ReportRequest>) -> RpcResult<pb::Trial> {
+        reply(OptimizerService::report(self, request.into_inner()).await)
+    }
+
+    #[tracing::instrument(skip_all, fields(study = %request.get_ref().study, n = request.get_ref().trials.len()))]
+    async fn add_trials(&self, request: Request<pb::AddTrialsRequest>) -> RpcResult<pb::AddTrialsResponse> {
+        reply(OptimizerService::add_trials(self, request.into_inner()).await.map(|trials| pb::AddTrialsResponse { trials }))
+    }
+
+    #[tracing::instrument(skip_all, fields(study = %request.get_ref().study))]
+    async fn list_trials(&self, request: Request<pb::ListTrialsRequest>) -> RpcResult<pb::ListTrialsResponse> {
+        reply(OptimizerService::list_trials(self, request.into_inner()))
+    }
+
+    #[tracing::instrument(skip_all, fields(study = %request.get_ref().study, trial = request.get_ref().trial_id))]
+    async fn get_trial(&self, request: Request<pb::GetTrialRequest>) -> RpcResult<pb::Trial> {
+        reply(OptimizerService::get_trial(self, request.into_inner()))
+    }
+
+    #[tracing::instrument(skip_all, fields(study = %request.get_ref().study))]
+    async fn get_recommendation(
+        &self,
+        request: Request<pb::GetRecommendationRequest>,
+    ) -> RpcResult<pb::Recommendation> {
+        reply(OptimizerService::recommendation(self, &request.get_ref().study).await)
+    }
+}

@@ -1,0 +1,10 @@
+//! End-to-end tests: every test talks to a real `robopt-server` process over a real socket.
+
+mod support;
+
+mod bad_input;
+mod concurrency;
+mod crash;
+mod lifecycle;
+mod python_client;
+mod reflection;

@@ -1,0 +1,189 @@
+//! Shared machinery of the end-to-end tests: a real `robopt-server` process on an ephemeral
+//! port with a temporary data directory, and helpers to build studies.
+
+use robopt_proto::v1 as pb;
+use robopt_proto::v1::optimizer_client::OptimizerClient;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::Duration;
+use tonic::transport::Channel;
+
+/// Path of a workspace binary built next to this test binary.
+pub fn bin(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("test binary path");
+    // target/<profile>/deps/e2e-<hash> → target/<profile>/<name>
+    let dir = exe.parent().and_then(Path::parent).expect("target profile dir");
+    let path = dir.join(name);
+    assert!(
+        path.exists(),
+        "{} not found: build the binaries first with `cargo build --workspace --bins` in the same profile (scripts/test.sh does)",
+        path.display()
+    );
+    path
+}
+
+/// A running server process. Killed (SIGKILL) when dropped.
+pub struct ServerProcess {
+    pub child: Child,
+    pub addr: String,
+}
+
+impl ServerProcess {
+    /// Starts `robopt-server` on 127.0.0.1:0 with `data_dir` and extra flags, and waits for
+    /// its `listening on` line.
+    pub fn start_in(data_dir: &Path, extra: &[&str]) -> Self {
+        let mut child = Command::new(bin("robopt-server"))
+            .arg("--listen")
+            .arg("127.0.0.1:0")
+            .arg("--data-dir")
+            .arg(data_dir)
+            .args(extra)
+            .env("RUST_LOG", "warn")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("spawn robopt-server");
+        let stdout = child.stdout.take().expect("stdout");
+        let mut line = String::new();
+        BufReader::new(stdout).read_line(&mut line).expect("read listening line");
+        let addr = line
+            .trim()
+            .strip_prefix("listening on ")
+            .unwrap_or_else(|| panic!("unexpected first line from the server: {line:?}"))
+            .to_string();
+        Self { child, addr }
+    }
+
+    /// The server's URL for tonic clients.
+    pub fn url(&self) -> String {
+        format!("http://{}", self.addr)
+    }
+
+    /// A connected client.
+    pub async fn client(&self) -> OptimizerClient<Channel> {
+        connect(&self.url()).await
+    }
+
+    /// Sends a signal by name (`KILL`, `TERM`, `INT`) and waits for the exit status.
+    pub fn signal_and_wait(&mut self, signal: &str) -> std::process::ExitStatus {
+        let status = Command::new("kill")
+            .arg(format!("-{signal}"))
+            .arg(self.child.id().to_string())
+            .status()
+            .expect("run kill");
+        assert!(status.success(), "kill -{signal} failed");
+        self.child.wait().expect("wait for server")
+    }
+}
+
+impl Drop for ServerProcess {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// A server on a fresh temporary data directory (kept alive by the returned guard).
+pub fn start_server(extra: &[&str]) -> (ServerProcess, tempfile::TempDir) {
+    let dir = tempfile::tempdir().expect("tempdir");
+    (ServerProcess::start_in(dir.path(), extra), dir)
+}
+
+/// Connects, retrying briefly while the server finishes starting.
+pub async fn connect(url: &str) -> OptimizerClient<Channel> {
+    let mut last_err = None;
+    for _ in 0..50 {
+        match OptimizerClient::connect(url.to_string()).await {
+            Ok(client) => return client,
+            Err(err) => last_err = Some(err),
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    panic!("cannot connect to {url}: {last_err:?}");
+}
+
+/// A double parameter in [min, max].
+pub fn double(name: &str, min: f64, max: f64) -> pb::ParameterSpec {
+    pb::ParameterSpec {
+        name: name.into(),
+        kind: Some(pb::parameter_spec::Kind::Double(pb::DoubleRange { min, max, scale: pb::Scale::Linear as i32 })),
+    }
+}
+
+/// A study spec with the given strategy over `parameters`.
+pub fn spec(name: &str, strategy: pb::Strategy, parameters: Vec<pb::ParameterSpec>) -> pb::StudySpec {
+    pb::StudySpec {
+        name: name.into(),
+        parameters,
+        goal: pb::Goal::Minimize as i32,
+        algorithm: Some(pb::AlgorithmConfig { strategy: strategy as i32, ..Default::default() }),
+        lease_seconds: None,
+    }
+}
+
+/// A 2-D SOBOL study named `name`.
+pub fn sobol_spec(name: &str) -> pb::StudySpec {
+    spec(name, pb::Strategy::Sobol, vec![double("x", -1.0, 1.0), double("y", 0.0, 2.0)])
+}
+
+/// Creates a study and returns it.
+pub async fn create(client: &mut OptimizerClient<Channel>, spec: pb::StudySpec) -> pb::Study {
+    client.create_study(pb::CreateStudyRequest { spec: Some(spec) }).await.expect("create study").into_inner()
+}
+
+/// Leases `count` trials to `worker`.
+pub async fn suggest(client: &mut OptimizerClient<Channel>, study: &str, worker: &str, count: u32) -> Vec<pb::Trial> {
+    client
+        .suggest(pb::SuggestRequest { study: study.into(), worker_id: worker.into(), count })
+        .await
+        .expect("suggest")
+        .into_inner()
+        .trials
+}
+
+/// Reports a value.
+pub async fn report(
+    client: &mut OptimizerClient<Channel>,
+    study: &str,
+    trial_id: u64,
+    value: f64,
+) -> Result<pb::Trial, tonic::Status> {
+    client
+        .report(pb::ReportRequest {
+            study: study.into(),
+            trial_id,
+            outcome: Some(pb::report_request::Outcome::Value(value)),
+            ..Default::default()
+        })
+        .await
+        .map(tonic::Response::into_inner)
+}
+
+/// Every trial of a study, following pages.
+pub async fn all_trials(client: &mut OptimizerClient<Channel>, study: &str, states: &[pb::TrialState]) -> Vec<pb::Trial> {
+    let mut trials = Vec::new();
+    let mut page_token = String::new();
+    loop {
+        let page = client
+            .list_trials(pb::ListTrialsRequest {
+                study: study.into(),
+                states: states.iter().map(|s| *s as i32).collect(),
+                page_size: 1000,
+                page_token,
+            })
+            .await
+            .expect("list trials")
+            .into_inner();
+        trials.extend(page.trials);
+        if page.next_page_token.is_empty() {
+            return trials;
+        }
+        page_token = page.next_page_token;
+    }
+}
+
+/// A simple objective: a quadratic bowl.
+pub fn bowl(trial: &pb::Trial) -> f64 {
+    trial.parameters.values().map(|v| (v - 0.3) * (v - 0.3)).sum()
+}
