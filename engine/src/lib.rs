@@ -9,6 +9,14 @@
 //!   [`strategy::Dataset`] once per new data, and the resulting [`strategy::FittedModel`]
 //!   proposes any number of points and recommends an answer without changing state, so the
 //!   server can share one fit between concurrent Suggests.
+//! - [`gp`]: the GP surrogate: one factorized GP per hyperparameter sample, and the
+//!   [`gp::GpEnsemble`] that fits them ([`gp::fit_ensemble`]) and implements
+//!   [`posterior::Posterior`].
+//! - [`hyper`]: the hyperparameter posterior (priors, log marginal likelihood, gradient)
+//!   and its MAP estimate.
+//! - [`kernel`]: Matérn-5/2 ARD and Spartan covariance functions, with the cached kernel
+//!   matrix that makes one-coordinate hyperparameter changes cheap.
+//! - [`mcmc`]: univariate slice sampling for the hyperparameters.
 //! - [`rng`]: the named, portable RNG and the per-stage streams that make a study
 //!   reproducible from its seed and history.
 //! - [`acquisition`]: expected improvement (and its stable log), the scaled unscented
@@ -21,6 +29,10 @@ pub mod acquisition;
 pub mod config;
 pub mod posterior;
 pub mod error;
+pub mod gp;
+pub mod hyper;
+pub mod kernel;
+pub mod mcmc;
 pub mod rng;
 pub mod selection;
 pub mod sobol;

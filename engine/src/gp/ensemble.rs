@@ -1,0 +1,746 @@
+//! The fitted model the strategies use: one factorized GP per hyperparameter sample.
+//!
+//! [`fit_ensemble`] standardizes (or not) the outputs, builds the log posterior of the
+//! hyperparameters, and either slice-samples it (100 burn-in sweeps warm-started from the
+//! previous fit's last sample, then 10 kept consecutive sweeps: algorithm.md §5) or finds its
+//! MAP, then factorizes one GP per kept vector. Predictions are per sample, in the dataset's
+//! units; acquisitions average over samples ([`GpEnsemble::mean_all`] does it for the mean).
+
+use super::{FactorizedGp, OutputTransform, PredictWorkspace};
+use crate::config::{AlgorithmSettings, HyperparameterMethod, OutputScaling};
+use crate::hyper::{maximize_posterior, HyperLayout, HyperTarget, MapSettings, NoiseModel};
+use crate::kernel::{KernelSpec, PointSet, TrainingKernel};
+use crate::mcmc::{run_chain, CoordinateTarget, SliceSettings};
+use crate::posterior::Posterior;
+use crate::rng::EngineRng;
+use crate::strategy::{Dataset, WarmStart};
+use crate::EngineError;
+use faer::MatRef;
+
+/// Everything that shapes the GP model, resolved from a study's [`AlgorithmSettings`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelSettings {
+    /// The covariance function (Spartan with the paper's constants by default).
+    pub kernel: KernelSpec,
+    /// Slice sampling (default) or MAP.
+    pub hyperparameters: HyperparameterMethod,
+    /// Standardized (default) or raw outputs.
+    pub output_scaling: OutputScaling,
+    /// Fixed σ_n² relative to the signal variance, used unless the noise is learned.
+    pub observation_noise: f64,
+    /// Learn log σ_n² as one more hyperparameter (prior in [`crate::hyper`]).
+    pub learn_observation_noise: bool,
+    /// Slice-sampling sweeps discarded at every fit (100).
+    pub burn_in_sweeps: usize,
+    /// Slice-sampling sweeps kept, one GP each (10). MAP always gives one GP.
+    pub n_samples: usize,
+    /// Slice-sampler constants (width 6, ≤ 10 step-out steps per side).
+    pub slice: SliceSettings,
+    /// MAP search budget.
+    pub map: MapSettings,
+}
+
+impl ModelSettings {
+    /// The model a study's settings ask for, with the paper's sampler budget.
+    pub fn from_algorithm(settings: &AlgorithmSettings) -> Self {
+        Self {
+            kernel: KernelSpec::from_kind(settings.kernel),
+            hyperparameters: settings.hyperparameters,
+            output_scaling: settings.output_scaling,
+            observation_noise: settings.observation_noise,
+            learn_observation_noise: settings.learn_observation_noise,
+            burn_in_sweeps: 100,
+            n_samples: 10,
+            slice: SliceSettings::default(),
+            map: MapSettings::default(),
+        }
+    }
+
+    /// The hyperparameter layout for input dimension `dim`.
+    pub fn layout(&self, dim: usize) -> HyperLayout {
+        HyperLayout {
+            kernel: self.kernel.clone(),
+            dim,
+            noise: if self.learn_observation_noise {
+                NoiseModel::Learned
+            } else {
+                NoiseModel::Fixed(self.observation_noise)
+            },
+        }
+    }
+
+    fn validate(&self, dim: usize) -> Result<(), EngineError> {
+        if dim == 0 {
+            return Err(EngineError::InvalidSetting("the model needs at least one input dimension".into()));
+        }
+        self.kernel.validate()?;
+        let noise_ok = self.observation_noise.is_finite() && self.observation_noise >= 0.0;
+        if !self.learn_observation_noise && !noise_ok {
+            return Err(EngineError::InvalidSetting(format!(
+                "observation_noise must be finite and ≥ 0, got {}",
+                self.observation_noise
+            )));
+        }
+        if self.hyperparameters == HyperparameterMethod::Mcmc && self.n_samples == 0 {
+            return Err(EngineError::InvalidSetting("n_samples must be at least 1".into()));
+        }
+        let slice = &self.slice;
+        if !(slice.width.is_finite() && slice.width > 0.0) {
+            return Err(EngineError::InvalidSetting(format!(
+                "slice width must be positive, got {}",
+                slice.width
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// One factorized GP per hyperparameter sample, on one dataset.
+#[derive(Debug, Clone)]
+pub struct GpEnsemble {
+    settings: ModelSettings,
+    layout: HyperLayout,
+    samples: Vec<Vec<f64>>,
+    members: Vec<FactorizedGp>,
+    transform: OutputTransform,
+    /// Log-posterior evaluations the fit made (0 after [`GpEnsemble::condition_on`]).
+    evaluations: usize,
+}
+
+/// The dataset as points, model-unit residuals and transform, after validation.
+fn prepare(
+    data: &Dataset,
+    dim: usize,
+    scaling: OutputScaling,
+) -> Result<(PointSet, Vec<f64>, OutputTransform), EngineError> {
+    if data.observations.is_empty() {
+        return Err(EngineError::InvalidSetting("a GP needs at least one observation".into()));
+    }
+    let points = PointSet::from_rows(dim, data.observations.iter().map(|o| o.x.0.as_slice()))?;
+    if let Some(bad) =
+        data.observations.iter().position(|o| !o.y.is_finite() || o.x.0.iter().any(|v| !v.is_finite()))
+    {
+        return Err(EngineError::Numerical(format!(
+            "observation {bad} has a non-finite coordinate or value"
+        )));
+    }
+    let ys: Vec<f64> = data.observations.iter().map(|o| o.y).collect();
+    let transform = OutputTransform::fit(scaling, &ys);
+    let residual = ys.iter().map(|&y| transform.to_model(y) - transform.prior_mean).collect();
+    Ok((points, residual, transform))
+}
+
+/// Factorizes one GP per sample on the given training set.
+fn factorize_members(
+    layout: &HyperLayout,
+    points: PointSet,
+    residual: &[f64],
+    transform: OutputTransform,
+    samples: &[Vec<f64>],
+) -> Result<Vec<FactorizedGp>, EngineError> {
+    let Some(first) = samples.first() else {
+        return Err(EngineError::InvalidSetting(
+            "an ensemble needs at least one hyperparameter sample".into(),
+        ));
+    };
+    let mut kernel = TrainingKernel::new(layout.kernel.clone(), points, &first[..layout.n_kernel()]);
+    samples.iter().map(|hyper| FactorizedGp::fit(&mut kernel, layout, hyper, residual, transform)).collect()
+}
+
+/// Fits the GP model to `data` (≥ 1 observation, points with `dim` coordinates, finite
+/// values). `warm_start` is the previous fit's [`GpEnsemble::warm_start`]; its last sample
+/// starts the chain (or the MAP search) when it has the right length, otherwise the prior
+/// means do. All randomness comes from `rng`.
+pub fn fit_ensemble(
+    data: &Dataset,
+    dim: usize,
+    settings: &ModelSettings,
+    warm_start: Option<&WarmStart>,
+    rng: &mut EngineRng,
+) -> Result<GpEnsemble, EngineError> {
+    settings.validate(dim)?;
+    let (points, residual, transform) = prepare(data, dim, settings.output_scaling)?;
+    let layout = settings.layout(dim);
+    let prior_means = layout.prior().means;
+    let warm = warm_start
+        .and_then(|w| w.hyperparameter_samples.last())
+        .filter(|last| last.len() == layout.len() && last.iter().all(|v| v.is_finite()));
+    let initial = warm.unwrap_or(&prior_means);
+    let mut target = HyperTarget::new(layout.clone(), points.clone(), residual.clone(), initial);
+    if !target.log_density().is_finite() {
+        target.set_state(&prior_means);
+    }
+    let samples = match settings.hyperparameters {
+        HyperparameterMethod::Mcmc => {
+            run_chain(&mut target, &settings.slice, settings.burn_in_sweeps, settings.n_samples, rng)
+        }
+        HyperparameterMethod::Map => {
+            vec![maximize_posterior(&mut target, warm.map(Vec::as_slice), &settings.map, rng)]
+        }
+    };
+    let members = factorize_members(&layout, points, &residual, transform, &samples)?;
+    Ok(GpEnsemble {
+        settings: settings.clone(),
+        layout,
+        samples,
+        members,
+        transform,
+        evaluations: target.evaluations(),
+    })
+}
+
+impl GpEnsemble {
+    /// An ensemble at given hyperparameter vectors (each of the layout's length), with no
+    /// fitting: for replaying a stored fit, and for tests against closed forms.
+    pub fn from_samples(
+        data: &Dataset,
+        dim: usize,
+        settings: &ModelSettings,
+        samples: Vec<Vec<f64>>,
+    ) -> Result<GpEnsemble, EngineError> {
+        settings.validate(dim)?;
+        let layout = settings.layout(dim);
+        if let Some(bad) =
+            samples.iter().find(|s| s.len() != layout.len() || s.iter().any(|v| !v.is_finite()))
+        {
+            return Err(EngineError::InvalidSetting(format!(
+                "hyperparameter sample {bad:?} must have {} finite values",
+                layout.len()
+            )));
+        }
+        let (points, residual, transform) = prepare(data, dim, settings.output_scaling)?;
+        let members = factorize_members(&layout, points, &residual, transform, &samples)?;
+        Ok(GpEnsemble { settings: settings.clone(), layout, samples, members, transform, evaluations: 0 })
+    }
+
+    /// The state that warm-starts the next fit: every kept sample, last sample last.
+    pub fn warm_start(&self) -> WarmStart {
+        WarmStart { hyperparameter_samples: self.samples.clone() }
+    }
+
+    /// The same hyperparameters conditioned on new data (≥ 1 observation): for a stale fit
+    /// that must serve a Suggest after more reports arrived, and for Kriging-believer
+    /// fantasies. Outputs are re-standardized on the new data; no sampling happens.
+    pub fn condition_on(&self, data: &Dataset) -> Result<GpEnsemble, EngineError> {
+        let (points, residual, transform) = prepare(data, self.dim(), self.settings.output_scaling)?;
+        let members = factorize_members(&self.layout, points, &residual, transform, &self.samples)?;
+        Ok(GpEnsemble {
+            settings: self.settings.clone(),
+            layout: self.layout.clone(),
+            samples: self.samples.clone(),
+            members,
+            transform,
+            evaluations: 0,
+        })
+    }
+
+    /// Writes into `out[..m]` the latent mean averaged over all samples at the rows of `xs`
+    /// (`m × d`), in dataset units: the μ of the unscented outcome ĝ. Allocates one
+    /// workspace per call, not per point.
+    pub fn mean_all(&self, xs: MatRef<'_, f64>, out: &mut [f64]) {
+        let m = xs.nrows().min(out.len());
+        out[..m].iter_mut().for_each(|value| *value = 0.0);
+        let mut ws = PredictWorkspace::new(&self.members[0]);
+        let mut member_mean = vec![0.0; m];
+        for member in &self.members {
+            member.mean_into(xs, &mut member_mean, &mut ws);
+            out[..m].iter_mut().zip(&member_mean).for_each(|(total, value)| *total += value);
+        }
+        let scale = 1.0 / self.members.len() as f64;
+        out[..m].iter_mut().for_each(|value| *value *= scale);
+    }
+
+    /// The hyperparameter vectors, one per GP (layout in [`crate::hyper::HyperLayout`]).
+    pub fn hyperparameter_samples(&self) -> &[Vec<f64>] {
+        &self.samples
+    }
+
+    /// The factorized GPs, one per sample.
+    pub fn members(&self) -> &[FactorizedGp] {
+        &self.members
+    }
+
+    /// A workspace for [`GpEnsemble::predict_sample_with`] (reuse it across batches).
+    pub fn workspace(&self) -> PredictWorkspace {
+        PredictWorkspace::new(&self.members[0])
+    }
+
+    /// As [`Posterior::predict_sample`] with a caller-owned workspace, for hot loops that
+    /// should not allocate per batch. Writes NaN if `sample` is out of range.
+    pub fn predict_sample_with(
+        &self,
+        sample: usize,
+        xs: MatRef<'_, f64>,
+        mean: &mut [f64],
+        variance: &mut [f64],
+        ws: &mut PredictWorkspace,
+    ) {
+        match self.members.get(sample) {
+            Some(member) if xs.ncols() == self.dim() => member.predict_into(xs, mean, variance, ws),
+            _ => {
+                debug_assert!(false, "sample {sample} or dimension {} out of range", xs.ncols());
+                mean.iter_mut().chain(variance.iter_mut()).for_each(|value| *value = f64::NAN);
+            }
+        }
+    }
+
+    /// The model settings the ensemble was fitted with.
+    pub fn settings(&self) -> &ModelSettings {
+        &self.settings
+    }
+
+    /// The hyperparameter layout.
+    pub fn layout(&self) -> &HyperLayout {
+        &self.layout
+    }
+
+    /// The output transform (dataset units ↔ model units).
+    pub fn transform(&self) -> OutputTransform {
+        self.transform
+    }
+
+    /// Number of observations the ensemble is conditioned on.
+    pub fn n_observations(&self) -> usize {
+        self.members[0].n_observations()
+    }
+
+    /// Log-posterior evaluations the hyperparameter fit made (a cost measure; 0 for an
+    /// ensemble made by [`GpEnsemble::condition_on`]).
+    pub fn evaluations(&self) -> usize {
+        self.evaluations
+    }
+}
+
+impl Posterior for GpEnsemble {
+    fn dim(&self) -> usize {
+        self.layout.dim
+    }
+
+    fn n_samples(&self) -> usize {
+        self.members.len()
+    }
+
+    fn predict_sample(&self, sample: usize, xs: MatRef<'_, f64>, mean: &mut [f64], variance: &mut [f64]) {
+        let mut ws = self.workspace();
+        self.predict_sample_with(sample, xs, mean, variance, &mut ws);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{KernelKind, StrategyKind};
+    use crate::kernel::matern::matern52;
+    use crate::space::UnitPoint;
+    use crate::strategy::Observation;
+    use approx::assert_relative_eq;
+    use faer::Mat;
+    use rand::{Rng, SeedableRng};
+
+    fn rng(seed: u64) -> EngineRng {
+        EngineRng::seed_from_u64(seed)
+    }
+
+    fn settings(kernel: KernelKind, method: HyperparameterMethod) -> ModelSettings {
+        let mut algorithm = AlgorithmSettings::paper_defaults(StrategyKind::UboBoltz, 2);
+        algorithm.kernel = kernel;
+        algorithm.hyperparameters = method;
+        ModelSettings::from_algorithm(&algorithm)
+    }
+
+    /// f(x) = Σ_i sin(3 x_i) + 2 (x_0 − 0.3)², at `n` random points.
+    fn known_function_data(n: usize, dim: usize, seed: u64) -> Dataset {
+        let mut rng = rng(seed);
+        let observations = (0..n)
+            .map(|_| {
+                let x: Vec<f64> = (0..dim).map(|_| rng.random::<f64>()).collect();
+                let y = x.iter().map(|v| (3.0 * v).sin()).sum::<f64>() + 2.0 * (x[0] - 0.3).powi(2);
+                Observation { x: UnitPoint(x), y }
+            })
+            .collect();
+        Dataset { observations }
+    }
+
+    /// The same function on the first `n` Sobol points (a space-filling design, as the
+    /// strategies' initial designs are).
+    fn sobol_function_data(n: usize, dim: usize) -> Dataset {
+        let observations = crate::sobol::points(dim, 0, n)
+            .into_iter()
+            .map(|x| {
+                let y = x.0.iter().map(|v| (3.0 * v).sin()).sum::<f64>() + 2.0 * (x.0[0] - 0.3).powi(2);
+                Observation { x, y }
+            })
+            .collect();
+        Dataset { observations }
+    }
+
+    fn rows(points: &[&[f64]]) -> Mat<f64> {
+        Mat::from_fn(points.len(), points[0].len(), |r, c| points[r][c])
+    }
+
+    fn predict(ensemble: &GpEnsemble, sample: usize, xs: &Mat<f64>) -> (Vec<f64>, Vec<f64>) {
+        let mut mean = vec![0.0; xs.nrows()];
+        let mut variance = vec![0.0; xs.nrows()];
+        ensemble.predict_sample(sample, xs.as_ref(), &mut mean, &mut variance);
+        (mean, variance)
+    }
+
+    #[test]
+    fn two_point_posterior_matches_the_closed_form() {
+        // 1-D Matérn, ℓ = 0.5, raw outputs (prior mean 1), σ_n² = 0.01, data y(0.2) = 1,
+        // y(0.6) = −1. At x = 0.4, k* = (c, c) with c = k(0.2/ℓ), and with a = 1 + σ_n²,
+        // k = k(0.4/ℓ): μ = 1 − 2c/(a + k), σ² = 1 − 2c²/(a + k).
+        let mut model = settings(KernelKind::Matern52Ard, HyperparameterMethod::Map);
+        model.output_scaling = OutputScaling::None;
+        model.observation_noise = 0.01;
+        let data = Dataset {
+            observations: vec![
+                Observation { x: UnitPoint(vec![0.2]), y: 1.0 },
+                Observation { x: UnitPoint(vec![0.6]), y: -1.0 },
+            ],
+        };
+        let ensemble = GpEnsemble::from_samples(&data, 1, &model, vec![vec![0.5_f64.ln()]]).expect("fit");
+        let (a, k, c) = (1.01, matern52(0.8), matern52(0.4));
+        let (mean, variance) = predict(&ensemble, 0, &rows(&[&[0.4], &[0.2]]));
+        assert_relative_eq!(mean[0], 1.0 - 2.0 * c / (a + k), epsilon = 1e-12);
+        assert_relative_eq!(variance[0], 1.0 - 2.0 * c * c / (a + k), epsilon = 1e-12);
+        // At a training point: μ = 1 + [1, k] K⁻¹ r with r = (0, −2), K⁻¹ r = (2k, −2a)/det.
+        let det = a * a - k * k;
+        assert_relative_eq!(mean[1], 1.0 + (2.0 * k - 2.0 * a * k) / det, epsilon = 1e-12);
+        // K⁻¹k* = (a − k², k(a − 1))/det, so k*ᵀK⁻¹k* = (a − 2k² + a k²)/det.
+        assert_relative_eq!(variance[1], 1.0 - (a - 2.0 * k * k + a * k * k) / det, epsilon = 1e-12);
+    }
+
+    /// Solves with and takes the determinant of a small dense matrix by Gauss–Jordan
+    /// elimination with partial pivoting: an independent O(n³) reference.
+    fn dense_inverse_and_det(matrix: &[Vec<f64>]) -> (Vec<Vec<f64>>, f64) {
+        let n = matrix.len();
+        let mut a: Vec<Vec<f64>> = matrix.to_vec();
+        let mut inv: Vec<Vec<f64>> =
+            (0..n).map(|r| (0..n).map(|c| f64::from(u8::from(r == c))).collect()).collect();
+        let mut det = 1.0;
+        for col in 0..n {
+            let pivot = (col..n).max_by(|&p, &q| a[p][col].abs().total_cmp(&a[q][col].abs())).expect("rows");
+            if pivot != col {
+                a.swap(pivot, col);
+                inv.swap(pivot, col);
+                det = -det;
+            }
+            let p = a[col][col];
+            det *= p;
+            for c in 0..n {
+                a[col][c] /= p;
+                inv[col][c] /= p;
+            }
+            for r in 0..n {
+                if r != col {
+                    let factor = a[r][col];
+                    for c in 0..n {
+                        a[r][c] -= factor * a[col][c];
+                        inv[r][c] -= factor * inv[col][c];
+                    }
+                }
+            }
+        }
+        (inv, det)
+    }
+
+    #[test]
+    fn likelihood_and_predictions_match_a_dense_computation() {
+        let model = settings(KernelKind::Spartan, HyperparameterMethod::Mcmc);
+        let data = known_function_data(7, 2, 11);
+        let hyper = vec![0.35, 0.6, -1.2, -0.8, -0.3, 0.2];
+        let ensemble = GpEnsemble::from_samples(&data, 2, &model, vec![hyper.clone()]).expect("fit");
+        let t = ensemble.transform();
+        let xs: Vec<Vec<f64>> = data.observations.iter().map(|o| o.x.0.clone()).collect();
+        let r: Vec<f64> = data.observations.iter().map(|o| t.to_model(o.y) - t.prior_mean).collect();
+        let n = xs.len();
+        let k: Vec<Vec<f64>> = (0..n)
+            .map(|a| {
+                (0..n)
+                    .map(|b| model.kernel.eval(&hyper, &xs[a], &xs[b]) + if a == b { 1e-4 } else { 0.0 })
+                    .collect()
+            })
+            .collect();
+        let (inv, det) = dense_inverse_and_det(&k);
+        let quad: f64 =
+            (0..n).flat_map(|a| (0..n).map(move |b| (a, b))).map(|(a, b)| r[a] * inv[a][b] * r[b]).sum();
+        let expected = -0.5 * quad - 0.5 * det.ln() - 0.5 * n as f64 * (2.0 * std::f64::consts::PI).ln();
+        assert_relative_eq!(ensemble.members()[0].log_marginal_likelihood(), expected, max_relative = 1e-9);
+        let queries = [[0.5, 0.5], [0.05, 0.93], [1.1, -0.2]];
+        let (mean, variance) = predict(&ensemble, 0, &rows(&[&queries[0], &queries[1], &queries[2]]));
+        for (q, x) in queries.iter().enumerate() {
+            let k_star: Vec<f64> = xs.iter().map(|xb| model.kernel.eval(&hyper, x, xb)).collect();
+            let weights: Vec<f64> = (0..n).map(|a| (0..n).map(|b| inv[a][b] * k_star[b]).sum()).collect();
+            let mu: f64 = t.prior_mean + (0..n).map(|a| weights[a] * r[a]).sum::<f64>();
+            let var = model.kernel.eval(&hyper, x, x) - (0..n).map(|a| weights[a] * k_star[a]).sum::<f64>();
+            assert_relative_eq!(mean[q], t.mean_to_data(mu), max_relative = 1e-9, epsilon = 1e-10);
+            assert_relative_eq!(
+                variance[q],
+                t.variance_to_data(var.max(0.0)),
+                max_relative = 1e-8,
+                epsilon = 1e-10
+            );
+        }
+    }
+
+    #[test]
+    fn standardized_predictions_are_equivariant_under_affine_output_changes() {
+        let model = settings(KernelKind::Spartan, HyperparameterMethod::Mcmc);
+        let data = known_function_data(9, 2, 12);
+        let mut scaled = data.clone();
+        scaled.observations.iter_mut().for_each(|o| o.y = 50.0 + 1000.0 * o.y);
+        let hyper = vec![vec![0.4, 0.5, -1.0, -1.0, 0.0, 0.0]];
+        let plain = GpEnsemble::from_samples(&data, 2, &model, hyper.clone()).expect("fit");
+        let big = GpEnsemble::from_samples(&scaled, 2, &model, hyper).expect("fit");
+        let xs = rows(&[&[0.3, 0.3], &[0.9, 0.1], &data.observations[0].x.0]);
+        let (mean, variance) = predict(&plain, 0, &xs);
+        let (mean_big, variance_big) = predict(&big, 0, &xs);
+        for q in 0..3 {
+            assert_relative_eq!(mean_big[q], 50.0 + 1000.0 * mean[q], max_relative = 1e-10);
+            assert_relative_eq!(variance_big[q], 1e6 * variance[q], max_relative = 1e-9, epsilon = 1e-12);
+        }
+        // With σ_n² = 1e−4 the mean interpolates the data (to ~σ_n² relative).
+        assert_relative_eq!(mean_big[2], scaled.observations[0].y, max_relative = 1e-3);
+    }
+
+    #[test]
+    fn duplicated_inputs_without_noise_fall_back_to_jitter_and_predict_finite_values() {
+        let mut model = settings(KernelKind::Spartan, HyperparameterMethod::Map);
+        model.observation_noise = 0.0;
+        let mut data = known_function_data(6, 2, 13);
+        let duplicate = data.observations[2].clone();
+        data.observations.push(Observation { y: duplicate.y + 0.5, ..duplicate.clone() });
+        data.observations.push(duplicate);
+        let hyper = model.layout(2).prior().means;
+        let ensemble =
+            GpEnsemble::from_samples(&data, 2, &model, vec![hyper]).expect("jitter rescues the fit");
+        assert!(ensemble.members()[0].jitter() > 0.0);
+        let fitted = fit_ensemble(&data, 2, &model, None, &mut rng(1)).expect("MAP fit with duplicates");
+        for ensemble in [&ensemble, &fitted] {
+            let (mean, variance) = predict(ensemble, 0, &rows(&[&data.observations[2].x.0, &[0.5, 0.5]]));
+            assert!(mean.iter().chain(&variance).all(|v| v.is_finite()), "{mean:?} {variance:?}");
+            assert!(variance.iter().all(|&v| v >= 0.0));
+        }
+    }
+
+    #[test]
+    fn a_single_observation_is_enough_for_both_methods() {
+        let data = Dataset { observations: vec![Observation { x: UnitPoint(vec![0.3, 0.7]), y: 4.0 }] };
+        for method in [HyperparameterMethod::Mcmc, HyperparameterMethod::Map] {
+            let model = settings(KernelKind::Spartan, method);
+            let ensemble = fit_ensemble(&data, 2, &model, None, &mut rng(2)).expect("fit");
+            let (mean, variance) = predict(&ensemble, 0, &rows(&[&[0.3, 0.7], &[0.9, 0.1]]));
+            assert_relative_eq!(mean[0], 4.0, epsilon = 1e-9);
+            assert!(variance[0] < 1e-3 && variance[1].is_finite() && mean[1].is_finite());
+        }
+        let empty = fit_ensemble(
+            &Dataset::default(),
+            2,
+            &settings(KernelKind::Spartan, HyperparameterMethod::Mcmc),
+            None,
+            &mut rng(0),
+        );
+        assert!(matches!(empty, Err(EngineError::InvalidSetting(_))));
+        let wrong_dim = fit_ensemble(
+            &data,
+            3,
+            &settings(KernelKind::Spartan, HyperparameterMethod::Mcmc),
+            None,
+            &mut rng(0),
+        );
+        assert!(matches!(wrong_dim, Err(EngineError::DimensionMismatch { expected: 3, got: 2 })));
+    }
+
+    fn small_mcmc(kernel: KernelKind) -> ModelSettings {
+        ModelSettings { burn_in_sweeps: 20, n_samples: 4, ..settings(kernel, HyperparameterMethod::Mcmc) }
+    }
+
+    #[test]
+    fn fits_are_deterministic_for_a_seed_and_use_a_matching_warm_start() {
+        let data = known_function_data(10, 2, 14);
+        let model = small_mcmc(KernelKind::Spartan);
+        let fit = |seed, warm: Option<&WarmStart>| {
+            fit_ensemble(&data, 2, &model, warm, &mut rng(seed))
+                .expect("fit")
+                .hyperparameter_samples()
+                .to_vec()
+        };
+        assert_eq!(fit(3, None), fit(3, None));
+        assert_ne!(fit(3, None), fit(4, None));
+        assert_eq!(fit(3, None).len(), 4);
+        let warm = WarmStart { hyperparameter_samples: vec![vec![0.9, 0.1, -3.0, -3.0, 2.0, 2.0]] };
+        assert_ne!(fit(3, Some(&warm)), fit(3, None));
+        let wrong_length = WarmStart { hyperparameter_samples: vec![vec![0.5; 4]] };
+        assert_eq!(fit(3, Some(&wrong_length)), fit(3, None));
+        let ensemble = fit_ensemble(&data, 2, &model, None, &mut rng(3)).expect("fit");
+        assert_eq!(ensemble.warm_start().hyperparameter_samples, ensemble.hyperparameter_samples());
+    }
+
+    #[test]
+    fn map_beats_the_prior_mean_and_the_mcmc_mean() {
+        let data = known_function_data(20, 2, 15);
+        let map_model = settings(KernelKind::Spartan, HyperparameterMethod::Map);
+        let mcmc_model = ModelSettings { burn_in_sweeps: 50, n_samples: 10, ..map_model.clone() };
+        let mcmc_model = ModelSettings { hyperparameters: HyperparameterMethod::Mcmc, ..mcmc_model };
+        let map = fit_ensemble(&data, 2, &map_model, None, &mut rng(5)).expect("map");
+        let mcmc = fit_ensemble(&data, 2, &mcmc_model, None, &mut rng(5)).expect("mcmc");
+        let (points, residual, _) = prepare(&data, 2, map_model.output_scaling).expect("data");
+        let layout = map_model.layout(2);
+        let prior_mean = layout.prior().means;
+        let mut target = HyperTarget::new(layout.clone(), points, residual, &prior_mean);
+        let at_prior_mean = target.log_density();
+        let samples = mcmc.hyperparameter_samples();
+        let sample_mean: Vec<f64> = (0..layout.len())
+            .map(|k| samples.iter().map(|s| s[k]).sum::<f64>() / samples.len() as f64)
+            .collect();
+        let at_sample_mean = target.log_posterior_at(&sample_mean);
+        let at_map = target.log_posterior_at(&map.hyperparameter_samples()[0]);
+        assert!(
+            at_map >= at_prior_mean && at_map >= at_sample_mean,
+            "{at_map} vs {at_prior_mean}, {at_sample_mean}"
+        );
+        // And MAP is a stationary point: the gradient is small there.
+        let mut grad = vec![0.0; layout.len()];
+        target.value_and_gradient(&map.hyperparameter_samples()[0], &mut grad);
+        let worst = grad.iter().fold(0.0_f64, |m, g| m.max(g.abs()));
+        assert!(worst < 1e-2, "gradient at MAP {grad:?}");
+    }
+
+    #[test]
+    fn the_fitted_model_predicts_the_known_function() {
+        for (kernel, method) in [
+            (KernelKind::Spartan, HyperparameterMethod::Mcmc),
+            (KernelKind::Matern52Ard, HyperparameterMethod::Map),
+            (KernelKind::Matern52Ard, HyperparameterMethod::Mcmc),
+            (KernelKind::Spartan, HyperparameterMethod::Map),
+        ] {
+            let data = sobol_function_data(30, 2);
+            let model = ModelSettings { burn_in_sweeps: 40, ..settings(kernel, method) };
+            let ensemble = fit_ensemble(&data, 2, &model, None, &mut rng(6)).expect("fit");
+            let test = known_function_data(50, 2, 17);
+            let xs = Mat::from_fn(50, 2, |r, c| test.observations[r].x.0[c]);
+            let mut mean = vec![0.0; 50];
+            ensemble.mean_all(xs.as_ref(), &mut mean);
+            let rmse = (test.observations.iter().zip(&mean).map(|(o, m)| (o.y - m).powi(2)).sum::<f64>()
+                / 50.0)
+                .sqrt();
+            let spread = test.observations.iter().map(|o| o.y).fold(f64::NEG_INFINITY, f64::max)
+                - test.observations.iter().map(|o| o.y).fold(f64::INFINITY, f64::min);
+            // Observed: ≈ 1.2% of the range for all four; a GP with broken predictions or
+            // collapsed lengthscales (ℓ = e⁻², RMSE ≈ 13% here) fails this by far.
+            assert!(rmse < 0.025 * spread, "{kernel:?} {method:?}: RMSE {rmse} of range {spread}");
+        }
+    }
+
+    #[test]
+    fn mean_all_averages_the_members_and_condition_on_matches_a_fresh_ensemble() {
+        let data = known_function_data(12, 2, 18);
+        let model = small_mcmc(KernelKind::Spartan);
+        let ensemble = fit_ensemble(&data, 2, &model, None, &mut rng(7)).expect("fit");
+        let xs = rows(&[&[0.2, 0.4], &[0.8, 0.6]]);
+        let mut averaged = vec![0.0; 2];
+        ensemble.mean_all(xs.as_ref(), &mut averaged);
+        let mut by_hand = [0.0; 2];
+        for sample in 0..ensemble.n_samples() {
+            let (mean, _) = predict(&ensemble, sample, &xs);
+            by_hand.iter_mut().zip(&mean).for_each(|(t, m)| *t += m / ensemble.n_samples() as f64);
+        }
+        assert_relative_eq!(averaged[0], by_hand[0], epsilon = 1e-12);
+        assert_relative_eq!(averaged[1], by_hand[1], epsilon = 1e-12);
+        // A Kriging-believer fantasy: one more observation at the predicted mean.
+        let mut more = data.clone();
+        more.observations.push(Observation { x: UnitPoint(vec![0.2, 0.4]), y: averaged[0] });
+        let conditioned = ensemble.condition_on(&more).expect("condition");
+        let fresh = GpEnsemble::from_samples(&more, 2, &model, ensemble.hyperparameter_samples().to_vec())
+            .expect("fresh");
+        assert_eq!(conditioned.n_observations(), 13);
+        for sample in 0..ensemble.n_samples() {
+            assert_eq!(predict(&conditioned, sample, &xs), predict(&fresh, sample, &xs));
+            // Conditioning on a point shrinks the variance there.
+            assert!(predict(&conditioned, sample, &xs).1[0] < predict(&ensemble, sample, &xs).1[0]);
+        }
+    }
+
+    #[test]
+    fn learned_noise_grows_with_the_noise_in_the_data() {
+        let clean = known_function_data(40, 1, 19);
+        let mut noisy = clean.clone();
+        let mut noise_rng = rng(20);
+        noisy
+            .observations
+            .iter_mut()
+            .for_each(|o| o.y += 0.4 * (noise_rng.random::<f64>() - 0.5) * 12f64.sqrt());
+        let model = ModelSettings { learn_observation_noise: true, ..small_mcmc(KernelKind::Matern52Ard) };
+        let median_noise = |data: &Dataset| {
+            let ensemble = fit_ensemble(data, 1, &model, None, &mut rng(8)).expect("fit");
+            let mut noise: Vec<f64> = ensemble.members().iter().map(FactorizedGp::noise_variance).collect();
+            noise.sort_by(f64::total_cmp);
+            noise[noise.len() / 2]
+        };
+        let (clean_noise, noisy_noise) = (median_noise(&clean), median_noise(&noisy));
+        // The noisy data has noise sd 0.4 against an output sd of about 0.8 (σ_n² ≈ 0.25 in
+        // standardized units); the clean data is smooth and nearly interpolated.
+        assert!(noisy_noise > 0.05 && noisy_noise > 20.0 * clean_noise, "{clean_noise} vs {noisy_noise}");
+    }
+
+    /// Timings at the sizes (n = 100, d = 4). Run in release:
+    /// `cargo test -p robopt-engine --release --lib -- --ignored --nocapture gp_timings`.
+    #[test]
+    #[ignore = "prints timings; run in release"]
+    fn gp_timings() {
+        use std::time::Instant;
+        let data = known_function_data(100, 4, 21);
+        for kernel in [KernelKind::Spartan, KernelKind::Matern52Ard] {
+            let mut algorithm = AlgorithmSettings::paper_defaults(StrategyKind::UboBoltz, 4);
+            algorithm.kernel = kernel;
+            let mcmc = ModelSettings::from_algorithm(&algorithm);
+            let map = ModelSettings { hyperparameters: HyperparameterMethod::Map, ..mcmc.clone() };
+            let started = Instant::now();
+            let first = fit_ensemble(&data, 4, &mcmc, None, &mut rng(1)).expect("fit");
+            let cold = started.elapsed();
+            let started = Instant::now();
+            let warm = fit_ensemble(&data, 4, &mcmc, Some(&first.warm_start()), &mut rng(2)).expect("fit");
+            let warm_time = started.elapsed();
+            println!(
+                "{kernel:?} MCMC refit n=100 d=4: cold {:.1} ms, warm {:.1} ms, {} log-posterior evaluations ({:.1} µs each)",
+                cold.as_secs_f64() * 1e3,
+                warm_time.as_secs_f64() * 1e3,
+                warm.evaluations(),
+                warm_time.as_secs_f64() * 1e6 / warm.evaluations() as f64
+            );
+            let started = Instant::now();
+            let map_cold = fit_ensemble(&data, 4, &map, None, &mut rng(3)).expect("map");
+            let map_cold_time = started.elapsed();
+            let started = Instant::now();
+            let map_warm =
+                fit_ensemble(&data, 4, &map, Some(&map_cold.warm_start()), &mut rng(4)).expect("map");
+            let map_warm_time = started.elapsed();
+            println!(
+                "{kernel:?} MAP fit: cold {:.1} ms ({} evaluations), warm {:.1} ms ({} evaluations)",
+                map_cold_time.as_secs_f64() * 1e3,
+                map_cold.evaluations(),
+                map_warm_time.as_secs_f64() * 1e3,
+                map_warm.evaluations()
+            );
+            let m = 1000;
+            let mut query_rng = rng(5);
+            let xs = Mat::from_fn(m, 4, |_, _| query_rng.random::<f64>());
+            let (mut mean, mut variance) = (vec![0.0; m], vec![0.0; m]);
+            let mut ws = warm.workspace();
+            let started = Instant::now();
+            for sample in 0..warm.n_samples() {
+                warm.predict_sample_with(sample, xs.as_ref(), &mut mean, &mut variance, &mut ws);
+            }
+            let predict_time = started.elapsed();
+            println!(
+                "{kernel:?} predict mean+variance: {:.2} µs per point per sample ({m} points × {} samples)",
+                predict_time.as_secs_f64() * 1e6 / (m * warm.n_samples()) as f64,
+                warm.n_samples()
+            );
+            let started = Instant::now();
+            let _ = warm.condition_on(&data).expect("condition");
+            println!("{kernel:?} condition_on (10 samples): {:.2} ms", started.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+}

@@ -1,0 +1,191 @@
+//! One GP at one hyperparameter vector, factorized and ready to predict in batches.
+
+use super::{Factorization, OutputTransform};
+use crate::hyper::HyperLayout;
+use crate::kernel::{CrossKernel, CrossScratch, PointSet, TrainingKernel};
+use crate::EngineError;
+use faer::linalg::triangular_solve::solve_lower_triangular_in_place;
+use faer::{Mat, MatRef, Par};
+
+/// Query points are processed in blocks of this many columns, which bounds the workspace
+/// (n × 256 values) whatever the batch size.
+const BLOCK: usize = 256;
+
+/// A GP conditioned on one dataset at one hyperparameter vector.
+#[derive(Debug, Clone)]
+pub struct FactorizedGp {
+    cross: CrossKernel,
+    hyper: Vec<f64>,
+    /// Cholesky factor L of K (lower triangle).
+    chol: Mat<f64>,
+    /// α = K⁻¹(y − m), model units.
+    alpha: Vec<f64>,
+    transform: OutputTransform,
+    noise_variance: f64,
+    jitter: f64,
+    log_marginal_likelihood: f64,
+}
+
+/// Reusable buffers for batched predictions of one [`FactorizedGp`] (or any GP of the same
+/// ensemble: they share n).
+#[derive(Debug, Clone)]
+pub struct PredictWorkspace {
+    /// k(X, x_q) for a block of queries, one column per query (n × BLOCK), then L⁻¹ of it.
+    cross: Mat<f64>,
+    self_covariance: Vec<f64>,
+    point: Vec<f64>,
+    scratch: CrossScratch,
+}
+
+impl PredictWorkspace {
+    /// Buffers for GPs with the training set of `gp`.
+    pub fn new(gp: &FactorizedGp) -> Self {
+        let n = gp.n_observations();
+        Self {
+            cross: Mat::zeros(n, BLOCK),
+            self_covariance: vec![0.0; BLOCK],
+            point: vec![0.0; gp.dim()],
+            scratch: gp.cross.scratch(),
+        }
+    }
+}
+
+impl FactorizedGp {
+    /// Factorizes K at `hyper` for the training set of `kernel` (whose θ is set to the
+    /// kernel part of `hyper`), with residuals `residual` = y − m in model units.
+    pub fn fit(
+        kernel: &mut TrainingKernel,
+        layout: &HyperLayout,
+        hyper: &[f64],
+        residual: &[f64],
+        transform: OutputTransform,
+    ) -> Result<Self, EngineError> {
+        let n_kernel = layout.n_kernel();
+        kernel.set_theta(&hyper[..n_kernel]);
+        let noise_variance = layout.noise_variance(hyper);
+        if !noise_variance.is_finite() || noise_variance < 0.0 {
+            return Err(EngineError::Numerical(format!(
+                "observation noise variance {noise_variance} is invalid"
+            )));
+        }
+        let mut factorization = Factorization::new(kernel.n());
+        let jitter = factorization
+            .factor(noise_variance, |matrix, diag_add| kernel.assemble(diag_add, matrix))
+            .ok_or(EngineError::NotPositiveDefinite {
+                jitter: super::JITTER_LADDER[super::JITTER_LADDER.len() - 1] * (1.0 + noise_variance),
+            })?;
+        let log_marginal_likelihood = factorization.log_marginal_likelihood(residual);
+        let mut alpha = vec![0.0; kernel.n()];
+        factorization.alpha_into(&mut alpha);
+        if !log_marginal_likelihood.is_finite() || alpha.iter().any(|a| !a.is_finite()) {
+            return Err(EngineError::Numerical("GP factorization produced non-finite values".into()));
+        }
+        Ok(Self {
+            cross: CrossKernel::new(kernel.spec().clone(), kernel.points().clone(), &hyper[..n_kernel]),
+            hyper: hyper.to_vec(),
+            chol: factorization.into_chol(),
+            alpha,
+            transform,
+            noise_variance,
+            jitter,
+            log_marginal_likelihood,
+        })
+    }
+
+    /// Number of training points n.
+    pub fn n_observations(&self) -> usize {
+        self.alpha.len()
+    }
+
+    /// Input dimension d.
+    pub fn dim(&self) -> usize {
+        self.cross.points().dim()
+    }
+
+    /// The training points.
+    pub fn points(&self) -> &PointSet {
+        self.cross.points()
+    }
+
+    /// The full hyperparameter vector.
+    pub fn hyperparameters(&self) -> &[f64] {
+        &self.hyper
+    }
+
+    /// σ_n², relative to the signal variance.
+    pub fn noise_variance(&self) -> f64 {
+        self.noise_variance
+    }
+
+    /// Jitter added to K's diagonal to factorize it (0 almost always).
+    pub fn jitter(&self) -> f64 {
+        self.jitter
+    }
+
+    /// log N(y; m, K) in model units.
+    pub fn log_marginal_likelihood(&self) -> f64 {
+        self.log_marginal_likelihood
+    }
+
+    /// The output transform (shared by the ensemble).
+    pub fn transform(&self) -> OutputTransform {
+        self.transform
+    }
+
+    /// Latent mean and variance, in dataset units, at the rows of `xs` (`m × d`): writes
+    /// `mean[..m]` and `variance[..m]` (variances clamped at 0). One kernel evaluation per
+    /// (query, training point) and one triangular solve per block of 256 queries; no
+    /// allocation.
+    pub fn predict_into(
+        &self,
+        xs: MatRef<'_, f64>,
+        mean: &mut [f64],
+        variance: &mut [f64],
+        ws: &mut PredictWorkspace,
+    ) {
+        self.predict_impl(xs, mean, Some(variance), ws);
+    }
+
+    /// Latent mean only (no triangular solve), in dataset units, at the rows of `xs`.
+    pub fn mean_into(&self, xs: MatRef<'_, f64>, mean: &mut [f64], ws: &mut PredictWorkspace) {
+        self.predict_impl(xs, mean, None, ws);
+    }
+
+    fn predict_impl(
+        &self,
+        xs: MatRef<'_, f64>,
+        mean: &mut [f64],
+        mut variance: Option<&mut [f64]>,
+        ws: &mut PredictWorkspace,
+    ) {
+        let n = self.n_observations();
+        let m = xs.nrows().min(mean.len());
+        let dim = self.dim();
+        let transform = self.transform;
+        let mut start = 0;
+        while start < m {
+            let block = (m - start).min(BLOCK);
+            for q in 0..block {
+                for (i, slot) in ws.point.iter_mut().enumerate().take(dim) {
+                    *slot = xs[(start + q, i)];
+                }
+                let column = ws.cross.col_as_slice_mut(q);
+                ws.self_covariance[q] = self.cross.column_into(&ws.point, column, &mut ws.scratch);
+                let dot: f64 = column.iter().zip(&self.alpha).map(|(k, a)| k * a).sum();
+                mean[start + q] = transform.mean_to_data(transform.prior_mean + dot);
+            }
+            if let Some(variance) = variance.as_deref_mut() {
+                let block_view = ws.cross.submatrix_mut(0, 0, n, block);
+                solve_lower_triangular_in_place(self.chol.as_ref(), block_view, Par::Seq);
+                for q in 0..block {
+                    let v_sq: f64 = ws.cross.col_as_slice(q).iter().map(|v| v * v).sum();
+                    let latent = (ws.self_covariance[q] - v_sq).max(0.0);
+                    if let Some(slot) = variance.get_mut(start + q) {
+                        *slot = transform.variance_to_data(latent);
+                    }
+                }
+            }
+            start += block;
+        }
+    }
+}

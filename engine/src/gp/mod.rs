@@ -1,0 +1,21 @@
+//! The GP surrogate (DESIGN.md §4, algorithm.md §4).
+//!
+//! - [`Factorization`]: K = k(X, X) + σ_n² I, its Cholesky factor with the jitter fallback,
+//!   the log marginal likelihood and α = K⁻¹(y − m).
+//! - [`OutputTransform`]: standardized or raw outputs, and the map back to dataset units.
+//! - [`FactorizedGp`]: one GP at one hyperparameter vector, ready to predict in batches:
+//!   μ(x) = m + k*ᵀα and σ²(x) = σ_s²(k(x, x) − ‖L⁻¹k*‖²) (latent, no noise; σ_s² = 1 in
+//!   model units).
+//! - [`GpEnsemble`]: one factorized GP per hyperparameter sample (10 slice-sampled, or 1
+//!   MAP), fitted by [`fit_ensemble`] under [`ModelSettings`]; it implements
+//!   [`crate::posterior::Posterior`].
+
+mod ensemble;
+mod factor;
+mod fitted;
+mod scaling;
+
+pub use ensemble::{fit_ensemble, GpEnsemble, ModelSettings};
+pub use factor::{Factorization, JITTER_LADDER};
+pub use fitted::{FactorizedGp, PredictWorkspace};
+pub use scaling::OutputTransform;

@@ -1,0 +1,152 @@
+//! k(x, X) between new points and a training set at a fixed θ: the prediction-side kernel.
+
+use super::{matern, KernelSpec, PointSet};
+
+/// The kernel between arbitrary query points and one training set at one fixed θ, with
+/// everything that depends only on θ and the training set precomputed (inverse squared
+/// lengthscales, the training points' Spartan weights).
+#[derive(Debug, Clone)]
+pub struct CrossKernel {
+    spec: KernelSpec,
+    points: PointSet,
+    theta: Vec<f64>,
+    /// 1/ℓ_ji², component-major (C × d).
+    inv_sq_len: Vec<f64>,
+    /// λ_j(x_b) of the training points, component-major (C × n). Empty for Matérn.
+    train_lambda: Vec<f64>,
+}
+
+/// Reusable buffers for [`CrossKernel::column_into`], sized once per batch.
+#[derive(Debug, Clone)]
+pub struct CrossScratch {
+    /// One scaled squared distance (then kernel value) per training point.
+    distances: Vec<f64>,
+    /// λ_j(x) of the query point.
+    weights: Vec<f64>,
+}
+
+impl CrossKernel {
+    /// Precomputes the θ-dependent parts for `points` under `spec` at `theta`.
+    pub fn new(spec: KernelSpec, points: PointSet, theta: &[f64]) -> Self {
+        let dim = points.dim();
+        let n = points.len();
+        let n_components = spec.n_components();
+        let mut inv_sq_len = vec![0.0; n_components * dim];
+        for component in 0..n_components {
+            let offset = spec.lengthscale_offset(dim, component);
+            for i in 0..dim {
+                inv_sq_len[component * dim + i] = (-2.0 * theta[offset + i]).exp();
+            }
+        }
+        let mut train_lambda = Vec::new();
+        if matches!(spec, KernelSpec::Spartan(_)) {
+            train_lambda = vec![0.0; n_components * n];
+            let mut point = vec![0.0; dim];
+            let mut weights = vec![0.0; n_components];
+            for b in 0..n {
+                points.point_into(b, &mut point);
+                spec.weights(theta, &point, &mut weights);
+                for (component, &weight) in weights.iter().enumerate() {
+                    train_lambda[component * n + b] = weight;
+                }
+            }
+        }
+        Self { spec, points, theta: theta.to_vec(), inv_sq_len, train_lambda }
+    }
+
+    /// Buffers sized for this kernel.
+    pub fn scratch(&self) -> CrossScratch {
+        CrossScratch { distances: vec![0.0; self.points.len()], weights: vec![0.0; self.spec.n_components()] }
+    }
+
+    /// The training points.
+    pub fn points(&self) -> &PointSet {
+        &self.points
+    }
+
+    /// Writes k(x, x_b) for every training point b into `out[..n]` and returns k(x, x)
+    /// (1 up to rounding: Σ_j λ_j(x)² for Spartan). `x` has d coordinates and may lie outside
+    /// the cube. Does not allocate.
+    pub fn column_into(&self, x: &[f64], out: &mut [f64], scratch: &mut CrossScratch) -> f64 {
+        let dim = self.points.dim();
+        let n = self.points.len();
+        let out = &mut out[..n];
+        let spartan = !self.train_lambda.is_empty();
+        if spartan {
+            self.spec.weights(&self.theta, x, &mut scratch.weights);
+        }
+        let mut self_covariance = 0.0;
+        for component in 0..self.spec.n_components() {
+            let distances = &mut scratch.distances[..n];
+            distances.iter_mut().for_each(|value| *value = 0.0);
+            for (i, &x_i) in x.iter().enumerate().take(dim) {
+                let inv = self.inv_sq_len[component * dim + i];
+                for (value, &coord) in distances.iter_mut().zip(self.points.dimension(i)) {
+                    let diff = x_i - coord;
+                    *value += inv * diff * diff;
+                }
+            }
+            matern::matern52_batch_in_place(distances);
+            if spartan {
+                let weight_x = scratch.weights[component];
+                self_covariance += weight_x * weight_x;
+                let train = &self.train_lambda[component * n..(component + 1) * n];
+                if component == 0 {
+                    for ((slot, &k), &weight_b) in out.iter_mut().zip(distances.iter()).zip(train) {
+                        *slot = weight_x * weight_b * k;
+                    }
+                } else {
+                    for ((slot, &k), &weight_b) in out.iter_mut().zip(distances.iter()).zip(train) {
+                        *slot += weight_x * weight_b * k;
+                    }
+                }
+            } else {
+                out.copy_from_slice(distances);
+                self_covariance = 1.0;
+            }
+        }
+        self_covariance
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kernel::{SpartanSpec, WeightForm};
+    use approx::assert_relative_eq;
+
+    #[test]
+    fn columns_match_the_pointwise_definition_inside_and_outside_the_cube() {
+        let rows = [[0.1, 0.9], [0.5, 0.5], [0.45, 0.55], [0.95, 0.05]];
+        let points = PointSet::from_rows(2, rows.iter().map(|r| r.as_slice())).expect("2-D rows");
+        let specs = [
+            (KernelSpec::Matern52Ard, vec![-1.0, 0.5]),
+            (KernelSpec::Spartan(SpartanSpec::default()), vec![0.45, 0.5, -2.0, -1.5, 0.0, 0.3]),
+            (
+                KernelSpec::Spartan(SpartanSpec {
+                    weight_form: WeightForm::NormalizedDensity,
+                    local_widths: vec![0.05, 0.2],
+                    ..SpartanSpec::default()
+                }),
+                vec![0.45, 0.5, -2.0, -1.5, -1.0, -0.5, 0.0, 0.3],
+            ),
+        ];
+        for (spec, theta) in specs {
+            let cross = CrossKernel::new(spec.clone(), points.clone(), &theta);
+            let mut scratch = cross.scratch();
+            let mut column = vec![0.0; 4];
+            for x in [[0.5, 0.52], [0.0, 1.0], [-0.1, 1.2], [0.95, 0.05]] {
+                let self_cov = cross.column_into(&x, &mut column, &mut scratch);
+                assert_relative_eq!(self_cov, 1.0, epsilon = 1e-14);
+                for (b, row) in rows.iter().enumerate() {
+                    assert_relative_eq!(
+                        column[b],
+                        spec.eval(&theta, &x, row),
+                        max_relative = 1e-13,
+                        epsilon = 1e-15
+                    );
+                }
+            }
+        }
+    }
+}

@@ -1,0 +1,349 @@
+//! Covariance functions on the unit cube: Matérn-5/2 ARD and the Spartan kernel of the paper
+//! (DESIGN.md §4, algorithm.md §2–3).
+//!
+//! - [`KernelSpec`] is the fixed structure of a kernel (which kind, Spartan windows) and
+//!   knows the layout and prior of its hyperparameter vector θ.
+//! - [`PointSet`] holds training points dimension-major, the layout every batched loop here
+//!   wants.
+//! - [`TrainingKernel`] is the kernel matrix k(X, X) of one training set under a changing θ:
+//!   it caches the pairwise squared differences per dimension and each base kernel's matrix,
+//!   so that changing one coordinate of θ (what the slice sampler does ~10⁴ times per fit)
+//!   recomputes only the base kernel or the weights that coordinate touches.
+//! - [`CrossKernel`] evaluates k(x, X) for new points x against a training set at a fixed θ,
+//!   for predictions.
+//!
+//! Every kernel has unit amplitude (k(x, x) = 1): the signal variance lives in the GP.
+
+pub mod matern;
+pub mod spartan;
+
+mod cross;
+mod training;
+
+pub use cross::{CrossKernel, CrossScratch};
+pub use spartan::{SpartanSpec, WeightForm};
+pub use training::TrainingKernel;
+
+use crate::config::KernelKind;
+use crate::EngineError;
+use faer::MatRef;
+use std::sync::Arc;
+
+/// Prior mean of each coordinate of the Spartan local centre θ_p (algorithm.md §2.2).
+pub const CENTRE_PRIOR_MEAN: f64 = 0.5;
+/// Prior standard deviation of each coordinate of θ_p.
+pub const CENTRE_PRIOR_STD: f64 = 0.2;
+/// Prior mean of every log-lengthscale: log ℓ ~ N(1, 5²), so ℓ starts at e.
+pub const LOG_LENGTHSCALE_PRIOR_MEAN: f64 = 1.0;
+/// Prior standard deviation of every log-lengthscale.
+pub const LOG_LENGTHSCALE_PRIOR_STD: f64 = 5.0;
+
+/// The structure of a covariance function; its hyperparameters θ are passed separately.
+///
+/// θ layout (algorithm.md §2.2), for input dimension d:
+/// - Matérn-5/2 ARD: `[log ℓ (d)]`.
+/// - Spartan with M local kernels: `[θ_p (d, raw), log ℓ_local_1 (d), …, log ℓ_local_M (d),
+///   log ℓ_global (d)]`, i.e. (M + 2)·d values; 3d for the default M = 1.
+#[derive(Debug, Clone, PartialEq)]
+pub enum KernelSpec {
+    /// One Matérn-5/2 ARD kernel.
+    Matern52Ard,
+    /// Σ_j λ_j(x)λ_j(x′)k_j(x, x′) over M local and one global Matérn-5/2 ARD kernel.
+    Spartan(SpartanSpec),
+}
+
+/// What one coordinate of θ controls.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CoordinateRole {
+    /// Coordinate `dim` of the shared Spartan local centre θ_p.
+    Centre {
+        /// Input dimension.
+        dim: usize,
+    },
+    /// The log-lengthscale of base kernel `component` along input dimension `dim`.
+    LogLengthscale {
+        /// Base kernel index (Spartan: locals first, the global last; Matérn: 0).
+        component: usize,
+        /// Input dimension.
+        dim: usize,
+    },
+}
+
+impl KernelSpec {
+    /// The kernel a study's setting names, with the paper's fixed constants.
+    pub fn from_kind(kind: KernelKind) -> Self {
+        match kind {
+            KernelKind::Spartan => Self::Spartan(SpartanSpec::default()),
+            KernelKind::Matern52Ard => Self::Matern52Ard,
+        }
+    }
+
+    /// Number of base Matérn kernels (1, or M + 1 for Spartan).
+    pub fn n_components(&self) -> usize {
+        match self {
+            Self::Matern52Ard => 1,
+            Self::Spartan(spartan) => spartan.n_local() + 1,
+        }
+    }
+
+    /// Length of θ for input dimension `dim`.
+    pub fn n_hyperparameters(&self, dim: usize) -> usize {
+        match self {
+            Self::Matern52Ard => dim,
+            Self::Spartan(_) => dim * (self.n_components() + 1),
+        }
+    }
+
+    /// Index in θ of the first log-lengthscale of base kernel `component`.
+    pub fn lengthscale_offset(&self, dim: usize, component: usize) -> usize {
+        match self {
+            Self::Matern52Ard => 0,
+            Self::Spartan(_) => dim * (component + 1),
+        }
+    }
+
+    /// What coordinate `coord` of θ controls (`coord < n_hyperparameters(dim)`).
+    pub fn role(&self, dim: usize, coord: usize) -> CoordinateRole {
+        let dim = dim.max(1);
+        match self {
+            Self::Matern52Ard => CoordinateRole::LogLengthscale { component: 0, dim: coord },
+            Self::Spartan(_) if coord < dim => CoordinateRole::Centre { dim: coord },
+            Self::Spartan(_) => {
+                CoordinateRole::LogLengthscale { component: coord / dim - 1, dim: coord % dim }
+            }
+        }
+    }
+
+    /// Prior means of θ, which are also the initial values of a chain with no warm start.
+    pub fn prior_means(&self, dim: usize) -> Vec<f64> {
+        (0..self.n_hyperparameters(dim))
+            .map(|coord| match self.role(dim, coord) {
+                CoordinateRole::Centre { .. } => CENTRE_PRIOR_MEAN,
+                CoordinateRole::LogLengthscale { .. } => LOG_LENGTHSCALE_PRIOR_MEAN,
+            })
+            .collect()
+    }
+
+    /// Prior standard deviations of θ (independent Gaussians).
+    pub fn prior_stds(&self, dim: usize) -> Vec<f64> {
+        (0..self.n_hyperparameters(dim))
+            .map(|coord| match self.role(dim, coord) {
+                CoordinateRole::Centre { .. } => CENTRE_PRIOR_STD,
+                CoordinateRole::LogLengthscale { .. } => LOG_LENGTHSCALE_PRIOR_STD,
+            })
+            .collect()
+    }
+
+    /// Checks the fixed constants (window widths positive and finite, centre finite).
+    pub fn validate(&self) -> Result<(), EngineError> {
+        if let Self::Spartan(spartan) = self {
+            if spartan.local_widths.is_empty() {
+                return Err(EngineError::InvalidSetting(
+                    "a Spartan kernel needs at least one local kernel".into(),
+                ));
+            }
+            let widths_ok = spartan
+                .local_widths
+                .iter()
+                .chain([&spartan.global_width])
+                .all(|width| width.is_finite() && *width > 0.0);
+            if !widths_ok || !spartan.global_centre.is_finite() {
+                return Err(EngineError::InvalidSetting(format!(
+                    "Spartan window widths must be positive and finite and the global centre finite; got \
+                     local widths {:?}, global width {}, global centre {}",
+                    spartan.local_widths, spartan.global_width, spartan.global_centre
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// Writes the weights λ_j(x) of every base kernel into `lambda[..n_components]` for the
+    /// point `x` under `theta` (all ones for Matérn).
+    pub fn weights(&self, theta: &[f64], x: &[f64], lambda: &mut [f64]) {
+        match self {
+            Self::Matern52Ard => lambda[0] = 1.0,
+            Self::Spartan(spartan) => spartan.weights(&theta[..x.len()], x, lambda),
+        }
+    }
+
+    /// k(x, x′) for two single points, straight from the definition. The matrix types
+    /// below are the fast paths; this is their reference and the test vectors' entry point.
+    pub fn eval(&self, theta: &[f64], x: &[f64], x_prime: &[f64]) -> f64 {
+        let dim = x.len();
+        let n_components = self.n_components();
+        let mut lambda = vec![0.0; n_components];
+        let mut lambda_prime = vec![0.0; n_components];
+        self.weights(theta, x, &mut lambda);
+        self.weights(theta, x_prime, &mut lambda_prime);
+        (0..n_components)
+            .map(|component| {
+                let offset = self.lengthscale_offset(dim, component);
+                let r_sq: f64 = (0..dim)
+                    .map(|i| {
+                        let scaled = (x[i] - x_prime[i]) / theta[offset + i].exp();
+                        scaled * scaled
+                    })
+                    .sum();
+                lambda[component] * lambda_prime[component] * matern::matern52_from_sq(r_sq)
+            })
+            .sum()
+    }
+}
+
+/// A set of points stored dimension-major (coordinate `i` of point `a` at `i·n + a`), so that
+/// loops over points for one dimension are contiguous. Cheap to clone (shared storage).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PointSet {
+    n: usize,
+    dim: usize,
+    coords: Arc<[f64]>,
+}
+
+impl PointSet {
+    /// Points from rows, each of length `dim`. Rows of another length are a
+    /// [`EngineError::DimensionMismatch`].
+    pub fn from_rows<'a>(
+        dim: usize,
+        rows: impl ExactSizeIterator<Item = &'a [f64]>,
+    ) -> Result<Self, EngineError> {
+        let n = rows.len();
+        let mut coords = vec![0.0; n * dim];
+        for (a, row) in rows.enumerate() {
+            if row.len() != dim {
+                return Err(EngineError::DimensionMismatch { expected: dim, got: row.len() });
+            }
+            for (i, &value) in row.iter().enumerate() {
+                coords[i * n + a] = value;
+            }
+        }
+        Ok(Self { n, dim, coords: coords.into() })
+    }
+
+    /// Points from the rows of an `n × d` matrix.
+    pub fn from_mat(points: MatRef<'_, f64>) -> Self {
+        let (n, dim) = (points.nrows(), points.ncols());
+        let mut coords = vec![0.0; n * dim];
+        for i in 0..dim {
+            for a in 0..n {
+                coords[i * n + a] = points[(a, i)];
+            }
+        }
+        Self { n, dim, coords: coords.into() }
+    }
+
+    /// Number of points.
+    pub fn len(&self) -> usize {
+        self.n
+    }
+
+    /// Whether there are no points.
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+
+    /// Input dimension d.
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    /// Coordinate `i` of every point (length n).
+    pub fn dimension(&self, i: usize) -> &[f64] {
+        &self.coords[i * self.n..(i + 1) * self.n]
+    }
+
+    /// Copies point `a` into `out[..d]`.
+    pub fn point_into(&self, a: usize, out: &mut [f64]) {
+        for (i, slot) in out.iter_mut().enumerate().take(self.dim) {
+            *slot = self.coords[i * self.n + a];
+        }
+    }
+
+    /// Point `a` as a new vector.
+    pub fn point(&self, a: usize) -> Vec<f64> {
+        let mut out = vec![0.0; self.dim];
+        self.point_into(a, &mut out);
+        out
+    }
+}
+
+/// Number of pairs (a, b) with a > b among `n` points: the length of one packed strictly
+/// lower triangle.
+pub(crate) fn n_pairs(n: usize) -> usize {
+    n * n.saturating_sub(1) / 2
+}
+
+/// Index in a packed strictly lower triangle (column by column: b outer, a > b inner) of the
+/// first pair of column `b`, i.e. of (b + 1, b).
+pub(crate) fn column_offset(n: usize, b: usize) -> usize {
+    b * (n - 1) - b * b.saturating_sub(1) / 2
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_relative_eq;
+
+    #[test]
+    fn spartan_matches_the_one_dimensional_test_vectors() {
+        let spec = KernelSpec::Spartan(SpartanSpec::default());
+        // θ = [θ_p, log ℓ_local, log ℓ_global] with θ_p = 0.5, ℓ_l = 0.1, ℓ_g = e.
+        let theta = [0.5, 0.1_f64.ln(), 1.0];
+        assert_relative_eq!(spec.eval(&theta, &[0.4], &[0.55]), 0.798_642_095, epsilon = 1e-9);
+        assert_relative_eq!(spec.eval(&theta, &[0.48], &[0.52]), 0.944_006_653, epsilon = 1e-9);
+        let density = KernelSpec::Spartan(SpartanSpec {
+            weight_form: WeightForm::NormalizedDensity,
+            ..SpartanSpec::default()
+        });
+        assert_relative_eq!(density.eval(&theta, &[0.4], &[0.55]), 0.293_958_375, epsilon = 1e-9);
+        assert_relative_eq!(density.eval(&theta, &[0.48], &[0.52]), 0.884_171_727, epsilon = 1e-9);
+    }
+
+    #[test]
+    fn spartan_matches_the_two_dimensional_test_vectors() {
+        let theta = [0.4, 0.6, 0.2_f64.ln(), 0.3_f64.ln(), 0.0, 2.0_f64.ln()];
+        let code = KernelSpec::Spartan(SpartanSpec::default());
+        assert_relative_eq!(code.eval(&theta, &[0.3, 0.7], &[0.35, 0.6]), 0.850_676_453, epsilon = 1e-9);
+        let density = KernelSpec::Spartan(SpartanSpec {
+            weight_form: WeightForm::NormalizedDensity,
+            ..SpartanSpec::default()
+        });
+        assert_relative_eq!(density.eval(&theta, &[0.3, 0.7], &[0.35, 0.6]), 0.874_459_929, epsilon = 1e-9);
+    }
+
+    #[test]
+    fn matern_ard_scales_each_dimension_by_its_lengthscale() {
+        let spec = KernelSpec::Matern52Ard;
+        // r = ‖(0.3/0.3, 0.8/2)‖ = √(1 + 0.16).
+        let theta = [0.3_f64.ln(), 2.0_f64.ln()];
+        let expected = matern::matern52(1.16_f64.sqrt());
+        assert_relative_eq!(spec.eval(&theta, &[0.1, 0.9], &[0.4, 0.1]), expected, epsilon = 1e-14);
+        assert_relative_eq!(spec.eval(&[0.0], &[0.0], &[1.0]), 0.523_994_108_8, epsilon = 1e-10);
+    }
+
+    #[test]
+    fn layout_and_priors_follow_algorithm_md() {
+        let spartan = KernelSpec::Spartan(SpartanSpec::default());
+        assert_eq!(spartan.n_hyperparameters(4), 12);
+        assert_eq!(spartan.prior_means(2), vec![0.5, 0.5, 1.0, 1.0, 1.0, 1.0]);
+        assert_eq!(spartan.prior_stds(2), vec![0.2, 0.2, 5.0, 5.0, 5.0, 5.0]);
+        assert_eq!(spartan.role(2, 3), CoordinateRole::LogLengthscale { component: 0, dim: 1 });
+        assert_eq!(spartan.role(2, 4), CoordinateRole::LogLengthscale { component: 1, dim: 0 });
+        let funnel =
+            KernelSpec::Spartan(SpartanSpec { local_widths: vec![0.05, 0.2], ..SpartanSpec::default() });
+        assert_eq!(funnel.n_hyperparameters(3), 12);
+        assert_eq!(funnel.lengthscale_offset(3, 2), 9);
+        assert_eq!(KernelSpec::Matern52Ard.prior_means(3), vec![1.0; 3]);
+    }
+
+    #[test]
+    fn packed_offsets_enumerate_the_strict_lower_triangle_in_order() {
+        let n = 6;
+        let mut expected = 0;
+        for b in 0..n {
+            assert_eq!(column_offset(n, b), expected);
+            expected += n - 1 - b;
+        }
+        assert_eq!(expected, n_pairs(n));
+    }
+}

@@ -1,0 +1,517 @@
+//! The kernel matrix of one training set under a changing θ, with the caches that make a
+//! one-coordinate change cheap.
+//!
+//! Storage: every pairwise quantity is a packed strictly lower triangle (pairs a > b, column
+//! by column), because K is symmetric, its diagonal is known (Σ_j λ_j(a)² = 1 plus noise),
+//! and the column-by-column order is the order in which faer's column-major matrix is filled.
+//!
+//! Caches, for n points in d dimensions and C base kernels:
+//! - `sq_diff`: (x_ai − x_bi)² per dimension (d packed triangles), fixed for the data set;
+//! - per base kernel j: its inverse squared lengthscales, its scaled squared distances
+//!   r_j² = Σ_i (x_ai − x_bi)²/ℓ_ji², and its matrix k_j(r_j) (Matérn-5/2);
+//! - the Spartan weights λ_j(x_a) (C × n).
+//!
+//! A change of one log-lengthscale of kernel j updates r_j² by one multiply-add per pair and
+//! recomputes k_j only; a change of one centre coordinate recomputes the n weights only. The
+//! change is first *staged* (so the slice sampler can evaluate a candidate) and either
+//! *committed* (the candidate was accepted) or simply overwritten by the next stage.
+
+use super::{column_offset, matern, n_pairs, CoordinateRole, KernelSpec, PointSet};
+use faer::Mat;
+
+/// k(X, X) for one training set, for any θ, with per-coordinate incremental updates.
+#[derive(Debug, Clone)]
+pub struct TrainingKernel {
+    spec: KernelSpec,
+    points: PointSet,
+    n_pairs: usize,
+    /// (x_ai − x_bi)², one packed triangle per dimension, dimension-major.
+    sq_diff: Vec<f64>,
+    /// The committed θ.
+    theta: Vec<f64>,
+    components: Vec<ComponentCache>,
+    /// λ_j(x_a) at the committed centre, component-major (C × n). Empty for Matérn.
+    lambda: Vec<f64>,
+    staged: Staged,
+    staged_scaled: Vec<f64>,
+    staged_base: Vec<f64>,
+    staged_lambda: Vec<f64>,
+    /// Per-point scratch: one point, and its weights.
+    point_buf: Vec<f64>,
+    weight_buf: Vec<f64>,
+    /// Gradient scratch: one packed triangle and one value per point.
+    pair_buf: Vec<f64>,
+    row_sums: Vec<f64>,
+}
+
+/// The cached state of base kernel j at the committed θ.
+#[derive(Debug, Clone)]
+struct ComponentCache {
+    /// 1/ℓ_ji² per dimension.
+    inv_sq_len: Vec<f64>,
+    /// r_j² per pair.
+    scaled: Vec<f64>,
+    /// k_j(r_j) per pair.
+    base: Vec<f64>,
+}
+
+/// What the staged candidate changes relative to the committed θ.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Staged {
+    Nothing,
+    Centre { dim: usize, value: f64 },
+    Lengthscale { component: usize, dim: usize, value: f64 },
+}
+
+impl TrainingKernel {
+    /// Caches for `points` under the kernel `spec` at `theta` (length
+    /// `spec.n_hyperparameters(points.dim())`).
+    pub fn new(spec: KernelSpec, points: PointSet, theta: &[f64]) -> Self {
+        let n = points.len();
+        let dim = points.dim();
+        let n_pairs = n_pairs(n);
+        let mut sq_diff = vec![0.0; dim * n_pairs];
+        for i in 0..dim {
+            let coords = points.dimension(i);
+            let block = &mut sq_diff[i * n_pairs..(i + 1) * n_pairs];
+            let mut p = 0;
+            for b in 0..n {
+                for a in b + 1..n {
+                    let diff = coords[a] - coords[b];
+                    block[p] = diff * diff;
+                    p += 1;
+                }
+            }
+        }
+        let n_components = spec.n_components();
+        let spartan = matches!(spec, KernelSpec::Spartan(_));
+        let components = (0..n_components)
+            .map(|_| ComponentCache {
+                inv_sq_len: vec![0.0; dim],
+                scaled: vec![0.0; n_pairs],
+                base: vec![0.0; n_pairs],
+            })
+            .collect();
+        let mut kernel = Self {
+            spec,
+            points,
+            n_pairs,
+            sq_diff,
+            theta: theta.to_vec(),
+            components,
+            lambda: if spartan { vec![0.0; n_components * n] } else { Vec::new() },
+            staged: Staged::Nothing,
+            staged_scaled: vec![0.0; n_pairs],
+            staged_base: vec![0.0; n_pairs],
+            staged_lambda: if spartan { vec![0.0; n_components * n] } else { Vec::new() },
+            point_buf: vec![0.0; dim],
+            weight_buf: vec![0.0; n_components],
+            pair_buf: vec![0.0; n_pairs],
+            row_sums: vec![0.0; n],
+        };
+        kernel.set_theta(theta);
+        kernel
+    }
+
+    /// Number of training points n.
+    pub fn n(&self) -> usize {
+        self.points.len()
+    }
+
+    /// Input dimension d.
+    pub fn dim(&self) -> usize {
+        self.points.dim()
+    }
+
+    /// The kernel structure.
+    pub fn spec(&self) -> &KernelSpec {
+        &self.spec
+    }
+
+    /// The training points.
+    pub fn points(&self) -> &PointSet {
+        &self.points
+    }
+
+    /// The committed θ.
+    pub fn theta(&self) -> &[f64] {
+        &self.theta
+    }
+
+    /// Recomputes every cache for a new θ (any number of coordinates changed). Discards a
+    /// staged change.
+    pub fn set_theta(&mut self, theta: &[f64]) {
+        self.theta.copy_from_slice(theta);
+        self.staged = Staged::Nothing;
+        for component in 0..self.components.len() {
+            self.refresh_component(component);
+        }
+        if !self.lambda.is_empty() {
+            let theta = std::mem::take(&mut self.theta);
+            let mut lambda = std::mem::take(&mut self.lambda);
+            self.compute_weights(&theta, &mut lambda);
+            self.theta = theta;
+            self.lambda = lambda;
+        }
+    }
+
+    /// Stages the candidate "committed θ with coordinate `coord` set to `value`", replacing
+    /// any earlier staged candidate. [`assemble_staged`](Self::assemble_staged) then builds
+    /// its matrix; [`commit_staged`](Self::commit_staged) makes it the committed θ.
+    pub fn stage(&mut self, coord: usize, value: f64) {
+        let dim = self.dim();
+        match self.spec.role(dim, coord) {
+            CoordinateRole::Centre { dim: centre_dim } => {
+                let mut theta = std::mem::take(&mut self.theta);
+                let old = theta[coord];
+                theta[coord] = value;
+                let mut staged_lambda = std::mem::take(&mut self.staged_lambda);
+                self.compute_weights(&theta, &mut staged_lambda);
+                theta[coord] = old;
+                self.theta = theta;
+                self.staged_lambda = staged_lambda;
+                self.staged = Staged::Centre { dim: centre_dim, value };
+            }
+            CoordinateRole::LogLengthscale { component, dim: length_dim } => {
+                let cache = &self.components[component];
+                let delta = (-2.0 * value).exp() - cache.inv_sq_len[length_dim];
+                let diffs = &self.sq_diff[length_dim * self.n_pairs..(length_dim + 1) * self.n_pairs];
+                for ((staged, &committed), &diff) in
+                    self.staged_scaled.iter_mut().zip(&cache.scaled).zip(diffs)
+                {
+                    *staged = committed + delta * diff;
+                }
+                matern::matern52_batch(&self.staged_scaled, &mut self.staged_base);
+                self.staged = Staged::Lengthscale { component, dim: length_dim, value };
+            }
+        }
+    }
+
+    /// Makes the staged candidate the committed θ. Does nothing if nothing is staged.
+    pub fn commit_staged(&mut self) {
+        let dim = self.dim();
+        match self.staged {
+            Staged::Nothing => {}
+            Staged::Centre { dim: centre_dim, value } => {
+                self.theta[centre_dim] = value;
+                std::mem::swap(&mut self.lambda, &mut self.staged_lambda);
+            }
+            Staged::Lengthscale { component, dim: length_dim, value } => {
+                let offset = self.spec.lengthscale_offset(dim, component);
+                self.theta[offset + length_dim] = value;
+                let cache = &mut self.components[component];
+                std::mem::swap(&mut cache.base, &mut self.staged_base);
+                cache.inv_sq_len[length_dim] = (-2.0 * value).exp();
+                // Recompute r² from scratch rather than keeping the incremental update, so
+                // that rounding never accumulates over thousands of commits. The staged k_j
+                // differs from k_j(exact r²) by at most one rounding of one update.
+                Self::scaled_distances(&self.sq_diff, self.n_pairs, &cache.inv_sq_len, &mut cache.scaled);
+            }
+        }
+        self.staged = Staged::Nothing;
+    }
+
+    /// Writes the lower triangle and diagonal of k(X, X) + `diag_add`·I at the committed θ
+    /// into `out` (n × n). The strict upper triangle is left untouched.
+    pub fn assemble(&self, diag_add: f64, out: &mut Mat<f64>) {
+        self.assemble_with(&self.lambda, None, diag_add, out);
+    }
+
+    /// As [`assemble`](Self::assemble), at the staged candidate (the committed θ if nothing
+    /// is staged).
+    pub fn assemble_staged(&self, diag_add: f64, out: &mut Mat<f64>) {
+        match self.staged {
+            Staged::Nothing => self.assemble(diag_add, out),
+            Staged::Centre { .. } => self.assemble_with(&self.staged_lambda, None, diag_add, out),
+            Staged::Lengthscale { component, .. } => {
+                self.assemble_with(&self.lambda, Some((component, &self.staged_base)), diag_add, out)
+            }
+        }
+    }
+
+    /// K = Σ_j λ_j λ_jᵀ ⊙ K_j + diag_add·I, with base kernel `replaced.0` taken from
+    /// `replaced.1` instead of its cache.
+    fn assemble_with(
+        &self,
+        lambda: &[f64],
+        replaced: Option<(usize, &[f64])>,
+        diag_add: f64,
+        out: &mut Mat<f64>,
+    ) {
+        let n = self.n();
+        let base_of = |component: usize| match replaced {
+            Some((replaced_component, base)) if replaced_component == component => base,
+            _ => self.components[component].base.as_slice(),
+        };
+        for b in 0..n {
+            let column = &mut out.col_as_slice_mut(b)[b..];
+            let offset = column_offset(n, b);
+            let pairs = offset..offset + (n - 1 - b);
+            if lambda.is_empty() {
+                column[0] = 1.0 + diag_add;
+                column[1..].copy_from_slice(&base_of(0)[pairs]);
+                continue;
+            }
+            let mut diag = 0.0;
+            for component in 0..self.components.len() {
+                let weights = &lambda[component * n..(component + 1) * n];
+                let weight_b = weights[b];
+                diag += weight_b * weight_b;
+                let base = &base_of(component)[pairs.clone()];
+                let below = &mut column[1..];
+                if component == 0 {
+                    for ((slot, &k), &weight_a) in below.iter_mut().zip(base).zip(&weights[b + 1..]) {
+                        *slot = weight_b * weight_a * k;
+                    }
+                } else {
+                    for ((slot, &k), &weight_a) in below.iter_mut().zip(base).zip(&weights[b + 1..]) {
+                        *slot += weight_b * weight_a * k;
+                    }
+                }
+            }
+            column[0] = diag + diag_add;
+        }
+    }
+
+    /// Adds ½·tr(W ∂K/∂θ_k) to `grad[k]` for every kernel hyperparameter k, where `w` holds
+    /// the lower triangle (with diagonal) of the symmetric W (n × n), at the committed θ.
+    /// With W = ααᵀ − K⁻¹ this is the gradient of the log marginal likelihood.
+    ///
+    /// Formulas, for θ = log ℓ_ji: ∂K_ab = λ_j(a)λ_j(b)·k_j′(r²)·(−2 (x_ai − x_bi)²/ℓ_ji²);
+    /// for the centre c_i: ∂K_ab = Σ_j λ_j(a)λ_j(b)k_j(ab)·½(h_j(a) + h_j(b)) with
+    /// h_j(x) = ∂ log λ_j²(x)/∂c_i = g_j(x) − Σ_p λ_p(x)² g_p(x), g_j = ∂ log ω_j/∂c_i.
+    /// Diagonal entries do not depend on θ (k_j(x, x) = 1 and Σ_j λ_j² = 1).
+    pub fn accumulate_gradient(&mut self, w: &Mat<f64>, grad: &mut [f64]) {
+        let n = self.n();
+        let dim = self.dim();
+        let n_pairs = self.n_pairs;
+        for component in 0..self.components.len() {
+            let cache = &self.components[component];
+            // pair_buf[p] = W_ab λ_j(a)λ_j(b) k_j′(r²) and row_sums[a] = Σ_b W_ab λλ k_j.
+            self.row_sums.iter_mut().for_each(|sum| *sum = 0.0);
+            let weights = (!self.lambda.is_empty()).then(|| &self.lambda[component * n..(component + 1) * n]);
+            for b in 0..n {
+                let offset = column_offset(n, b);
+                let w_column = &w.col_as_slice(b)[b + 1..];
+                let mut column_sum = 0.0;
+                for (step, &w_ab) in w_column.iter().enumerate() {
+                    let a = b + 1 + step;
+                    let p = offset + step;
+                    let weight = weights.map_or(1.0, |l| l[a] * l[b]);
+                    let weighted = w_ab * weight;
+                    let k = cache.base[p];
+                    self.pair_buf[p] = weighted * matern::matern52_dk_dsq_from_value(cache.scaled[p], k);
+                    let u = weighted * k;
+                    self.row_sums[a] += u;
+                    column_sum += u;
+                }
+                self.row_sums[b] += column_sum;
+            }
+            let offset = self.spec.lengthscale_offset(dim, component);
+            for i in 0..dim {
+                let diffs = &self.sq_diff[i * n_pairs..(i + 1) * n_pairs];
+                let dot: f64 = self.pair_buf.iter().zip(diffs).map(|(t, d)| t * d).sum();
+                grad[offset + i] += -2.0 * cache.inv_sq_len[i] * dot;
+            }
+            if let KernelSpec::Spartan(spartan) = &self.spec {
+                // ½ Σ_a h_ji(a)·row_sums[a] for every centre coordinate i.
+                for a in 0..n {
+                    self.points.point_into(a, &mut self.point_buf);
+                    for (i, (g, &x_i)) in grad.iter_mut().zip(&self.point_buf).enumerate() {
+                        let c_i = self.theta[i];
+                        let mean_slope: f64 = (0..self.components.len())
+                            .map(|p| {
+                                let l = self.lambda[p * n + a];
+                                l * l * spartan.log_weight_centre_slope(p, x_i, c_i)
+                            })
+                            .sum();
+                        let h = spartan.log_weight_centre_slope(component, x_i, c_i) - mean_slope;
+                        *g += 0.5 * h * self.row_sums[a];
+                    }
+                }
+            }
+        }
+    }
+
+    /// Recomputes r_j² and k_j of base kernel `component` from the committed θ.
+    fn refresh_component(&mut self, component: usize) {
+        let dim = self.dim();
+        let offset = self.spec.lengthscale_offset(dim, component);
+        let cache = &mut self.components[component];
+        for (i, inv) in cache.inv_sq_len.iter_mut().enumerate() {
+            *inv = (-2.0 * self.theta[offset + i]).exp();
+        }
+        Self::scaled_distances(&self.sq_diff, self.n_pairs, &cache.inv_sq_len, &mut cache.scaled);
+        matern::matern52_batch(&cache.scaled, &mut cache.base);
+    }
+
+    /// r² = Σ_i inv_sq_len[i]·sq_diff_i per pair.
+    fn scaled_distances(sq_diff: &[f64], n_pairs: usize, inv_sq_len: &[f64], out: &mut [f64]) {
+        out.iter_mut().for_each(|value| *value = 0.0);
+        for (i, &inv) in inv_sq_len.iter().enumerate() {
+            let diffs = &sq_diff[i * n_pairs..(i + 1) * n_pairs];
+            for (value, &diff) in out.iter_mut().zip(diffs) {
+                *value += inv * diff;
+            }
+        }
+    }
+
+    /// λ_j(x_a) for every point at the centre in `theta`, component-major into `out`.
+    fn compute_weights(&mut self, theta: &[f64], out: &mut [f64]) {
+        let n = self.n();
+        for a in 0..n {
+            self.points.point_into(a, &mut self.point_buf);
+            self.spec.weights(theta, &self.point_buf, &mut self.weight_buf);
+            for (component, &weight) in self.weight_buf.iter().enumerate() {
+                out[component * n + a] = weight;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::kernel::SpartanSpec;
+    use approx::assert_relative_eq;
+    use rand::{Rng, SeedableRng};
+
+    fn random_points(n: usize, dim: usize, seed: u64) -> PointSet {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let rows: Vec<Vec<f64>> = (0..n).map(|_| (0..dim).map(|_| rng.random::<f64>()).collect()).collect();
+        PointSet::from_rows(dim, rows.iter().map(Vec::as_slice)).expect("rows have length dim")
+    }
+
+    fn funnel() -> KernelSpec {
+        KernelSpec::Spartan(SpartanSpec { local_widths: vec![0.05, 0.3], ..SpartanSpec::default() })
+    }
+
+    fn theta_for(spec: &KernelSpec, dim: usize) -> Vec<f64> {
+        (0..spec.n_hyperparameters(dim))
+            .map(|k| match spec.role(dim, k) {
+                CoordinateRole::Centre { dim } => 0.3 + 0.1 * dim as f64,
+                CoordinateRole::LogLengthscale { component, dim } => {
+                    -1.5 + 0.4 * component as f64 + 0.2 * dim as f64
+                }
+            })
+            .collect()
+    }
+
+    fn assert_matches_definition(kernel: &TrainingKernel, out: &Mat<f64>, diag_add: f64) {
+        let n = kernel.n();
+        for b in 0..n {
+            for a in b..n {
+                let expected =
+                    kernel.spec().eval(kernel.theta(), &kernel.points().point(a), &kernel.points().point(b))
+                        + if a == b { diag_add } else { 0.0 };
+                assert_relative_eq!(out[(a, b)], expected, max_relative = 1e-12, epsilon = 1e-14);
+            }
+        }
+    }
+
+    #[test]
+    fn assembled_matrix_matches_the_pointwise_definition() {
+        for spec in [KernelSpec::Matern52Ard, KernelSpec::Spartan(SpartanSpec::default()), funnel()] {
+            let points = random_points(9, 3, 1);
+            let theta = theta_for(&spec, 3);
+            let kernel = TrainingKernel::new(spec, points, &theta);
+            let mut out = Mat::zeros(9, 9);
+            kernel.assemble(0.25, &mut out);
+            assert_matches_definition(&kernel, &out, 0.25);
+        }
+    }
+
+    #[test]
+    fn staged_and_committed_updates_match_a_fresh_computation() {
+        for spec in [KernelSpec::Matern52Ard, KernelSpec::Spartan(SpartanSpec::default()), funnel()] {
+            let dim = 2;
+            let points = random_points(7, dim, 2);
+            let theta = theta_for(&spec, dim);
+            let mut kernel = TrainingKernel::new(spec.clone(), points.clone(), &theta);
+            let mut staged = Mat::zeros(7, 7);
+            let mut fresh = Mat::zeros(7, 7);
+            let mut current = theta.clone();
+            for (round, coord) in (0..theta.len()).chain(0..theta.len()).enumerate() {
+                let value = current[coord] + 0.3 * if round % 2 == 0 { 1.0 } else { -0.7 };
+                kernel.stage(coord, value);
+                kernel.assemble_staged(0.0, &mut staged);
+                let mut candidate = current.clone();
+                candidate[coord] = value;
+                TrainingKernel::new(spec.clone(), points.clone(), &candidate).assemble(0.0, &mut fresh);
+                for b in 0..7 {
+                    for a in b..7 {
+                        assert_relative_eq!(
+                            staged[(a, b)],
+                            fresh[(a, b)],
+                            max_relative = 1e-12,
+                            epsilon = 1e-14
+                        );
+                    }
+                }
+                // Accept every other candidate; the rejected ones must leave no trace.
+                if round % 2 == 0 {
+                    kernel.commit_staged();
+                    current = candidate;
+                }
+                assert_eq!(kernel.theta(), current.as_slice());
+                kernel.assemble(0.0, &mut staged);
+                TrainingKernel::new(spec.clone(), points.clone(), &current).assemble(0.0, &mut fresh);
+                for b in 0..7 {
+                    for a in b..7 {
+                        assert_relative_eq!(
+                            staged[(a, b)],
+                            fresh[(a, b)],
+                            max_relative = 1e-12,
+                            epsilon = 1e-14
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn gradient_contraction_matches_finite_differences() {
+        // f(θ) = ½ Σ_ab W_ab K_ab(θ) for a fixed symmetric W; ∂f/∂θ_k = ½ tr(W ∂K/∂θ_k).
+        for spec in [KernelSpec::Matern52Ard, KernelSpec::Spartan(SpartanSpec::default()), funnel()] {
+            let dim = 2;
+            let n = 8;
+            let points = random_points(n, dim, 3);
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+            let mut w = Mat::<f64>::zeros(n, n);
+            for b in 0..n {
+                for a in b..n {
+                    let value = rng.random::<f64>() - 0.5;
+                    w[(a, b)] = value;
+                    w[(b, a)] = value;
+                }
+            }
+            let theta = theta_for(&spec, dim);
+            let contraction = |theta: &[f64]| {
+                let kernel = TrainingKernel::new(spec.clone(), points.clone(), theta);
+                let mut k = Mat::zeros(n, n);
+                kernel.assemble(0.0, &mut k);
+                let mut total = 0.0;
+                for b in 0..n {
+                    for a in b..n {
+                        let factor = if a == b { 0.5 } else { 1.0 };
+                        total += factor * w[(a, b)] * k[(a, b)];
+                    }
+                }
+                total
+            };
+            let mut kernel = TrainingKernel::new(spec.clone(), points.clone(), &theta);
+            let mut grad = vec![0.0; theta.len()];
+            kernel.accumulate_gradient(&w, &mut grad);
+            for coord in 0..theta.len() {
+                let h = 1e-6;
+                let mut plus = theta.clone();
+                plus[coord] += h;
+                let mut minus = theta.clone();
+                minus[coord] -= h;
+                let numeric = (contraction(&plus) - contraction(&minus)) / (2.0 * h);
+                assert_relative_eq!(grad[coord], numeric, max_relative = 1e-6, epsilon = 1e-8);
+            }
+        }
+    }
+}

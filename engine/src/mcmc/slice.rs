@@ -1,0 +1,354 @@
+//! Univariate slice sampling with step-out and shrinkage (Neal 2003, §4; algorithm.md §5).
+//!
+//! One sweep visits every coordinate once, in a fresh uniformly random order. For coordinate
+//! i at state x with log density f(x):
+//! 1. slice level z = f(x) + ln u, u ~ U(0, 1];
+//! 2. a bracket of width w placed at random around x_i: [x_i − v·w, x_i + (1 − v)·w],
+//!    v ~ U(0, 1);
+//! 3. step-out: while the left end is on the slice (f > z) and fewer than `max_steps_out`
+//!    steps were taken, move it left by w; the same, independently, on the right;
+//! 4. shrinkage: draw x′_i uniformly in the bracket; if f(x′) > z accept it, otherwise move
+//!    the bracket end on x′_i's side of x_i to x′_i and draw again.
+//!
+//! Non-finite log densities (NaN, ±∞ from a failed factorization) are read as −∞: such
+//! points are never on the slice, so they are rejected rather than allowed to panic or to
+//! poison the chain. Should the shrinkage ever fail to find a point (possible only when the
+//! current point itself is off its own slice through rounding), the coordinate stays put
+//! after `max_shrinks` draws.
+
+use crate::rng::EngineRng;
+use rand::seq::SliceRandom;
+use rand::Rng;
+
+/// A log density the slice sampler changes one coordinate at a time.
+///
+/// Protocol: the target holds a *committed* state. [`propose`](Self::propose) evaluates the
+/// committed state with one coordinate replaced, and [`accept`](Self::accept) makes the most
+/// recent proposal the committed state. The sampler only ever accepts its last proposal.
+pub trait CoordinateTarget {
+    /// Number of coordinates.
+    fn dim(&self) -> usize;
+
+    /// The committed state.
+    fn state(&self) -> &[f64];
+
+    /// Log density at the committed state (may be −∞).
+    fn log_density(&self) -> f64;
+
+    /// Log density at the committed state with coordinate `coord` set to `value`.
+    fn propose(&mut self, coord: usize, value: f64) -> f64;
+
+    /// Commits the most recent proposal.
+    fn accept(&mut self);
+}
+
+/// The tuning constants of the sampler; the defaults are the authors' (algorithm.md §5).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SliceSettings {
+    /// Initial bracket width w, in the units of every coordinate.
+    pub width: f64,
+    /// At most this many steps of w on each side during step-out.
+    pub max_steps_out: usize,
+    /// At most this many shrinkage draws before a coordinate is left unchanged.
+    pub max_shrinks: usize,
+}
+
+impl Default for SliceSettings {
+    /// w = 6, at most 10 step-out steps per side (the authors' `mSigma`, `n_limit`).
+    fn default() -> Self {
+        Self { width: 6.0, max_steps_out: 10, max_shrinks: 200 }
+    }
+}
+
+/// Non-finite values become −∞ (never on a slice).
+fn sanitize(log_density: f64) -> f64 {
+    if log_density.is_nan() || log_density == f64::INFINITY {
+        f64::NEG_INFINITY
+    } else {
+        log_density
+    }
+}
+
+/// One sweep: every coordinate once, in a fresh random order. `order` is a reusable buffer.
+pub fn sweep<T: CoordinateTarget + ?Sized>(
+    target: &mut T,
+    settings: &SliceSettings,
+    order: &mut Vec<usize>,
+    rng: &mut EngineRng,
+) {
+    order.clear();
+    order.extend(0..target.dim());
+    order.shuffle(rng);
+    for &coord in order.iter() {
+        update_coordinate(target, coord, settings, rng);
+    }
+}
+
+/// One slice-sampling update of coordinate `coord`.
+fn update_coordinate<T: CoordinateTarget + ?Sized>(
+    target: &mut T,
+    coord: usize,
+    settings: &SliceSettings,
+    rng: &mut EngineRng,
+) {
+    let x0 = target.state()[coord];
+    let current = sanitize(target.log_density());
+    // u in (0, 1], so ln u is finite.
+    let level = current + (1.0 - rng.random::<f64>()).ln();
+    let width = settings.width;
+    let offset: f64 = rng.random();
+    let mut left = x0 - offset * width;
+    let mut right = left + width;
+    let mut steps = 0;
+    while steps < settings.max_steps_out && sanitize(target.propose(coord, left)) > level {
+        left -= width;
+        steps += 1;
+    }
+    steps = 0;
+    while steps < settings.max_steps_out && sanitize(target.propose(coord, right)) > level {
+        right += width;
+        steps += 1;
+    }
+    for _ in 0..settings.max_shrinks {
+        let candidate = left + rng.random::<f64>() * (right - left);
+        if sanitize(target.propose(coord, candidate)) > level {
+            target.accept();
+            return;
+        }
+        if candidate < x0 {
+            left = candidate;
+        } else {
+            right = candidate;
+        }
+    }
+}
+
+/// Runs `burn_in` sweeps, then keeps the state after each of `n_samples` further
+/// consecutive sweeps (no thinning), starting from the target's committed state. Returns the
+/// kept states in order, last sample last.
+pub fn run_chain<T: CoordinateTarget + ?Sized>(
+    target: &mut T,
+    settings: &SliceSettings,
+    burn_in: usize,
+    n_samples: usize,
+    rng: &mut EngineRng,
+) -> Vec<Vec<f64>> {
+    let mut order = Vec::with_capacity(target.dim());
+    for _ in 0..burn_in {
+        sweep(target, settings, &mut order, rng);
+    }
+    (0..n_samples)
+        .map(|_| {
+            sweep(target, settings, &mut order, rng);
+            target.state().to_vec()
+        })
+        .collect()
+}
+
+/// A [`CoordinateTarget`] for any log density given as a closure over the full state, for
+/// targets with no cheap one-coordinate update (and for tests).
+pub struct FnTarget<F> {
+    log_density_fn: F,
+    state: Vec<f64>,
+    state_log_density: f64,
+    proposal: Vec<f64>,
+    proposal_log_density: f64,
+}
+
+impl<F: FnMut(&[f64]) -> f64> FnTarget<F> {
+    /// The target `log_density_fn`, committed at `initial`.
+    pub fn new(mut log_density_fn: F, initial: &[f64]) -> Self {
+        let state_log_density = log_density_fn(initial);
+        Self {
+            log_density_fn,
+            state: initial.to_vec(),
+            state_log_density,
+            proposal: initial.to_vec(),
+            proposal_log_density: state_log_density,
+        }
+    }
+}
+
+impl<F: FnMut(&[f64]) -> f64> CoordinateTarget for FnTarget<F> {
+    fn dim(&self) -> usize {
+        self.state.len()
+    }
+
+    fn state(&self) -> &[f64] {
+        &self.state
+    }
+
+    fn log_density(&self) -> f64 {
+        self.state_log_density
+    }
+
+    fn propose(&mut self, coord: usize, value: f64) -> f64 {
+        self.proposal.copy_from_slice(&self.state);
+        self.proposal[coord] = value;
+        self.proposal_log_density = (self.log_density_fn)(&self.proposal);
+        self.proposal_log_density
+    }
+
+    fn accept(&mut self) {
+        self.state.copy_from_slice(&self.proposal);
+        self.state_log_density = self.proposal_log_density;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Gamma};
+
+    fn rng(seed: u64) -> EngineRng {
+        EngineRng::seed_from_u64(seed)
+    }
+
+    /// Mean and variance of the first coordinate of every sample.
+    fn moments(samples: &[Vec<f64>], coord: usize) -> (f64, f64) {
+        let n = samples.len() as f64;
+        let mean = samples.iter().map(|s| s[coord]).sum::<f64>() / n;
+        let var = samples.iter().map(|s| (s[coord] - mean).powi(2)).sum::<f64>() / (n - 1.0);
+        (mean, var)
+    }
+
+    /// Kolmogorov–Smirnov statistic of `samples` against the CDF `cdf`.
+    fn ks_statistic(samples: &mut [f64], cdf: impl Fn(f64) -> f64) -> f64 {
+        samples.sort_by(f64::total_cmp);
+        let n = samples.len() as f64;
+        samples
+            .iter()
+            .enumerate()
+            .map(|(i, &x)| {
+                let f = cdf(x);
+                (f - i as f64 / n).abs().max(((i + 1) as f64 / n - f).abs())
+            })
+            .fold(0.0, f64::max)
+    }
+
+    fn normal_cdf(x: f64) -> f64 {
+        0.5 * libm::erfc(-x / std::f64::consts::SQRT_2)
+    }
+
+    // Tolerances: the chains below keep N = 20 000 draws. Slice sampling a 1-D Gaussian
+    // with w = 6σ mixes almost perfectly (lag-1 autocorrelation ≈ 0.1 or less), so the
+    // effective sample size is well above N/2. The standard error of the mean is then
+    // < σ·√(2/N) ≈ 0.01σ and of the variance < σ²·√(4/N) ≈ 0.014σ²; the bounds used (0.04σ
+    // and 0.06σ²) are about four standard errors, so a correct sampler fails them with
+    // probability < 1e−4, while a sampler with the wrong stationary law (e.g. one that
+    // accepts off-slice points, or forgets to shrink) misses them by far more.
+    const N_DRAWS: usize = 20_000;
+
+    #[test]
+    fn samples_a_one_dimensional_gaussian_with_the_right_moments_and_distribution() {
+        let (mu, sigma) = (1.5, 0.7);
+        let mut target = FnTarget::new(|x: &[f64]| -0.5 * ((x[0] - mu) / sigma).powi(2), &[0.0]);
+        let samples = run_chain(&mut target, &SliceSettings::default(), 100, N_DRAWS, &mut rng(1));
+        let (mean, var) = moments(&samples, 0);
+        assert!((mean - mu).abs() < 0.04 * sigma, "mean {mean}");
+        assert!((var / (sigma * sigma) - 1.0).abs() < 0.06, "variance {var}");
+        // KS: with effective sample size ≳ 10 000 the 99.9% critical value is
+        // 1.95/√10 000 ≈ 0.02; thin by 2 to make the draws closer to independent.
+        let mut thinned: Vec<f64> = samples.iter().step_by(2).map(|s| s[0]).collect();
+        let statistic = ks_statistic(&mut thinned, |x| normal_cdf((x - mu) / sigma));
+        assert!(statistic < 1.95 / (thinned.len() as f64).sqrt() * 1.3, "KS statistic {statistic}");
+    }
+
+    #[test]
+    fn samples_a_gamma_in_log_space() {
+        // If g ~ Gamma(k, 1) then t = ln g has density ∝ exp(k t − e^t). With k = 3:
+        // E[t] = ψ(3) = 1.5 − γ ≈ 0.922784, Var[t] = ψ′(3) = π²/6 − 1.25 ≈ 0.394934.
+        let shape = 3.0;
+        let mut target = FnTarget::new(|x: &[f64]| shape * x[0] - x[0].exp(), &[0.0]);
+        let samples = run_chain(&mut target, &SliceSettings::default(), 100, N_DRAWS, &mut rng(2));
+        let (mean, var) = moments(&samples, 0);
+        let sd = 0.394_934_f64.sqrt();
+        assert!((mean - 0.922_784).abs() < 0.04 * sd, "mean {mean}");
+        assert!((var / 0.394_934 - 1.0).abs() < 0.06, "variance {var}");
+        // And the exponentiated draws against independent Gamma draws' quantiles (a
+        // two-sample check that does not need the Gamma CDF).
+        let mut reference_rng = rng(3);
+        let gamma = Gamma::new(shape, 1.0).expect("valid gamma");
+        let mut reference: Vec<f64> = (0..N_DRAWS).map(|_| gamma.sample(&mut reference_rng)).collect();
+        reference.sort_by(f64::total_cmp);
+        let mut mine: Vec<f64> = samples.iter().map(|s| s[0].exp()).collect();
+        mine.sort_by(f64::total_cmp);
+        for q in [0.1, 0.25, 0.5, 0.75, 0.9] {
+            let idx = (q * N_DRAWS as f64) as usize;
+            assert!((mine[idx] / reference[idx] - 1.0).abs() < 0.05, "quantile {q}");
+        }
+    }
+
+    #[test]
+    fn samples_a_correlated_two_dimensional_gaussian() {
+        // N(0, Σ) with Σ = [[1, ρ], [ρ, 1]], ρ = 0.8: coordinate-wise sampling mixes more
+        // slowly (autocorrelation ≈ ρ² per sweep, effective sample size ≈ N(1 − ρ²)/(1 + ρ²)
+        // ≈ 0.22N ≈ 4 400), so the bounds are wider: 4 standard errors are ≈ 0.06 on the
+        // means, ≈ 0.085 on the variances and ≈ 0.06 on the covariance.
+        let rho: f64 = 0.8;
+        let det = 1.0 - rho * rho;
+        let mut target = FnTarget::new(
+            |x: &[f64]| -0.5 * (x[0] * x[0] - 2.0 * rho * x[0] * x[1] + x[1] * x[1]) / det,
+            &[2.0, -2.0],
+        );
+        let samples = run_chain(&mut target, &SliceSettings::default(), 200, N_DRAWS, &mut rng(4));
+        let (mean0, var0) = moments(&samples, 0);
+        let (mean1, var1) = moments(&samples, 1);
+        let n = samples.len() as f64;
+        let cov = samples.iter().map(|s| (s[0] - mean0) * (s[1] - mean1)).sum::<f64>() / (n - 1.0);
+        assert!(mean0.abs() < 0.06 && mean1.abs() < 0.06, "means {mean0} {mean1}");
+        assert!((var0 - 1.0).abs() < 0.085 && (var1 - 1.0).abs() < 0.085, "variances {var0} {var1}");
+        assert!((cov - rho).abs() < 0.06, "covariance {cov}");
+    }
+
+    #[test]
+    fn same_seed_gives_the_same_chain_and_another_seed_does_not() {
+        let density = |x: &[f64]| -0.5 * (x[0] * x[0] + 4.0 * x[1] * x[1]);
+        let run = |seed| {
+            run_chain(
+                &mut FnTarget::new(density, &[0.3, 0.3]),
+                &SliceSettings::default(),
+                5,
+                20,
+                &mut rng(seed),
+            )
+        };
+        assert_eq!(run(7), run(7));
+        assert_ne!(run(7), run(8));
+    }
+
+    #[test]
+    fn non_finite_densities_are_rejected_without_panicking() {
+        // A half-normal written with NaN and +∞ outside its support: the chain must stay in
+        // x > 0 and still sample the half-normal (E = √(2/π) ≈ 0.798).
+        let mut target = FnTarget::new(
+            |x: &[f64]| {
+                if x[0] <= 0.0 {
+                    if x[0] < -1.0 {
+                        f64::NAN
+                    } else {
+                        f64::INFINITY
+                    }
+                } else {
+                    -0.5 * x[0] * x[0]
+                }
+            },
+            &[1.0],
+        );
+        let samples = run_chain(&mut target, &SliceSettings::default(), 50, 5_000, &mut rng(5));
+        assert!(samples.iter().all(|s| s[0] > 0.0));
+        let (mean, _) = moments(&samples, 0);
+        assert!((mean - (2.0 / std::f64::consts::PI).sqrt()).abs() < 0.05, "mean {mean}");
+    }
+
+    #[test]
+    fn a_chain_started_where_the_density_is_minus_infinity_escapes() {
+        let mut target = FnTarget::new(
+            |x: &[f64]| if x[0] > 3.0 { f64::NEG_INFINITY } else { -0.5 * x[0] * x[0] },
+            &[3.5],
+        );
+        let samples = run_chain(&mut target, &SliceSettings::default(), 10, 100, &mut rng(6));
+        assert!(samples.iter().all(|s| s[0] <= 3.0));
+    }
+}
