@@ -9,6 +9,10 @@
 //! Values in a [`Dataset`] are oriented for **minimization**: the server negates the values
 //! of MAXIMIZE studies before they reach the engine, and negates robust values back.
 
+mod model_based;
+
+pub use model_based::{BoltzmannSampler, ModelStrategy, SelectionSettings};
+
 use crate::config::{AlgorithmSettings, StrategyKind};
 use crate::rng::EngineRng;
 use crate::space::{SearchSpace, UnitPoint};
@@ -133,7 +137,8 @@ pub trait FittedModel: Send + Sync {
     fn condition_on(&self, data: &Dataset) -> Result<Arc<dyn FittedModel>, EngineError>;
 }
 
-/// Builds the strategy a study asked for, or [`EngineError::StrategyUnavailable`].
+/// Builds the strategy a study asked for. BO, UBO and UBO_BOLTZ are [`ModelStrategy`]s;
+/// invalid unscented or Boltzmann settings are [`EngineError::InvalidSetting`].
 pub fn build_strategy(
     settings: &AlgorithmSettings,
     space: &SearchSpace,
@@ -145,8 +150,8 @@ pub fn build_strategy(
     match settings.strategy {
         StrategyKind::Sobol => Ok(Arc::new(SobolStrategy { dim })),
         StrategyKind::Random => Ok(Arc::new(RandomStrategy { dim })),
-        other @ (StrategyKind::UboBoltz | StrategyKind::Ubo | StrategyKind::Bo) => {
-            Err(EngineError::StrategyUnavailable(other.name().to_string()))
+        StrategyKind::UboBoltz | StrategyKind::Ubo | StrategyKind::Bo => {
+            Ok(Arc::new(ModelStrategy::new(settings, dim)?))
         }
     }
 }

@@ -166,6 +166,43 @@ impl LogTarget for AcquisitionTarget<'_, '_> {
     }
 }
 
+/// A target with its value removed (−∞) within `radius` (max-norm) of given points: the
+/// greedy strategies' safety net against handing out a pending point again, for when the
+/// Kriging-believer fantasy alone leaves a sliver of EI right next to it.
+pub struct Excluding<'t> {
+    inner: &'t mut dyn LogTarget,
+    /// Excluded centres, `k × d` row-major.
+    centres: Vec<f64>,
+    radius: f64,
+}
+
+impl<'t> Excluding<'t> {
+    /// `inner` without the max-norm balls of `radius` around `centres` (`k × d` row-major).
+    pub fn new(inner: &'t mut dyn LogTarget, centres: Vec<f64>, radius: f64) -> Self {
+        Self { inner, centres, radius }
+    }
+}
+
+impl LogTarget for Excluding<'_> {
+    fn dim(&self) -> usize {
+        self.inner.dim()
+    }
+
+    fn log_values(&mut self, points: &[f64], out: &mut [f64]) {
+        self.inner.log_values(points, out);
+        let dim = self.inner.dim();
+        for (point, value) in points.chunks_exact(dim).zip(out.iter_mut()) {
+            let excluded = self
+                .centres
+                .chunks_exact(dim)
+                .any(|c| c.iter().zip(point).all(|(a, b)| (a - b).abs() < self.radius));
+            if excluded {
+                *value = f64::NEG_INFINITY;
+            }
+        }
+    }
+}
+
 /// Whether every coordinate lies in [0, 1].
 pub(crate) fn in_unit_cube(point: &[f64]) -> bool {
     point.iter().all(|v| (0.0..=1.0).contains(v))

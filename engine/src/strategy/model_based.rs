@@ -1,0 +1,736 @@
+//! The model-based strategies BO, UBO and UBO_BOLTZ (DESIGN.md §4, algorithm.md §10).
+//!
+//! All three fit the same GP ensemble ([`fit_ensemble`]) and differ in the acquisition, the
+//! incumbent, the selection rule and the recommendation:
+//!
+//! | strategy  | acquisition          | incumbent ρ              | selection            | recommendation      |
+//! |-----------|----------------------|--------------------------|----------------------|---------------------|
+//! | BO        | EI_avg (no UT)       | min observed y           | greedy               | best observed       |
+//! | UBO       | UEI                  | ρ̃ = ĝ(x̃)                 | greedy               | x̃                   |
+//! | UBO_BOLTZ | UEI (EI without noise)| ρ̃ = ĝ(x̃)                | Boltzmann p ∝ A^β    | x̃                   |
+//!
+//! The first `initial_trials` trials (by trial index) are Sobol points; a call may straddle
+//! the boundary. When the initial design is done but no observation has come back yet (all
+//! trials still pending or failed), the model has nothing to stand on, so proposals continue
+//! the Sobol sequence at the trial index (a documented fallback).
+//!
+//! Greedy strategies never hand out a point twice: pending points (and points chosen earlier
+//! in the same call) are fantasized with the ensemble's mean, hyperparameters fixed
+//! (Kriging believer, [`GpEnsemble::condition_on`]), the incumbent is lowered to the best
+//! fantasy so EI vanishes at them, and the search excludes a [`MIN_SEPARATION`] box around
+//! each of them. Boltzmann draws use no fantasies: k calls (or `count = k`)
+//! get k independent draws from one fitted model.
+//!
+//! Work that every Suggest of one fit shares — the unscented incumbent, and for UBO_BOLTZ
+//! the sampler's weighted candidate set and start point — is computed lazily, once, behind a
+//! `OnceLock`, from a seed drawn at fit time: which concurrent call gets there first cannot
+//! change the result.
+
+use super::{
+    Dataset, FittedModel, Observation, ProposalContext, Recommendation, RecommendationMethod, Strategy,
+    WarmStart,
+};
+use crate::acquisition::{
+    unscented_incumbent, unscented_outcome, AcquisitionWorkspace, EiAcquisition, UnscentedTransform,
+};
+use crate::config::{AlgorithmSettings, StrategyKind};
+use crate::gp::{fit_ensemble, GpEnsemble, ModelSettings};
+use crate::rng::EngineRng;
+use crate::selection::boltzmann::{self, ImportanceResampler, ResamplerSettings, PAPER_STEPS_PER_DIM};
+use crate::selection::greedy::{self, GreedySettings};
+use crate::selection::{AcquisitionTarget, BoltzmannDensity, Excluding, TargetScale};
+use crate::space::UnitPoint;
+use crate::{sobol, EngineError};
+use faer::MatRef;
+use rand::{Rng, SeedableRng};
+use std::sync::{Arc, OnceLock};
+
+/// Greedy proposals keep at least this max-norm distance (unit-cube units) from pending
+/// points and from each other. The Kriging-believer fantasy already makes EI vanish at a
+/// pending point; this stops the search from settling a hair's breadth beside it when the
+/// model is confident and the only EI left is a sliver next to its predicted minimum.
+pub const MIN_SEPARATION: f64 = 0.005;
+
+/// Which sampler draws the Boltzmann proposals of UBO_BOLTZ.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BoltzmannSampler {
+    /// The paper's Metropolis–Hastings chain, 1000·d steps per draw from the greedy maximizer.
+    Paper,
+    /// Importance resampling over a per-fit candidate set plus a few kernel steps per draw;
+    /// the default, shown to sample the same density in `selection::boltzmann`'s tests.
+    ImportanceResampling,
+}
+
+/// How the model-based strategies search and sample; defaults follow the paper where it
+/// gives a number.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SelectionSettings {
+    /// Greedy maximization of BO and UBO (1200·d evaluations).
+    pub greedy: GreedySettings,
+    /// The Boltzmann sampler of UBO_BOLTZ.
+    pub sampler: BoltzmannSampler,
+    /// Greedy search that finds the Boltzmann start point / proposal centre. The paper uses
+    /// the full greedy budget; the start only has to be in a high-density region, so the
+    /// default is smaller.
+    pub boltzmann_start: GreedySettings,
+    /// Steps per dimension of the paper sampler (1000).
+    pub paper_steps_per_dim: usize,
+    /// Sizes of the importance-resampling sampler.
+    pub resampler: ResamplerSettings,
+    /// How many of the best observed points anchor the greedy search and centre the
+    /// resampler's mixture.
+    pub anchors: usize,
+}
+
+impl Default for SelectionSettings {
+    fn default() -> Self {
+        Self {
+            greedy: GreedySettings::default(),
+            sampler: BoltzmannSampler::ImportanceResampling,
+            boltzmann_start: GreedySettings { evaluations_per_dim: 150, ..GreedySettings::default() },
+            paper_steps_per_dim: PAPER_STEPS_PER_DIM,
+            resampler: ResamplerSettings::default(),
+            anchors: 5,
+        }
+    }
+}
+
+/// BO, UBO or UBO_BOLTZ, fully configured for one study.
+#[derive(Debug, Clone)]
+pub struct ModelStrategy {
+    config: Arc<Config>,
+}
+
+/// What a strategy and every model it fits share.
+#[derive(Debug)]
+struct Config {
+    kind: StrategyKind,
+    dim: usize,
+    settings: AlgorithmSettings,
+    model: ModelSettings,
+    selection: SelectionSettings,
+    /// The sigma-point rule of UEI and ĝ (identity for BO and for studies without noise).
+    transform: UnscentedTransform,
+}
+
+impl ModelStrategy {
+    /// The strategy `settings.strategy` (BO, UBO or UBO_BOLTZ) for a `dim`-dimensional study,
+    /// with the default [`SelectionSettings`].
+    pub fn new(settings: &AlgorithmSettings, dim: usize) -> Result<Self, EngineError> {
+        Self::with_selection(settings, dim, SelectionSettings::default())
+    }
+
+    /// As [`Self::new`] with explicit search and sampling settings (benchmarks, tests).
+    pub fn with_selection(
+        settings: &AlgorithmSettings,
+        dim: usize,
+        selection: SelectionSettings,
+    ) -> Result<Self, EngineError> {
+        Self::with_model(settings, dim, ModelSettings::from_algorithm(settings), selection)
+    }
+
+    /// As [`Self::with_selection`] with explicit model settings (e.g. fewer MCMC sweeps).
+    pub fn with_model(
+        settings: &AlgorithmSettings,
+        dim: usize,
+        model: ModelSettings,
+        selection: SelectionSettings,
+    ) -> Result<Self, EngineError> {
+        let kind = settings.strategy;
+        if !matches!(kind, StrategyKind::Bo | StrategyKind::Ubo | StrategyKind::UboBoltz) {
+            return Err(EngineError::InvalidSetting(format!(
+                "{} is not a model-based strategy",
+                kind.name()
+            )));
+        }
+        if settings.input_noise.len() != dim {
+            return Err(EngineError::DimensionMismatch { expected: dim, got: settings.input_noise.len() });
+        }
+        // BO ignores input noise: plain EI, best observed (algorithm.md §12, `default`).
+        let transform = match kind {
+            StrategyKind::Bo => UnscentedTransform::identity(dim),
+            _ => UnscentedTransform::from_settings(settings)?,
+        };
+        // Validate the Boltzmann form now rather than at the first Suggest.
+        BoltzmannDensity::from_settings(settings.boltzmann, settings.glie_schedule, 1, 1.0)?;
+        Ok(Self {
+            config: Arc::new(Config { kind, dim, settings: settings.clone(), model, selection, transform }),
+        })
+    }
+}
+
+impl Strategy for ModelStrategy {
+    fn kind(&self) -> StrategyKind {
+        self.config.kind
+    }
+
+    fn fit(
+        &self,
+        data: &Dataset,
+        warm_start: Option<&WarmStart>,
+        rng: &mut EngineRng,
+    ) -> Result<Arc<dyn FittedModel>, EngineError> {
+        let dim = self.config.dim;
+        if let Some(bad) = data.observations.iter().find(|o| o.x.0.len() != dim) {
+            return Err(EngineError::DimensionMismatch { expected: dim, got: bad.x.0.len() });
+        }
+        let ensemble = if data.observations.is_empty() {
+            None
+        } else {
+            Some(fit_ensemble(data, dim, &self.config.model, warm_start, rng)?)
+        };
+        let lazy_seed = rng.random();
+        Ok(Arc::new(ModelFit::new(Arc::clone(&self.config), data.clone(), ensemble, lazy_seed)))
+    }
+}
+
+/// A fitted BO/UBO/UBO_BOLTZ model: the ensemble plus lazily computed shared state.
+struct ModelFit {
+    config: Arc<Config>,
+    data: Dataset,
+    /// `None` when the dataset is empty (Sobol fallback).
+    ensemble: Option<GpEnsemble>,
+    /// Seeds the lazily built shared state, so it does not depend on which call builds it.
+    lazy_seed: u64,
+    incumbent: OnceLock<Option<Incumbent>>,
+    boltzmann: OnceLock<Result<BoltzmannState, String>>,
+}
+
+/// The incumbent ρ and the recommended observation.
+#[derive(Debug, Clone, Copy)]
+struct Incumbent {
+    index: usize,
+    /// ρ: min observed y (BO) or ρ̃ = ĝ(x̃) (UBO strategies).
+    value: f64,
+    /// The model's value at the recommended point: μ̄ (BO) or ĝ (UBO).
+    robust_value: f64,
+}
+
+/// Shared Boltzmann-sampler state of one fit.
+struct BoltzmannState {
+    density: BoltzmannDensity,
+    /// The greedy maximizer of the density (the paper chain's start).
+    start: Vec<f64>,
+    /// The weighted candidate set (importance resampling only).
+    resampler: Option<ImportanceResampler>,
+}
+
+/// Lazily built state uses its own streams, derived from the fit-time seed.
+#[derive(Clone, Copy)]
+#[repr(u64)]
+enum LazyStream {
+    BoltzmannStart = 1,
+    Resampler = 2,
+}
+
+impl ModelFit {
+    fn new(config: Arc<Config>, data: Dataset, ensemble: Option<GpEnsemble>, lazy_seed: u64) -> Self {
+        Self { config, data, ensemble, lazy_seed, incumbent: OnceLock::new(), boltzmann: OnceLock::new() }
+    }
+
+    fn lazy_rng(&self, stream: LazyStream) -> EngineRng {
+        let mut rng = EngineRng::seed_from_u64(self.lazy_seed);
+        rng.set_stream(stream as u64);
+        rng
+    }
+
+    fn dim(&self) -> usize {
+        self.config.dim
+    }
+
+    /// The incumbent of the base model (computed once per fit).
+    fn incumbent(&self) -> Option<Incumbent> {
+        *self.incumbent.get_or_init(|| {
+            let ensemble = self.ensemble.as_ref()?;
+            match self.config.kind {
+                StrategyKind::Bo => {
+                    let index = self.data.best_index()?;
+                    let x = &self.data.observations[index].x.0;
+                    let mut mean = [0.0];
+                    ensemble.mean_all(MatRef::from_row_major_slice(x, 1, x.len()), &mut mean);
+                    Some(Incumbent { index, value: self.data.observations[index].y, robust_value: mean[0] })
+                }
+                _ => {
+                    let points: Vec<UnitPoint> = self.data.observations.iter().map(|o| o.x.clone()).collect();
+                    let found =
+                        unscented_incumbent(ensemble, &self.config.transform, &points).ok().flatten()?;
+                    Some(Incumbent { index: found.index, value: found.value, robust_value: found.value })
+                }
+            }
+        })
+    }
+
+    /// Up to `anchors` observed points, best first: where the greedy search looks closer.
+    fn anchor_points(&self, incumbent: Option<&Incumbent>) -> Vec<Vec<f64>> {
+        let mut order: Vec<usize> = (0..self.data.observations.len()).collect();
+        order.sort_by(|&a, &b| self.data.observations[a].y.total_cmp(&self.data.observations[b].y));
+        let mut anchors: Vec<Vec<f64>> = Vec::with_capacity(self.config.selection.anchors + 1);
+        if let Some(incumbent) = incumbent {
+            anchors.push(self.data.observations[incumbent.index].x.0.clone());
+        }
+        for idx in order {
+            if anchors.len() >= self.config.selection.anchors.max(1) {
+                break;
+            }
+            let x = &self.data.observations[idx].x.0;
+            if !anchors.iter().any(|a| a == x) {
+                anchors.push(x.clone());
+            }
+        }
+        anchors
+    }
+
+    /// Greedy proposals with Kriging-believer fantasies at `pending` and at earlier picks.
+    fn propose_greedy(
+        &self,
+        ensemble: &GpEnsemble,
+        pending: &[UnitPoint],
+        count: usize,
+        rng: &mut EngineRng,
+    ) -> Result<Vec<UnitPoint>, EngineError> {
+        let dim = self.dim();
+        let Some(incumbent) = self.incumbent() else {
+            return Ok((0..count).map(|_| super::uniform_point(dim, rng)).collect());
+        };
+        let anchors = self.anchor_points(Some(&incumbent));
+        let mut fantasies: Vec<UnitPoint> = pending.iter().filter(|p| p.0.len() == dim).cloned().collect();
+        let mut proposals = Vec::with_capacity(count);
+        for _ in 0..count {
+            let conditioned;
+            let (model, rho) = if fantasies.is_empty() {
+                (ensemble, incumbent.value)
+            } else {
+                conditioned = self.kriging_believer(ensemble, &fantasies)?;
+                let rho = self.fantasy_incumbent(&conditioned, &fantasies, incumbent.value)?;
+                (&conditioned, rho)
+            };
+            let acquisition = EiAcquisition::new(model, self.config.transform.clone(), rho)?;
+            let mut acquisition_target = AcquisitionTarget::new(&acquisition, TargetScale::LogAcquisition);
+            let excluded: Vec<f64> = fantasies.iter().flat_map(|p| p.0.iter().copied()).collect();
+            let mut target = Excluding::new(&mut acquisition_target, excluded, MIN_SEPARATION);
+            let point = match greedy::maximize(&mut target, &anchors, &self.config.selection.greedy, rng) {
+                Some(found) => UnitPoint(found.point),
+                // EI is zero everywhere (it cannot be, short of a degenerate model): explore.
+                None => super::uniform_point(dim, rng),
+            };
+            fantasies.push(point.clone());
+            proposals.push(point);
+        }
+        Ok(proposals)
+    }
+
+    /// The ensemble conditioned on the real data plus `fantasies` valued at the ensemble's
+    /// own mean (hyperparameters fixed).
+    fn kriging_believer(
+        &self,
+        ensemble: &GpEnsemble,
+        fantasies: &[UnitPoint],
+    ) -> Result<GpEnsemble, EngineError> {
+        let dim = self.dim();
+        let flat: Vec<f64> = fantasies.iter().flat_map(|p| p.0.iter().copied()).collect();
+        let mut means = vec![0.0; fantasies.len()];
+        ensemble.mean_all(MatRef::from_row_major_slice(&flat, fantasies.len(), dim), &mut means);
+        let mut data = self.data.clone();
+        for (x, y) in fantasies.iter().zip(means) {
+            if !y.is_finite() {
+                return Err(EngineError::Numerical(
+                    "the posterior mean at a pending point is not finite".into(),
+                ));
+            }
+            data.observations.push(Observation { x: x.clone(), y });
+        }
+        ensemble.condition_on(&data)
+    }
+
+    /// The incumbent with fantasies counted as observations: min over them of the
+    /// fantasized value (BO) or of ĝ under the conditioned model (UBO), so EI vanishes there.
+    fn fantasy_incumbent(
+        &self,
+        conditioned: &GpEnsemble,
+        fantasies: &[UnitPoint],
+        rho: f64,
+    ) -> Result<f64, EngineError> {
+        let flat: Vec<f64> = fantasies.iter().flat_map(|p| p.0.iter().copied()).collect();
+        let mut values = vec![0.0; fantasies.len()];
+        let transform = &self.config.transform;
+        unscented_outcome(conditioned, transform, &flat, &mut values, &mut AcquisitionWorkspace::default())?;
+        Ok(values.iter().copied().filter(|v| v.is_finite()).fold(rho, f64::min))
+    }
+
+    /// The Boltzmann density of this fit and its shared sampler state.
+    fn boltzmann_state(
+        &self,
+        ensemble: &GpEnsemble,
+        acquisition: &EiAcquisition<'_>,
+    ) -> Result<&BoltzmannState, EngineError> {
+        self.boltzmann
+            .get_or_init(|| {
+                let settings = &self.config.settings;
+                let (lo, hi) = self
+                    .data
+                    .observations
+                    .iter()
+                    .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), o| (lo.min(o.y), hi.max(o.y)));
+                let density = BoltzmannDensity::from_settings(
+                    settings.boltzmann,
+                    settings.glie_schedule,
+                    ensemble.n_observations(),
+                    hi - lo,
+                )
+                .map_err(|e| e.to_string())?;
+                let mut target = AcquisitionTarget::new(acquisition, TargetScale::Boltzmann(density));
+                let anchors = self.anchor_points(self.incumbent().as_ref());
+                let selection = &self.config.selection;
+                // The paper starts its chain at the full greedy maximizer; the resampler only
+                // needs a centre in a high-density region.
+                let start_search = match selection.sampler {
+                    BoltzmannSampler::Paper => &selection.greedy,
+                    BoltzmannSampler::ImportanceResampling => &selection.boltzmann_start,
+                };
+                let start = greedy::maximize(
+                    &mut target,
+                    &anchors,
+                    start_search,
+                    &mut self.lazy_rng(LazyStream::BoltzmannStart),
+                )
+                .map(|m| m.point)
+                .or_else(|| anchors.first().cloned())
+                .ok_or_else(|| "no start point for the Boltzmann sampler".to_string())?;
+                let resampler = match selection.sampler {
+                    BoltzmannSampler::Paper => None,
+                    BoltzmannSampler::ImportanceResampling => {
+                        let mut centres = vec![start.clone()];
+                        centres.extend(anchors.iter().cloned());
+                        Some(
+                            ImportanceResampler::build(
+                                &mut target,
+                                &centres,
+                                &selection.resampler,
+                                &mut self.lazy_rng(LazyStream::Resampler),
+                            )
+                            .map_err(|e| e.to_string())?,
+                        )
+                    }
+                };
+                Ok(BoltzmannState { density, start, resampler })
+            })
+            .as_ref()
+            .map_err(|message| EngineError::Numerical(message.clone()))
+    }
+
+    /// `count` independent Boltzmann draws from p ∝ exp(β ln UEI) (or the tempered form).
+    fn propose_boltzmann(
+        &self,
+        ensemble: &GpEnsemble,
+        count: usize,
+        rng: &mut EngineRng,
+    ) -> Result<Vec<UnitPoint>, EngineError> {
+        let dim = self.dim();
+        let Some(incumbent) = self.incumbent() else {
+            return Ok((0..count).map(|_| super::uniform_point(dim, rng)).collect());
+        };
+        let acquisition = EiAcquisition::new(ensemble, self.config.transform.clone(), incumbent.value)?;
+        let state = self.boltzmann_state(ensemble, &acquisition)?;
+        let mut target = AcquisitionTarget::new(&acquisition, TargetScale::Boltzmann(state.density));
+        let steps = self.config.selection.paper_steps_per_dim * dim;
+        Ok((0..count)
+            .map(|_| {
+                UnitPoint(match &state.resampler {
+                    Some(resampler) => resampler.draw(&mut target, rng),
+                    None => boltzmann::metropolis_hastings_draw(&mut target, &state.start, steps, rng),
+                })
+            })
+            .collect())
+    }
+}
+
+impl FittedModel for ModelFit {
+    fn n_observations(&self) -> usize {
+        self.data.observations.len()
+    }
+
+    fn propose(
+        &self,
+        ctx: &ProposalContext<'_>,
+        count: usize,
+        rng: &mut EngineRng,
+    ) -> Result<Vec<UnitPoint>, EngineError> {
+        let dim = self.dim();
+        let first = ctx.next_trial_index;
+        let initial = u64::from(self.config.settings.initial_trials);
+        let n_design = usize::try_from(initial.saturating_sub(first)).unwrap_or(usize::MAX).min(count);
+        let mut proposals = sobol::points(dim, first, n_design);
+        let remaining = count - n_design;
+        if remaining == 0 {
+            return Ok(proposals);
+        }
+        let Some(ensemble) = self.ensemble.as_ref() else {
+            // No completed observation yet: keep filling the space along the Sobol sequence.
+            proposals.extend(sobol::points(dim, first + n_design as u64, remaining));
+            return Ok(proposals);
+        };
+        let model_points = match self.config.kind {
+            StrategyKind::UboBoltz => self.propose_boltzmann(ensemble, remaining, rng)?,
+            _ => {
+                let mut pending: Vec<UnitPoint> = ctx.pending.to_vec();
+                pending.extend(proposals.iter().cloned());
+                self.propose_greedy(ensemble, &pending, remaining, rng)?
+            }
+        };
+        proposals.extend(model_points);
+        Ok(proposals)
+    }
+
+    fn recommend(&self) -> Option<Recommendation> {
+        let method = match self.config.kind {
+            StrategyKind::Bo => RecommendationMethod::BestObserved,
+            _ => RecommendationMethod::UnscentedIncumbent,
+        };
+        match self.incumbent() {
+            Some(incumbent) => Some(Recommendation {
+                index: incumbent.index,
+                robust_value: Some(incumbent.robust_value),
+                method,
+            }),
+            // No model (or ĝ nowhere finite): the best observation, without a model value.
+            None => self.data.best_index().map(|index| Recommendation {
+                index,
+                robust_value: None,
+                method: RecommendationMethod::BestObserved,
+            }),
+        }
+    }
+
+    fn warm_start(&self) -> Option<WarmStart> {
+        self.ensemble.as_ref().map(GpEnsemble::warm_start)
+    }
+
+    fn condition_on(&self, data: &Dataset) -> Result<Arc<dyn FittedModel>, EngineError> {
+        let dim = self.dim();
+        if let Some(bad) = data.observations.iter().find(|o| o.x.0.len() != dim) {
+            return Err(EngineError::DimensionMismatch { expected: dim, got: bad.x.0.len() });
+        }
+        let ensemble = match (&self.ensemble, data.observations.is_empty()) {
+            (_, true) => None,
+            (Some(ensemble), false) => Some(ensemble.condition_on(data)?),
+            // Nothing was fitted (no data then): there are no hyperparameters to keep, so fit
+            // from the prior means deterministically from this fit's seed.
+            (None, false) => {
+                let mut rng = EngineRng::seed_from_u64(self.lazy_seed);
+                Some(fit_ensemble(data, dim, &self.config.model, None, &mut rng)?)
+            }
+        };
+        let lazy_seed = self.lazy_seed ^ (data.observations.len() as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        Ok(Arc::new(ModelFit::new(Arc::clone(&self.config), data.clone(), ensemble, lazy_seed)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::HyperparameterMethod;
+    use crate::rng::{stage_rng, Stage};
+
+    /// A 1-D objective (minimized) with a broad basin at 0.3 and a narrow dip at 0.8.
+    fn objective(x: f64) -> f64 {
+        -(-(x - 0.3).powi(2) / (2.0 * 0.1f64.powi(2))).exp()
+            - 1.3 * (-(x - 0.8).powi(2) / (2.0 * 0.01f64.powi(2))).exp()
+    }
+
+    fn dataset(n: usize) -> Dataset {
+        Dataset {
+            observations: sobol::points(1, 0, n)
+                .into_iter()
+                .map(|x| Observation { y: objective(x.0[0]), x })
+                .collect(),
+        }
+    }
+
+    fn settings(kind: StrategyKind, noise: f64) -> AlgorithmSettings {
+        let mut settings = AlgorithmSettings::paper_defaults(kind, 1);
+        settings.input_noise = vec![noise];
+        settings.initial_trials = 5;
+        settings
+    }
+
+    /// Fewer sweeps and a smaller search than the paper, to keep debug-build tests fast.
+    fn strategy(kind: StrategyKind, noise: f64, method: HyperparameterMethod) -> ModelStrategy {
+        let settings = settings(kind, noise);
+        let mut model = ModelSettings::from_algorithm(&settings);
+        model.hyperparameters = method;
+        model.burn_in_sweeps = 10;
+        model.n_samples = 3;
+        let selection = SelectionSettings {
+            greedy: GreedySettings { evaluations_per_dim: 300, ..GreedySettings::default() },
+            ..SelectionSettings::default()
+        };
+        ModelStrategy::with_model(&settings, 1, model, selection).unwrap()
+    }
+
+    fn fit(strategy: &ModelStrategy, data: &Dataset, seed: u64) -> Arc<dyn FittedModel> {
+        strategy.fit(data, None, &mut stage_rng(seed, data.observations.len() as u64, Stage::Fit, 0)).unwrap()
+    }
+
+    fn propose(
+        model: &dyn FittedModel,
+        next: u64,
+        pending: &[UnitPoint],
+        count: usize,
+        seed: u64,
+    ) -> Vec<UnitPoint> {
+        let ctx = ProposalContext { next_trial_index: next, pending };
+        model.propose(&ctx, count, &mut stage_rng(seed, next, Stage::Propose, 0)).unwrap()
+    }
+
+    #[test]
+    fn a_call_may_straddle_the_end_of_the_initial_design() {
+        let strategy = strategy(StrategyKind::Ubo, 0.02, HyperparameterMethod::Map);
+        let data = dataset(4);
+        let model = fit(&strategy, &data, 1);
+        let got = propose(model.as_ref(), 4, &[], 3, 1);
+        assert_eq!(got[0], sobol::points(1, 4, 1)[0]);
+        let sobol_next = sobol::points(1, 5, 2);
+        assert_ne!(got[1], sobol_next[0]);
+        assert_ne!(got[1], got[2]);
+        // Entirely inside the design: only Sobol points, whatever the model.
+        assert_eq!(propose(model.as_ref(), 0, &[], 2, 1), sobol::points(1, 0, 2));
+    }
+
+    #[test]
+    fn without_observations_the_sobol_sequence_continues() {
+        for kind in [StrategyKind::Bo, StrategyKind::Ubo, StrategyKind::UboBoltz] {
+            let strategy = strategy(kind, 0.02, HyperparameterMethod::Map);
+            let model = fit(&strategy, &Dataset::default(), 0);
+            assert_eq!(propose(model.as_ref(), 7, &[], 2, 0), sobol::points(1, 7, 2));
+            assert!(model.recommend().is_none());
+            assert!(model.warm_start().is_none());
+        }
+    }
+
+    #[test]
+    fn proposals_are_deterministic_for_a_seed_and_history() {
+        let data = dataset(8);
+        for kind in [StrategyKind::Bo, StrategyKind::Ubo, StrategyKind::UboBoltz] {
+            let strategy = strategy(kind, 0.02, HyperparameterMethod::Mcmc);
+            let a = propose(fit(&strategy, &data, 3).as_ref(), 8, &[], 2, 3);
+            let b = propose(fit(&strategy, &data, 3).as_ref(), 8, &[], 2, 3);
+            assert_eq!(a, b, "{kind:?}");
+            assert!(a.iter().all(|p| p.0.len() == 1 && (0.0..=1.0).contains(&p.0[0])));
+        }
+    }
+
+    #[test]
+    fn boltzmann_draws_differ_between_seeds_and_within_a_batch() {
+        let data = dataset(8);
+        let strategy = strategy(StrategyKind::UboBoltz, 0.02, HyperparameterMethod::Mcmc);
+        let model = fit(&strategy, &data, 4);
+        let a = propose(model.as_ref(), 8, &[], 4, 4);
+        let b = propose(model.as_ref(), 8, &[], 4, 5);
+        assert_ne!(a, b);
+        for (i, p) in a.iter().enumerate() {
+            assert!(a[..i].iter().all(|q| q != p), "repeated draw in {a:?}");
+        }
+        // Different study seeds give different fits and draws too.
+        let other = propose(fit(&strategy, &data, 5).as_ref(), 8, &[], 4, 5);
+        assert_ne!(b, other);
+    }
+
+    #[test]
+    fn greedy_strategies_do_not_repeat_pending_points() {
+        let data = dataset(8);
+        for kind in [StrategyKind::Bo, StrategyKind::Ubo] {
+            let strategy = strategy(kind, 0.02, HyperparameterMethod::Map);
+            let model = fit(&strategy, &data, 6);
+            let alone = propose(model.as_ref(), 8, &[], 1, 6);
+            let with_pending = propose(model.as_ref(), 9, &alone, 1, 6);
+            assert!(
+                (alone[0].0[0] - with_pending[0].0[0]).abs() > 1e-3,
+                "{kind:?}: {alone:?} then {with_pending:?}"
+            );
+            let batch = propose(model.as_ref(), 8, &[], 3, 6);
+            for (i, p) in batch.iter().enumerate() {
+                for q in &batch[..i] {
+                    assert!((p.0[0] - q.0[0]).abs() > 1e-3, "{kind:?}: batch {batch:?}");
+                }
+            }
+            assert_eq!(batch[0], alone[0], "the first pick of a batch is the lone pick");
+        }
+    }
+
+    #[test]
+    fn recommendations_follow_the_strategy() {
+        let data = dataset(10);
+        let bo = fit(&strategy(StrategyKind::Bo, 0.02, HyperparameterMethod::Map), &data, 7);
+        let recommendation = bo.recommend().unwrap();
+        assert_eq!(recommendation.index, data.best_index().unwrap());
+        assert_eq!(recommendation.method, RecommendationMethod::BestObserved);
+
+        let strategy = strategy(StrategyKind::Ubo, 0.05, HyperparameterMethod::Map);
+        let ubo = fit(&strategy, &data, 7);
+        let recommendation = ubo.recommend().unwrap();
+        assert_eq!(recommendation.method, RecommendationMethod::UnscentedIncumbent);
+        // Recompute ĝ at every observed point from an ensemble refitted the same way.
+        let ensemble =
+            fit_ensemble(&data, 1, &strategy.config.model, None, &mut stage_rng(7, 10, Stage::Fit, 0))
+                .unwrap();
+        let xs: Vec<f64> = data.observations.iter().map(|o| o.x.0[0]).collect();
+        let mut g = vec![0.0; xs.len()];
+        unscented_outcome(
+            &ensemble,
+            &strategy.config.transform,
+            &xs,
+            &mut g,
+            &mut AcquisitionWorkspace::default(),
+        )
+        .unwrap();
+        let best = (0..g.len()).min_by(|&a, &b| g[a].total_cmp(&g[b])).unwrap();
+        assert_eq!(recommendation.index, best);
+        assert_eq!(recommendation.robust_value, Some(g[best]));
+    }
+
+    #[test]
+    fn warm_start_hands_on_the_hyperparameter_samples() {
+        let data = dataset(6);
+        let strategy = strategy(StrategyKind::UboBoltz, 0.02, HyperparameterMethod::Mcmc);
+        let model = fit(&strategy, &data, 8);
+        let warm = model.warm_start().unwrap();
+        assert_eq!(warm.hyperparameter_samples.len(), 3);
+        let refit = strategy.fit(&data, Some(&warm), &mut stage_rng(8, 6, Stage::Fit, 0)).unwrap();
+        assert_eq!(refit.n_observations(), 6);
+        let conditioned = model.condition_on(&dataset(7)).unwrap();
+        assert_eq!(conditioned.n_observations(), 7);
+        assert_eq!(conditioned.warm_start().unwrap(), warm, "conditioning keeps the hyperparameters");
+    }
+
+    #[test]
+    fn the_paper_sampler_is_available() {
+        let data = dataset(6);
+        let settings = settings(StrategyKind::UboBoltz, 0.02);
+        let mut model = ModelSettings::from_algorithm(&settings);
+        model.hyperparameters = HyperparameterMethod::Map;
+        let selection = SelectionSettings {
+            sampler: BoltzmannSampler::Paper,
+            greedy: GreedySettings { evaluations_per_dim: 200, ..GreedySettings::default() },
+            paper_steps_per_dim: 200,
+            ..SelectionSettings::default()
+        };
+        let strategy = ModelStrategy::with_model(&settings, 1, model, selection).unwrap();
+        let fitted = fit(&strategy, &data, 9);
+        let draws = propose(fitted.as_ref(), 6, &[], 2, 9);
+        assert_ne!(draws[0], draws[1]);
+    }
+
+    #[test]
+    fn bad_settings_are_rejected_at_build_time() {
+        let mut settings = settings(StrategyKind::Ubo, 0.02);
+        settings.unscented_kappa = -5.0;
+        assert!(ModelStrategy::new(&settings, 1).is_err());
+        let settings = settings_with_dims(StrategyKind::Bo);
+        assert!(ModelStrategy::new(&settings, 1).is_err());
+        assert!(ModelStrategy::new(&AlgorithmSettings::paper_defaults(StrategyKind::Sobol, 1), 1).is_err());
+    }
+
+    fn settings_with_dims(kind: StrategyKind) -> AlgorithmSettings {
+        AlgorithmSettings::paper_defaults(kind, 3)
+    }
+}
