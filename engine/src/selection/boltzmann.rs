@@ -92,13 +92,21 @@ pub fn metropolis_hastings_draw(
     state
 }
 
-/// Sizes and shape of the importance-resampling sampler.
+/// Sizes and shape of the importance-resampling sampler. Set sizes are
+/// max(minimum, per_dim·d).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ResamplerSettings {
     /// Stage-1 (uniform, shifted Sobol) candidates per dimension.
     pub uniform_per_dim: usize,
+    /// At least this many stage-1 candidates.
+    pub min_uniform: usize,
     /// Stage-2 (mixture) candidates per dimension.
     pub mixture_per_dim: usize,
+    /// At least this many stage-2 candidates.
+    pub min_mixture: usize,
+    /// Nelder–Mead evaluations per dimension spent polishing the best stage-1 point or
+    /// centre into the mode estimate that anchors the mixture.
+    pub polish_per_dim: usize,
     /// Share δ of the uniform component in the stage-2 mixture (bounds weights by p/δ).
     pub defensive_share: f64,
     /// Standard deviations of the Gaussian components, each used around every centre.
@@ -110,12 +118,16 @@ pub struct ResamplerSettings {
 }
 
 impl Default for ResamplerSettings {
-    /// Sizes chosen so that at n = 100, d = 4 the set costs about as much as one greedy
-    /// search; the chi-square tests pass with these values.
+    /// Sizes chosen so that at n = 100, d = 4 (10 GP samples × 9 sigma points per
+    /// candidate) the set costs about 530 acquisition evaluations; the chi-square tests in
+    /// this module pass with these values.
     fn default() -> Self {
         Self {
-            uniform_per_dim: 64,
-            mixture_per_dim: 128,
+            uniform_per_dim: 48,
+            min_uniform: 64,
+            mixture_per_dim: 64,
+            min_mixture: 128,
+            polish_per_dim: 20,
             defensive_share: 0.2,
             widths: vec![0.1, 0.03, 0.01],
             resampled_centres: 8,
@@ -135,6 +147,8 @@ pub struct ImportanceResampler {
     log_values: Vec<f64>,
     /// Cumulative normalized weights, last entry 1.
     cumulative: Vec<f64>,
+    /// The best point seen while building (polished): an estimate of the mode of p.
+    mode: Vec<f64>,
     /// Effective sample size (Σw)²/Σw² of the set, a diagnostic.
     effective_size: f64,
     move_steps: usize,
@@ -142,8 +156,9 @@ pub struct ImportanceResampler {
 
 impl ImportanceResampler {
     /// Builds the weighted set for `target`. `centres` are points where p is believed to be
-    /// large (the greedy maximizer, the best observed points). Fails if p is zero at every
-    /// candidate.
+    /// large (the best observed points, the incumbent). The best of them and of the stage-1
+    /// points is polished by Nelder–Mead into a mode estimate ([`Self::mode`]), which centres
+    /// the mixture too. Fails if p is zero at every candidate.
     pub fn build(
         target: &mut dyn LogTarget,
         centres: &[Vec<f64>],
@@ -151,8 +166,8 @@ impl ImportanceResampler {
         rng: &mut EngineRng,
     ) -> Result<Self, EngineError> {
         let dim = target.dim();
-        let n_uniform = (settings.uniform_per_dim * dim).max(1);
-        let n_mixture = settings.mixture_per_dim * dim;
+        let n_uniform = (settings.uniform_per_dim * dim).max(settings.min_uniform).max(1);
+        let n_mixture = (settings.mixture_per_dim * dim).max(settings.min_mixture);
         let delta = settings.defensive_share.clamp(1e-3, 1.0);
 
         // Stage 1: proposal U[0,1]^d (density 1), so the weight is p itself.
@@ -160,12 +175,33 @@ impl ImportanceResampler {
         let mut uniform_logs = vec![0.0; n_uniform];
         target.log_values(&uniform, &mut uniform_logs);
 
-        // Stage 2 centres: the caller's plus stage-1 points resampled ∝ p.
+        // The mode estimate: the best stage-1 point or centre, polished.
         let mut mixture_centres: Vec<Vec<f64>> = centres
             .iter()
             .filter(|c| c.len() == dim)
             .map(|c| c.iter().map(|v| v.clamp(0.0, 1.0)).collect())
             .collect();
+        let flat_centres: Vec<f64> = mixture_centres.iter().flatten().copied().collect();
+        let mut centre_logs = vec![0.0; mixture_centres.len()];
+        target.log_values(&flat_centres, &mut centre_logs);
+        let (mut mode, mut mode_log) = (uniform[..dim].to_vec(), uniform_logs[0]);
+        let seen = uniform.chunks_exact(dim).zip(&uniform_logs);
+        for (point, &log_value) in seen.chain(mixture_centres.iter().map(Vec::as_slice).zip(&centre_logs)) {
+            if log_value > mode_log {
+                mode = point.to_vec();
+                mode_log = log_value;
+            }
+        }
+        let polish_budget = settings.polish_per_dim * dim;
+        if mode_log > f64::NEG_INFINITY && polish_budget > dim + 2 {
+            let polished = super::nelder_mead::maximize(target, &mode, mode_log, 0.02, polish_budget);
+            if polished.log_value > mode_log {
+                mode = polished.point;
+            }
+        }
+
+        // Stage 2 centres: the mode, the caller's centres, and stage-1 points resampled ∝ p.
+        mixture_centres.insert(0, mode.clone());
         if let Some(cumulative) = cumulative_weights(&uniform_logs) {
             for _ in 0..settings.resampled_centres {
                 let idx = pick(&cumulative, rng);
@@ -224,6 +260,7 @@ impl ImportanceResampler {
             candidates,
             log_values,
             cumulative,
+            mode,
             effective_size: sum * sum / sum_sq,
             move_steps: settings.move_steps,
         })
@@ -237,6 +274,11 @@ impl ImportanceResampler {
     /// Whether the set is empty (never, once built).
     pub fn is_empty(&self) -> bool {
         self.log_values.is_empty()
+    }
+
+    /// The polished best point seen while building: an estimate of the mode of p.
+    pub fn mode(&self) -> &[f64] {
+        &self.mode
     }
 
     /// Effective sample size (Σw)²/Σw² of the weighted set.
@@ -415,6 +457,7 @@ mod tests {
         let probabilities = exact_bin_probabilities(1, 20, &density_1d);
         let draws = paper_draws(1, density_1d, 3000, 1);
         let statistic = chi_square(&draws, 20, &probabilities);
+        eprintln!("chi-square {statistic:.1}");
         assert!(statistic < CHI2_19_DOF_999, "chi-square {statistic}");
     }
 
@@ -423,6 +466,7 @@ mod tests {
         let probabilities = exact_bin_probabilities(1, 20, &density_1d);
         let draws = resampler_draws(1, density_1d, 3000, 2);
         let statistic = chi_square(&draws, 20, &probabilities);
+        eprintln!("chi-square {statistic:.1}");
         assert!(statistic < CHI2_19_DOF_999, "chi-square {statistic}");
     }
 
@@ -432,6 +476,7 @@ mod tests {
         let probabilities = exact_bin_probabilities(2, 8, &acquisition_2d);
         let draws = paper_draws(2, acquisition_2d, 3000, 3);
         let statistic = chi_square(&draws, 8, &probabilities);
+        eprintln!("chi-square {statistic:.1}");
         assert!(statistic < CHI2_63_DOF_999, "chi-square {statistic}");
     }
 
@@ -440,6 +485,7 @@ mod tests {
         let probabilities = exact_bin_probabilities(2, 8, &acquisition_2d);
         let draws = resampler_draws(2, acquisition_2d, 3000, 4);
         let statistic = chi_square(&draws, 8, &probabilities);
+        eprintln!("chi-square {statistic:.1}");
         assert!(statistic < CHI2_63_DOF_999, "chi-square {statistic}");
     }
 

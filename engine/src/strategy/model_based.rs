@@ -65,14 +65,11 @@ pub enum BoltzmannSampler {
 /// gives a number.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SelectionSettings {
-    /// Greedy maximization of BO and UBO (1200·d evaluations).
+    /// Greedy maximization of BO and UBO (1200·d evaluations), also the start of the paper
+    /// Boltzmann chain.
     pub greedy: GreedySettings,
     /// The Boltzmann sampler of UBO_BOLTZ.
     pub sampler: BoltzmannSampler,
-    /// Greedy search that finds the Boltzmann start point / proposal centre. The paper uses
-    /// the full greedy budget; the start only has to be in a high-density region, so the
-    /// default is smaller.
-    pub boltzmann_start: GreedySettings,
     /// Steps per dimension of the paper sampler (1000).
     pub paper_steps_per_dim: usize,
     /// Sizes of the importance-resampling sampler.
@@ -87,7 +84,6 @@ impl Default for SelectionSettings {
         Self {
             greedy: GreedySettings::default(),
             sampler: BoltzmannSampler::ImportanceResampling,
-            boltzmann_start: GreedySettings { evaluations_per_dim: 150, ..GreedySettings::default() },
             paper_steps_per_dim: PAPER_STEPS_PER_DIM,
             resampler: ResamplerSettings::default(),
             anchors: 5,
@@ -381,35 +377,30 @@ impl ModelFit {
                 let mut target = AcquisitionTarget::new(acquisition, TargetScale::Boltzmann(density));
                 let anchors = self.anchor_points(self.incumbent().as_ref());
                 let selection = &self.config.selection;
-                // The paper starts its chain at the full greedy maximizer; the resampler only
-                // needs a centre in a high-density region.
-                let start_search = match selection.sampler {
-                    BoltzmannSampler::Paper => &selection.greedy,
-                    BoltzmannSampler::ImportanceResampling => &selection.boltzmann_start,
-                };
-                let start = greedy::maximize(
-                    &mut target,
-                    &anchors,
-                    start_search,
-                    &mut self.lazy_rng(LazyStream::BoltzmannStart),
-                )
-                .map(|m| m.point)
-                .or_else(|| anchors.first().cloned())
-                .ok_or_else(|| "no start point for the Boltzmann sampler".to_string())?;
-                let resampler = match selection.sampler {
-                    BoltzmannSampler::Paper => None,
-                    BoltzmannSampler::ImportanceResampling => {
-                        let mut centres = vec![start.clone()];
-                        centres.extend(anchors.iter().cloned());
-                        Some(
-                            ImportanceResampler::build(
-                                &mut target,
-                                &centres,
-                                &selection.resampler,
-                                &mut self.lazy_rng(LazyStream::Resampler),
-                            )
-                            .map_err(|e| e.to_string())?,
+                let (start, resampler) = match selection.sampler {
+                    // The paper starts its chain at the full greedy maximizer.
+                    BoltzmannSampler::Paper => {
+                        let start = greedy::maximize(
+                            &mut target,
+                            &anchors,
+                            &selection.greedy,
+                            &mut self.lazy_rng(LazyStream::BoltzmannStart),
                         )
+                        .map(|m| m.point)
+                        .or_else(|| anchors.first().cloned())
+                        .ok_or_else(|| "no start point for the Boltzmann sampler".to_string())?;
+                        (start, None)
+                    }
+                    // The resampler finds its own mode estimate from its uniform stage.
+                    BoltzmannSampler::ImportanceResampling => {
+                        let resampler = ImportanceResampler::build(
+                            &mut target,
+                            &anchors,
+                            &selection.resampler,
+                            &mut self.lazy_rng(LazyStream::Resampler),
+                        )
+                        .map_err(|e| e.to_string())?;
+                        (resampler.mode().to_vec(), Some(resampler))
                     }
                 };
                 Ok(BoltzmannState { density, start, resampler })

@@ -1,0 +1,111 @@
+//! Shared set-up of the Suggest/refit benchmarks: a study state at n observations in d
+//! dimensions, fitted the way the server fits it (warm-started from the fit at n − 1).
+
+use robopt_engine::config::{AlgorithmSettings, HyperparameterMethod, KernelKind, StrategyKind};
+use robopt_engine::rng::{stage_rng, Stage};
+use robopt_engine::space::UnitPoint;
+use robopt_engine::strategy::{
+    Dataset, FittedModel, ModelStrategy, Observation, ProposalContext, Strategy, WarmStart,
+};
+use robopt_engine::{sobol, EngineError};
+use std::sync::Arc;
+
+/// One benchmark configuration.
+#[derive(Debug, Clone, Copy)]
+pub struct Case {
+    pub kind: StrategyKind,
+    pub method: HyperparameterMethod,
+    pub n: usize,
+    pub dim: usize,
+}
+
+impl Case {
+    pub fn label(&self) -> String {
+        let method = match self.method {
+            HyperparameterMethod::Mcmc => "MCMC",
+            HyperparameterMethod::Map => "MAP",
+        };
+        format!("{}/{}/n{}/d{}", self.kind.name(), method, self.n, self.dim)
+    }
+
+    /// The paper's settings for UBO strategies (Spartan, σ = 0.02); BO uses Matérn-5/2 ARD,
+    /// the usual plain-BO model, and no input noise.
+    pub fn settings(&self) -> AlgorithmSettings {
+        let mut settings = AlgorithmSettings::paper_defaults(self.kind, self.dim);
+        settings.hyperparameters = self.method;
+        settings.initial_trials = 5;
+        if self.kind == StrategyKind::Bo {
+            settings.kernel = KernelKind::Matern52Ard;
+        } else {
+            settings.input_noise = vec![0.02; self.dim];
+        }
+        settings
+    }
+}
+
+/// A smooth multimodal test function on [0, 1]^d (minimized).
+pub fn objective(x: &[f64]) -> f64 {
+    x.iter()
+        .enumerate()
+        .map(|(i, &v)| (3.0 * std::f64::consts::PI * v + i as f64).sin() * 0.5 + (v - 0.3).powi(2))
+        .sum()
+}
+
+/// `n` observations: Sobol points perturbed by a deterministic pseudo-random shift.
+pub fn dataset(n: usize, dim: usize) -> Dataset {
+    let observations = sobol::points(dim, 0, n)
+        .into_iter()
+        .enumerate()
+        .map(|(i, p)| {
+            let x: Vec<f64> =
+                p.0.iter()
+                    .enumerate()
+                    .map(|(j, v)| (v + 0.013 * ((i * 7 + j * 3) % 11) as f64).fract())
+                    .collect();
+            Observation { y: objective(&x), x: UnitPoint(x) }
+        })
+        .collect();
+    Dataset { observations }
+}
+
+/// The study state of `case`: its strategy, the data at n, and the warm start of the fit
+/// at n − 1.
+pub struct Prepared {
+    pub case: Case,
+    pub strategy: ModelStrategy,
+    pub data: Dataset,
+    pub warm: Option<WarmStart>,
+    pub fitted: Arc<dyn FittedModel>,
+}
+
+pub fn prepare(case: Case) -> Result<Prepared, EngineError> {
+    let strategy = ModelStrategy::new(&case.settings(), case.dim)?;
+    let data = dataset(case.n, case.dim);
+    let previous = Dataset { observations: data.observations[..case.n - 1].to_vec() };
+    let warm = strategy
+        .fit(&previous, None, &mut stage_rng(1, previous.observations.len() as u64, Stage::Fit, 0))?
+        .warm_start();
+    let fitted = refit(&strategy, &data, warm.as_ref())?;
+    Ok(Prepared { case, strategy, data, warm, fitted })
+}
+
+/// One refit after a new observation (what the server does once per report).
+pub fn refit(
+    strategy: &ModelStrategy,
+    data: &Dataset,
+    warm: Option<&WarmStart>,
+) -> Result<Arc<dyn FittedModel>, EngineError> {
+    strategy.fit(data, warm, &mut stage_rng(1, data.observations.len() as u64, Stage::Fit, 0))
+}
+
+/// A freshly fitted model with none of its lazily shared state built yet, as the first
+/// Suggest after a refit sees it (conditioning on the same data rebuilds the factors only).
+pub fn fresh(prepared: &Prepared) -> Result<Arc<dyn FittedModel>, EngineError> {
+    prepared.fitted.condition_on(&prepared.data)
+}
+
+/// One Suggest of one point after the initial design.
+pub fn suggest(model: &dyn FittedModel, n: usize, salt: u64) -> Result<Vec<UnitPoint>, EngineError> {
+    let ctx = ProposalContext { next_trial_index: n as u64, pending: &[] };
+    model.propose(&ctx, 1, &mut stage_rng(1, n as u64, Stage::Propose, salt))
+}
