@@ -77,6 +77,13 @@ pub struct SelectionSettings {
     /// How many of the best observed points anchor the greedy search and centre the
     /// resampler's mixture.
     pub anchors: usize,
+    /// The authors' `force_jump` for greedy strategies (algorithm.md §8.1, implemented as
+    /// the spec recommends rather than as their buggy code): when the greedy pick repeats
+    /// each of the last `force_jump` observations, a uniform random point is proposed
+    /// instead. With input noise, UEI keeps a floor of w₀·(ρ̃ − μ(x̃)) > 0 at a sharp
+    /// incumbent however often it is sampled, so without this the greedy search can replay
+    /// one point for the rest of the study. `None` disables it.
+    pub force_jump: Option<usize>,
 }
 
 impl Default for SelectionSettings {
@@ -87,6 +94,7 @@ impl Default for SelectionSettings {
             paper_steps_per_dim: PAPER_STEPS_PER_DIM,
             resampler: ResamplerSettings::default(),
             anchors: 5,
+            force_jump: Some(3),
         }
     }
 }
@@ -305,14 +313,26 @@ impl ModelFit {
             let excluded: Vec<f64> = fantasies.iter().flat_map(|p| p.0.iter().copied()).collect();
             let mut target = Excluding::new(&mut acquisition_target, excluded, MIN_SEPARATION);
             let point = match greedy::maximize(&mut target, &anchors, &self.config.selection.greedy, rng) {
-                Some(found) => UnitPoint(found.point),
-                // EI is zero everywhere (it cannot be, short of a degenerate model): explore.
-                None => super::uniform_point(dim, rng),
+                Some(found) if !self.is_stuck(&found.point) => UnitPoint(found.point),
+                // Stuck on one point (force_jump), or EI zero everywhere: explore.
+                _ => super::uniform_point(dim, rng),
             };
             fantasies.push(point.clone());
             proposals.push(point);
         }
         Ok(proposals)
+    }
+
+    /// Whether `point` repeats each of the last `force_jump` observations (within
+    /// [`MIN_SEPARATION`]): the greedy search is stuck exploiting one point.
+    fn is_stuck(&self, point: &[f64]) -> bool {
+        let Some(window) = self.config.selection.force_jump else { return false };
+        let observations = &self.data.observations;
+        window > 0
+            && observations.len() >= window
+            && observations[observations.len() - window..]
+                .iter()
+                .all(|o| o.x.0.iter().zip(point).all(|(a, b)| (a - b).abs() < MIN_SEPARATION))
     }
 
     /// The ensemble conditioned on the real data plus `fantasies` valued at the ensemble's
@@ -709,6 +729,21 @@ mod tests {
         let fitted = fit(&strategy, &data, 9);
         let draws = propose(fitted.as_ref(), 6, &[], 2, 9);
         assert_ne!(draws[0], draws[1]);
+    }
+
+    #[test]
+    fn force_jump_detects_a_point_replayed_three_times() {
+        let strategy = strategy(StrategyKind::Ubo, 0.02, HyperparameterMethod::Map);
+        let mut data = dataset(5);
+        for y in [0.1, -0.2, 0.3] {
+            data.observations.push(Observation { x: UnitPoint(vec![0.42]), y });
+        }
+        let fit = ModelFit::new(Arc::clone(&strategy.config), data.clone(), None, 0);
+        assert!(fit.is_stuck(&[0.4201]));
+        assert!(!fit.is_stuck(&[0.43]));
+        data.observations.pop();
+        let fit = ModelFit::new(Arc::clone(&strategy.config), data, None, 0);
+        assert!(!fit.is_stuck(&[0.42]), "only two repeats so far");
     }
 
     #[test]
