@@ -684,43 +684,42 @@ mod tests {
         assert!(noisy_noise > 0.05 && noisy_noise > 20.0 * clean_noise, "{clean_noise} vs {noisy_noise}");
     }
 
-    /// Timings at the issue's sizes (n = 100, d = 4). Run in release:
+    /// Timings at the issue's sizes (n = 100, d = 4): thread CPU time, the best of three runs
+    /// each (the machine is shared). Run in release:
     /// `cargo test -p robopt-engine --release --lib -- --ignored --nocapture gp_timings`.
     #[test]
     #[ignore = "prints timings; run in release"]
     fn gp_timings() {
-        use std::time::Instant;
+        use crate::gp::cpu_clock::best_of;
         let data = known_function_data(100, 4, 21);
         for kernel in [KernelKind::Spartan, KernelKind::Matern52Ard] {
             let mut algorithm = AlgorithmSettings::paper_defaults(StrategyKind::UboBoltz, 4);
             algorithm.kernel = kernel;
             let mcmc = ModelSettings::from_algorithm(&algorithm);
             let map = ModelSettings { hyperparameters: HyperparameterMethod::Map, ..mcmc.clone() };
-            let started = Instant::now();
             let first = fit_ensemble(&data, 4, &mcmc, None, &mut rng(1)).expect("fit");
-            let cold = started.elapsed();
-            let started = Instant::now();
-            let warm = fit_ensemble(&data, 4, &mcmc, Some(&first.warm_start()), &mut rng(2)).expect("fit");
-            let warm_time = started.elapsed();
+            let (cold, _) = best_of(5, || fit_ensemble(&data, 4, &mcmc, None, &mut rng(1)).expect("fit"));
+            let (warm_time, warm) = best_of(5, || {
+                fit_ensemble(&data, 4, &mcmc, Some(&first.warm_start()), &mut rng(2)).expect("fit")
+            });
             println!(
-                "{kernel:?} MCMC refit n=100 d=4: cold {:.1} ms, warm {:.1} ms, {} log-posterior evaluations ({:.1} µs each)",
-                cold.as_secs_f64() * 1e3,
-                warm_time.as_secs_f64() * 1e3,
+                "{kernel:?} MCMC refit n=100 d=4: cold {:.1} ms, warm {:.1} ms, {} log-posterior evaluations \
+                 ({:.1} µs each)",
+                cold * 1e3,
+                warm_time * 1e3,
                 warm.evaluations(),
-                warm_time.as_secs_f64() * 1e6 / warm.evaluations() as f64
+                warm_time * 1e6 / warm.evaluations() as f64
             );
-            let started = Instant::now();
-            let map_cold = fit_ensemble(&data, 4, &map, None, &mut rng(3)).expect("map");
-            let map_cold_time = started.elapsed();
-            let started = Instant::now();
-            let map_warm =
-                fit_ensemble(&data, 4, &map, Some(&map_cold.warm_start()), &mut rng(4)).expect("map");
-            let map_warm_time = started.elapsed();
+            let (map_cold_time, map_cold) =
+                best_of(5, || fit_ensemble(&data, 4, &map, None, &mut rng(3)).expect("map"));
+            let (map_warm_time, map_warm) = best_of(5, || {
+                fit_ensemble(&data, 4, &map, Some(&map_cold.warm_start()), &mut rng(4)).expect("map")
+            });
             println!(
                 "{kernel:?} MAP fit: cold {:.1} ms ({} evaluations), warm {:.1} ms ({} evaluations)",
-                map_cold_time.as_secs_f64() * 1e3,
+                map_cold_time * 1e3,
                 map_cold.evaluations(),
-                map_warm_time.as_secs_f64() * 1e3,
+                map_warm_time * 1e3,
                 map_warm.evaluations()
             );
             let m = 1000;
@@ -728,19 +727,18 @@ mod tests {
             let xs = Mat::from_fn(m, 4, |_, _| query_rng.random::<f64>());
             let (mut mean, mut variance) = (vec![0.0; m], vec![0.0; m]);
             let mut ws = warm.workspace();
-            let started = Instant::now();
-            for sample in 0..warm.n_samples() {
-                warm.predict_sample_with(sample, xs.as_ref(), &mut mean, &mut variance, &mut ws);
-            }
-            let predict_time = started.elapsed();
+            let (predict_time, _) = best_of(5, || {
+                for sample in 0..warm.n_samples() {
+                    warm.predict_sample_with(sample, xs.as_ref(), &mut mean, &mut variance, &mut ws);
+                }
+            });
             println!(
                 "{kernel:?} predict mean+variance: {:.2} µs per point per sample ({m} points × {} samples)",
-                predict_time.as_secs_f64() * 1e6 / (m * warm.n_samples()) as f64,
+                predict_time * 1e6 / (m * warm.n_samples()) as f64,
                 warm.n_samples()
             );
-            let started = Instant::now();
-            let _ = warm.condition_on(&data).expect("condition");
-            println!("{kernel:?} condition_on (10 samples): {:.2} ms", started.elapsed().as_secs_f64() * 1e3);
+            let (condition_time, _) = best_of(5, || warm.condition_on(&data).expect("condition"));
+            println!("{kernel:?} condition_on (10 samples): {:.2} ms", condition_time * 1e3);
         }
     }
 }

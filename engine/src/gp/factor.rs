@@ -7,11 +7,15 @@
 //! worked. Duplicated inputs with σ_n² = 0, or a learned noise driven to 0, need this; with
 //! the default σ_n² = 1e−4 it never triggers. All buffers are allocated once, in
 //! [`Factorization::new`].
+//!
+//! The residual r rides along as an extra row: factorizing [[K, ·], [rᵀ, c]] (c huge) gives
+//! L (the leading block) and, as its last row, (L⁻¹r)ᵀ, so the log marginal likelihood needs
+//! no separate triangular solve: the hyperparameter samplers evaluate it ~10⁴ times per fit.
 
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::linalg::cholesky::llt;
-use faer::linalg::triangular_solve::{solve_lower_triangular_in_place, solve_upper_triangular_in_place};
-use faer::{Mat, Par};
+use faer::linalg::triangular_solve::solve_upper_triangular_in_place;
+use faer::{Mat, MatRef, Par};
 
 /// Relative jitters tried, in order, after a plain factorization fails.
 pub const JITTER_LADDER: [f64; 9] = [1e-10, 1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2];
@@ -19,12 +23,17 @@ pub const JITTER_LADDER: [f64; 9] = [1e-10, 1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 
 /// ln(2π).
 const LN_2PI: f64 = 1.837_877_066_409_345_5;
 
+/// The last diagonal entry of the augmented matrix: large enough that its pivot
+/// c − ‖L⁻¹r‖² stays positive for any residual a GP can meet (|L⁻¹r| < 1e149).
+const AUGMENTED_DIAGONAL: f64 = 1e300;
+
 /// Reusable storage for factorizing an n × n kernel matrix and solving with it.
 pub struct Factorization {
-    /// K, then its Cholesky factor L in the lower triangle (the strict upper triangle is
-    /// garbage and never read).
+    /// The augmented (n + 1) × (n + 1) matrix [[K, ·], [rᵀ, c]], then its Cholesky factor in
+    /// the lower triangle: L in the leading block, (L⁻¹r)ᵀ in the last row. The strict upper
+    /// triangle is scratch for faer and never read.
     matrix: Mat<f64>,
-    /// One right-hand side: L⁻¹(y − m), then α.
+    /// One right-hand side, for α.
     rhs: Mat<f64>,
     stack: MemBuffer,
     /// Jitter (absolute) of the last successful factorization.
@@ -41,29 +50,46 @@ impl std::fmt::Debug for Factorization {
 }
 
 impl Factorization {
-    /// Buffers for n × n matrices.
+    /// Buffers for n × n kernel matrices.
     pub fn new(n: usize) -> Self {
         let params = Default::default();
         let req = StackReq::any_of(&[
-            llt::factor::cholesky_in_place_scratch::<f64>(n, Par::Seq, params),
+            llt::factor::cholesky_in_place_scratch::<f64>(n + 1, Par::Seq, params),
             llt::inverse::inverse_scratch::<f64>(n, Par::Seq),
         ]);
-        Self { matrix: Mat::zeros(n, n), rhs: Mat::zeros(n, 1), stack: MemBuffer::new(req), jitter: 0.0 }
+        Self {
+            matrix: Mat::zeros(n + 1, n + 1),
+            rhs: Mat::zeros(n, 1),
+            stack: MemBuffer::new(req),
+            jitter: 0.0,
+        }
     }
 
-    /// Matrix size n.
+    /// Kernel matrix size n.
     pub fn n(&self) -> usize {
-        self.matrix.nrows()
+        self.matrix.nrows() - 1
     }
 
-    /// Assembles K with `assemble(matrix, diag_add)` (which must write the lower triangle and
-    /// diagonal of k(X, X) + diag_add·I) and factorizes it, retrying with the jitter ladder.
-    /// `noise` is the σ_n² the caller adds itself; it only scales the jitter. Returns the
-    /// jitter used, or `None` if even the largest failed (NaN entries, for instance).
-    pub fn factor(&mut self, noise: f64, mut assemble: impl FnMut(&mut Mat<f64>, f64)) -> Option<f64> {
+    /// Assembles K with `assemble(matrix, diag_add)`, which must write the lower triangle and
+    /// diagonal of k(X, X) + diag_add·I into the leading n × n block of `matrix` (an
+    /// (n + 1) × (n + 1) matrix; row and column n are this type's), and factorizes it together
+    /// with the residual `residual` (n values), retrying with the jitter ladder. `noise` is
+    /// the σ_n² the caller adds itself; it only scales the jitter. Returns the jitter used,
+    /// or `None` if even the largest failed (NaN entries, for instance).
+    pub fn factor(
+        &mut self,
+        noise: f64,
+        residual: &[f64],
+        mut assemble: impl FnMut(&mut Mat<f64>, f64),
+    ) -> Option<f64> {
+        let n = self.n();
         let diag_scale = 1.0 + noise;
         for jitter in std::iter::once(0.0).chain(JITTER_LADDER.iter().map(|j| j * diag_scale)) {
             assemble(&mut self.matrix, noise + jitter);
+            for (b, &value) in residual.iter().enumerate().take(n) {
+                self.matrix[(n, b)] = value;
+            }
+            self.matrix[(n, n)] = AUGMENTED_DIAGONAL;
             let stack = MemStack::new(&mut self.stack);
             let factored = llt::factor::cholesky_in_place(
                 self.matrix.as_mut(),
@@ -72,9 +98,14 @@ impl Factorization {
                 stack,
                 Default::default(),
             );
-            if factored.is_ok() {
-                self.jitter = jitter;
-                return Some(jitter);
+            match factored {
+                Ok(_) => {
+                    self.jitter = jitter;
+                    return Some(jitter);
+                }
+                // Only the residual's own pivot failed: K is fine, r is absurd (|r| ~ 1e150).
+                Err(llt::factor::LltError::NonPositivePivot { index }) if index == n => return None,
+                Err(_) => {}
             }
         }
         None
@@ -85,39 +116,43 @@ impl Factorization {
         self.jitter
     }
 
-    /// The Cholesky factor L (lower triangle only is meaningful).
-    pub fn chol(&self) -> &Mat<f64> {
-        &self.matrix
+    /// The Cholesky factor L of K (n × n; lower triangle only is meaningful).
+    pub fn chol(&self) -> MatRef<'_, f64> {
+        let n = self.n();
+        self.matrix.as_ref().submatrix(0, 0, n, n)
     }
 
-    /// log N(y; m, K) = −½ rᵀK⁻¹r − ½ ln|K| − (n/2) ln 2π for the residual r = y − m, after a
-    /// successful [`factor`](Self::factor). Leaves L⁻¹r in the right-hand side buffer.
-    pub fn log_marginal_likelihood(&mut self, residual: &[f64]) -> f64 {
+    /// log N(y; m, K) = −½ rᵀK⁻¹r − ½ ln|K| − (n/2) ln 2π for the residual r = y − m passed
+    /// to the last successful [`factor`](Self::factor).
+    pub fn log_marginal_likelihood(&self) -> f64 {
         let n = self.n();
-        let rhs = self.rhs.col_as_slice_mut(0);
-        rhs.copy_from_slice(residual);
-        solve_lower_triangular_in_place(self.matrix.as_ref(), self.rhs.as_mut(), Par::Seq);
-        let quad: f64 = self.rhs.col_as_slice(0).iter().map(|v| v * v).sum();
+        let quad: f64 = (0..n).map(|b| self.matrix[(n, b)] * self.matrix[(n, b)]).sum();
         let half_log_det: f64 = (0..n).map(|i| self.matrix[(i, i)].ln()).sum();
         -0.5 * quad - half_log_det - 0.5 * n as f64 * LN_2PI
     }
 
-    /// α = K⁻¹r, after [`log_marginal_likelihood`](Self::log_marginal_likelihood) left L⁻¹r
-    /// in place.
+    /// α = K⁻¹r = L⁻ᵀ(L⁻¹r), after a successful [`factor`](Self::factor).
     pub fn alpha_into(&mut self, out: &mut [f64]) {
-        solve_upper_triangular_in_place(self.matrix.as_ref().transpose(), self.rhs.as_mut(), Par::Seq);
+        let n = self.n();
+        for (b, slot) in self.rhs.col_as_slice_mut(0).iter_mut().enumerate() {
+            *slot = self.matrix[(n, b)];
+        }
+        let chol = self.matrix.as_ref().submatrix(0, 0, n, n);
+        solve_upper_triangular_in_place(chol.transpose(), self.rhs.as_mut(), Par::Seq);
         out.copy_from_slice(self.rhs.col_as_slice(0));
     }
 
     /// Writes the lower triangle (with diagonal) of K⁻¹ = L⁻ᵀL⁻¹ into `out` (n × n).
     pub fn inverse_into(&mut self, out: &mut Mat<f64>) {
+        let n = self.n();
         let stack = MemStack::new(&mut self.stack);
-        llt::inverse::inverse(out.as_mut(), self.matrix.as_ref(), Par::Seq, stack);
+        let chol = self.matrix.as_ref().submatrix(0, 0, n, n);
+        llt::inverse::inverse(out.as_mut(), chol, Par::Seq, stack);
     }
 
-    /// Moves the factor out (for a fitted GP that keeps it).
-    pub fn into_chol(self) -> Mat<f64> {
-        self.matrix
+    /// A copy of L (n × n), for a fitted GP that keeps it.
+    pub fn chol_to_owned(&self) -> Mat<f64> {
+        self.chol().to_owned()
     }
 }
 
@@ -141,9 +176,9 @@ mod tests {
     #[test]
     fn likelihood_alpha_and_inverse_match_a_direct_computation() {
         let mut fact = Factorization::new(3);
-        assert_eq!(fact.factor(0.0, write_example), Some(0.0));
         let residual = [1.0, -0.5, 0.25];
-        let lml = fact.log_marginal_likelihood(&residual);
+        assert_eq!(fact.factor(0.0, &residual, write_example), Some(0.0));
+        let lml = fact.log_marginal_likelihood();
         // Direct: det and inverse by cofactors.
         let a = [[4.0, 2.0, 0.6], [2.0, 3.0, 0.4], [0.6, 0.4, 2.0]];
         let det = a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1])
@@ -185,14 +220,21 @@ mod tests {
     fn a_singular_matrix_is_factorized_with_jitter_and_an_indefinite_one_fails_cleanly() {
         let mut fact = Factorization::new(2);
         // [[1, 1], [1, 1]] is singular: needs jitter.
-        let jitter = fact.factor(0.0, |m, add| {
+        let jitter = fact.factor(0.0, &[0.3, 0.2], |m, add| {
             m[(0, 0)] = 1.0 + add;
             m[(1, 0)] = 1.0;
             m[(1, 1)] = 1.0 + add;
         });
         assert!(jitter.is_some_and(|j| j > 0.0 && j <= 1e-2), "jitter {jitter:?}");
-        assert!(fact.log_marginal_likelihood(&[0.3, 0.2]).is_finite());
-        // NaN never factorizes.
-        assert_eq!(fact.factor(0.0, |m, _| m.fill(f64::NAN)), None);
+        assert!(fact.log_marginal_likelihood().is_finite());
+        // NaN never factorizes, and neither does an absurd residual.
+        assert_eq!(fact.factor(0.0, &[0.3, 0.2], |m, _| m.fill(f64::NAN)), None);
+        let identity = |m: &mut Mat<f64>, add: f64| {
+            m[(0, 0)] = 1.0 + add;
+            m[(1, 0)] = 0.0;
+            m[(1, 1)] = 1.0 + add;
+        };
+        assert_eq!(fact.factor(0.0, &[1e160, 0.0], identity), None);
+        assert_eq!(fact.factor(0.0, &[1e140, 0.0], identity), Some(0.0));
     }
 }

@@ -70,11 +70,11 @@ impl FactorizedGp {
         }
         let mut factorization = Factorization::new(kernel.n());
         let jitter = factorization
-            .factor(noise_variance, |matrix, diag_add| kernel.assemble(diag_add, matrix))
+            .factor(noise_variance, residual, |matrix, diag_add| kernel.assemble(diag_add, matrix))
             .ok_or(EngineError::NotPositiveDefinite {
                 jitter: super::JITTER_LADDER[super::JITTER_LADDER.len() - 1] * (1.0 + noise_variance),
             })?;
-        let log_marginal_likelihood = factorization.log_marginal_likelihood(residual);
+        let log_marginal_likelihood = factorization.log_marginal_likelihood();
         let mut alpha = vec![0.0; kernel.n()];
         factorization.alpha_into(&mut alpha);
         if !log_marginal_likelihood.is_finite() || alpha.iter().any(|a| !a.is_finite()) {
@@ -83,7 +83,7 @@ impl FactorizedGp {
         Ok(Self {
             cross: CrossKernel::new(kernel.spec().clone(), kernel.points().clone(), &hyper[..n_kernel]),
             hyper: hyper.to_vec(),
-            chol: factorization.into_chol(),
+            chol: factorization.chol_to_owned(),
             alpha,
             transform,
             noise_variance,

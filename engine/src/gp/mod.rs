@@ -10,6 +10,8 @@
 //!   MAP), fitted by [`fit_ensemble`] under [`ModelSettings`]; it implements
 //!   [`crate::posterior::Posterior`].
 
+#[cfg(test)]
+pub(crate) mod cpu_clock;
 mod ensemble;
 mod factor;
 mod fitted;

@@ -152,7 +152,7 @@ impl HyperTarget {
         // an earlier, rejected kernel proposal may have staged).
         let staged_kernel = staged && matches!(self.proposal, Some((coord, _)) if coord < n_kernel);
         let kernel = &self.kernel;
-        let factored = self.factorization.factor(noise, |matrix, diag_add| {
+        let factored = self.factorization.factor(noise, &self.residual, |matrix, diag_add| {
             if staged_kernel {
                 kernel.assemble_staged(diag_add, matrix);
             } else {
@@ -162,7 +162,7 @@ impl HyperTarget {
         if factored.is_none() {
             return f64::NEG_INFINITY;
         }
-        let value = self.factorization.log_marginal_likelihood(&self.residual) + log_prior;
+        let value = self.factorization.log_marginal_likelihood() + log_prior;
         if value.is_finite() {
             value
         } else {
@@ -297,5 +297,61 @@ mod tests {
                 assert_relative_eq!(grad[coord], numeric, max_relative = 1e-5, epsilon = 1e-6);
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod timing {
+    use super::*;
+    use crate::hyper::NoiseModel;
+    use crate::kernel::SpartanSpec;
+    use rand::{Rng, SeedableRng};
+
+    /// Where one log-posterior evaluation spends its time at n = 100, d = 4. Run in release:
+    /// `cargo test -p robopt-engine --release --lib -- --ignored --nocapture evaluation_breakdown`.
+    #[test]
+    #[ignore = "prints timings; run in release"]
+    fn evaluation_breakdown() {
+        let (n, dim) = (100, 4);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let rows: Vec<Vec<f64>> = (0..n).map(|_| (0..dim).map(|_| rng.random::<f64>()).collect()).collect();
+        let points = PointSet::from_rows(dim, rows.iter().map(Vec::as_slice)).expect("rows");
+        let residual: Vec<f64> = (0..n).map(|_| rng.random::<f64>() - 0.5).collect();
+        let layout = HyperLayout {
+            kernel: KernelSpec::Spartan(SpartanSpec::default()),
+            dim,
+            noise: NoiseModel::Fixed(1e-4),
+        };
+        let hyper = layout.prior().means;
+        let mut kernel = TrainingKernel::new(layout.kernel.clone(), points.clone(), &hyper);
+        let mut matrix = Mat::zeros(n, n);
+        let reps = 500;
+        let time = |label: &str, f: &mut dyn FnMut()| {
+            let (seconds, ()) = crate::gp::cpu_clock::best_of(5, || {
+                for _ in 0..reps {
+                    f();
+                }
+            });
+            println!("{label}: {:.2} µs (thread CPU time)", seconds * 1e6 / reps as f64);
+        };
+        time("stage a lengthscale (r² update + Matérn over 4950 pairs)", &mut || kernel.stage(5, 0.3));
+        time("stage a centre coordinate (100 weights)", &mut || kernel.stage(1, 0.45));
+        time("assemble K (2 components)", &mut || kernel.assemble_staged(1e-4, &mut matrix));
+        let mut factorization = Factorization::new(n);
+        time("assemble + Cholesky (augmented with the residual)", &mut || {
+            factorization.factor(1e-4, &residual, |m, add| kernel.assemble(add, m));
+            factorization.log_marginal_likelihood();
+        });
+        let mut target = HyperTarget::new(layout, points, residual, &hyper);
+        time("full proposal (lengthscale)", &mut || {
+            target.propose(5, 0.3);
+        });
+        time("full proposal (centre)", &mut || {
+            target.propose(1, 0.45);
+        });
+        let mut grad = vec![0.0; hyper.len()];
+        time("value and gradient", &mut || {
+            target.value_and_gradient(&hyper, &mut grad);
+        });
     }
 }

@@ -2,10 +2,11 @@
 //! algorithm.md §3), evaluated from the *squared* scaled distance r² because that is what the
 //! ARD kernels cache (r² = Σ_i (x_i − x′_i)²/ℓ_i²).
 //!
-//! The batch form [`matern52_batch`] is the hot loop of every hyperparameter evaluation: it
-//! is written without branches so that the compiler vectorizes it, and on x86-64 it is
-//! compiled a second time for AVX2 + FMA and picked at run time (the workspace builds for
-//! baseline x86-64, whose two-lane SSE2 would leave most of the machine idle).
+//! The batch forms ([`matern52_batch`], [`matern52_update_batch`]) are the hot loop of every
+//! hyperparameter evaluation: they are written without branches so that the compiler
+//! vectorizes them, and on x86-64 they are also compiled for AVX2 + FMA and for AVX-512 and
+//! picked at run time (the workspace builds for baseline x86-64, whose two-lane SSE2 would
+//! leave most of the machine idle).
 
 /// √5, the Matérn-5/2 scale factor.
 pub const SQRT_5: f64 = 2.236_067_977_499_79;
@@ -40,64 +41,86 @@ pub fn matern52_dk_dsq_from_value(r_sq: f64, k: f64) -> f64 {
     -(5.0 / 6.0) * k * (1.0 + s) / (1.0 + s + s * s / 3.0)
 }
 
-/// `out[p] = matern52_from_sq(r_sq[p])` for every p (the slices must have equal length; the
-/// shorter length wins otherwise).
-pub fn matern52_batch(r_sq: &[f64], out: &mut [f64]) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-            // SAFETY: the CPU supports AVX2 and FMA (checked just above), which is the only
-            // requirement of `matern52_batch_avx2`.
-            unsafe { matern52_batch_avx2(r_sq, out) };
-            return;
+/// Batch kernel values below this are returned as 0. Such correlations (r > 115) are far below
+/// anything a factorization of a unit-diagonal matrix resolves, but they, and the products
+/// that Cholesky elimination forms from them, would be subnormal numbers, on which x86
+/// arithmetic is about a hundred times slower.
+pub const NEGLIGIBLE_CORRELATION: f64 = 1e-100;
+
+/// Defines `pub fn $name(args)` whose body is compiled three times, for AVX-512, for AVX2 +
+/// FMA and for baseline x86-64, and picks the best the CPU supports at run time. The body
+/// must only call `#[inline(always)]` helpers so that they inherit the target features.
+macro_rules! multiversion {
+    ($(#[$doc:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
+        $(#[$doc])*
+        pub fn $name($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,avx2,fma")]
+                fn with_avx512($($arg: $ty),*) $body
+                #[target_feature(enable = "avx2,fma")]
+                fn with_avx2($($arg: $ty),*) $body
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU supports AVX-512F (and hence AVX2 and FMA), checked
+                    // just above; that is the only requirement of `with_avx512`.
+                    unsafe { with_avx512($($arg),*) };
+                    return;
+                }
+                if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                    // SAFETY: the CPU supports AVX2 and FMA, checked just above; that is the
+                    // only requirement of `with_avx2`.
+                    unsafe { with_avx2($($arg),*) };
+                    return;
+                }
+            }
+            $body
+        }
+    };
+}
+
+pub(crate) use multiversion;
+
+multiversion! {
+    /// `out[p] = matern52_from_sq(r_sq[p])` for every p, up to the flush of
+    /// [`NEGLIGIBLE_CORRELATION`] (the shorter slice's length wins).
+    fn matern52_batch(r_sq: &[f64], out: &mut [f64]) {
+        for (o, &r2) in out.iter_mut().zip(r_sq) {
+            *o = matern52_scalar_inline(r2);
         }
     }
-    matern52_batch_portable(r_sq, out);
 }
 
-/// `values[p] ← matern52_from_sq(values[p])` in place.
-pub fn matern52_batch_in_place(values: &mut [f64]) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-            // SAFETY: the CPU supports AVX2 and FMA (checked just above), which is the only
-            // requirement of `matern52_in_place_avx2`.
-            unsafe { matern52_in_place_avx2(values) };
-            return;
+multiversion! {
+    /// `values[p] ← matern52_from_sq(values[p])` in place, up to the flush of
+    /// [`NEGLIGIBLE_CORRELATION`].
+    fn matern52_batch_in_place(values: &mut [f64]) {
+        for value in values.iter_mut() {
+            *value = matern52_scalar_inline(*value);
         }
     }
-    matern52_in_place_portable(values);
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn matern52_in_place_avx2(values: &mut [f64]) {
-    matern52_in_place_portable(values);
-}
-
-#[inline(always)]
-fn matern52_in_place_portable(values: &mut [f64]) {
-    for value in values.iter_mut() {
-        *value = matern52_scalar_inline(*value);
+multiversion! {
+    /// One lengthscale changed: `scaled_out[p] = scaled[p] + delta·sq_diff[p]` (the new r²)
+    /// and `k_out[p]` its Matérn value, in one pass.
+    fn matern52_update_batch(scaled: &[f64], sq_diff: &[f64], delta: f64, scaled_out: &mut [f64], k_out: &mut [f64]) {
+        for (((out_sq, out_k), &committed), &diff) in scaled_out.iter_mut().zip(k_out.iter_mut()).zip(scaled).zip(sq_diff) {
+            let r_sq = committed + delta * diff;
+            *out_sq = r_sq;
+            *out_k = matern52_scalar_inline(r_sq);
+        }
     }
 }
 
 #[inline(always)]
 fn matern52_scalar_inline(r_sq: f64) -> f64 {
     let s = SQRT_5 * clamp_sq(r_sq).sqrt();
-    (1.0 + s + s * s * (1.0 / 3.0)) * exp_neg(s)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn matern52_batch_avx2(r_sq: &[f64], out: &mut [f64]) {
-    matern52_batch_portable(r_sq, out);
-}
-
-#[inline(always)]
-fn matern52_batch_portable(r_sq: &[f64], out: &mut [f64]) {
-    for (o, &r2) in out.iter_mut().zip(r_sq) {
-        *o = matern52_scalar_inline(r2);
+    let k = (1.0 + s + s * s * (1.0 / 3.0)) * exp_neg(s);
+    // Flush negligible correlations to 0 (see `NEGLIGIBLE_CORRELATION`); NaN stays NaN.
+    if k < NEGLIGIBLE_CORRELATION {
+        0.0
+    } else {
+        k
     }
 }
 

@@ -7,6 +7,12 @@
 //! computed in log space and normalized by the largest log weight, so they stay finite and
 //! sum (squared) to 1 for any finite x, even far outside the cube where every ω underflows.
 
+/// Weights below this are set to 0. A product λ_j(a)λ_j(b) below 1e−100 contributes nothing
+/// a Cholesky factor of a matrix with unit diagonal can resolve, but such products, and
+/// the products of them that elimination forms, would be subnormal numbers, on which x86
+/// arithmetic is about a hundred times slower.
+pub const NEGLIGIBLE_WEIGHT: f64 = 1e-50;
+
 /// Whether the Spartan weighting functions are bumps or densities.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum WeightForm {
@@ -80,7 +86,8 @@ impl SpartanSpec {
             total += *slot;
         }
         for slot in lambda.iter_mut().take(n_local + 1) {
-            *slot = (*slot / total).sqrt();
+            let weight = (*slot / total).sqrt();
+            *slot = if weight < NEGLIGIBLE_WEIGHT { 0.0 } else { weight };
         }
     }
 

@@ -16,8 +16,12 @@
 //! change is first *staged* (so the slice sampler can evaluate a candidate) and either
 //! *committed* (the candidate was accepted) or simply overwritten by the next stage.
 
+use super::matern::multiversion;
 use super::{column_offset, matern, n_pairs, CoordinateRole, KernelSpec, PointSet};
 use faer::Mat;
+
+/// Off-diagonal kernel-matrix entries below this are stored as 0 (see the assembly).
+pub const NEGLIGIBLE_ENTRY: f64 = 1e-100;
 
 /// k(X, X) for one training set, for any θ, with per-coordinate incremental updates.
 #[derive(Debug, Clone)]
@@ -176,12 +180,13 @@ impl TrainingKernel {
                 let cache = &self.components[component];
                 let delta = (-2.0 * value).exp() - cache.inv_sq_len[length_dim];
                 let diffs = &self.sq_diff[length_dim * self.n_pairs..(length_dim + 1) * self.n_pairs];
-                for ((staged, &committed), &diff) in
-                    self.staged_scaled.iter_mut().zip(&cache.scaled).zip(diffs)
-                {
-                    *staged = committed + delta * diff;
-                }
-                matern::matern52_batch(&self.staged_scaled, &mut self.staged_base);
+                matern::matern52_update_batch(
+                    &cache.scaled,
+                    diffs,
+                    delta,
+                    &mut self.staged_scaled,
+                    &mut self.staged_base,
+                );
                 self.staged = Staged::Lengthscale { component, dim: length_dim, value };
             }
         }
@@ -244,7 +249,7 @@ impl TrainingKernel {
             _ => self.components[component].base.as_slice(),
         };
         for b in 0..n {
-            let column = &mut out.col_as_slice_mut(b)[b..];
+            let column = &mut out.col_as_slice_mut(b)[b..n];
             let offset = column_offset(n, b);
             let pairs = offset..offset + (n - 1 - b);
             if lambda.is_empty() {
@@ -253,21 +258,19 @@ impl TrainingKernel {
                 continue;
             }
             let mut diag = 0.0;
-            for component in 0..self.components.len() {
+            let n_components = self.components.len();
+            for component in 0..n_components {
                 let weights = &lambda[component * n..(component + 1) * n];
                 let weight_b = weights[b];
                 diag += weight_b * weight_b;
-                let base = &base_of(component)[pairs.clone()];
-                let below = &mut column[1..];
-                if component == 0 {
-                    for ((slot, &k), &weight_a) in below.iter_mut().zip(base).zip(&weights[b + 1..]) {
-                        *slot = weight_b * weight_a * k;
-                    }
-                } else {
-                    for ((slot, &k), &weight_a) in below.iter_mut().zip(base).zip(&weights[b + 1..]) {
-                        *slot += weight_b * weight_a * k;
-                    }
-                }
+                weighted_product(
+                    &mut column[1..],
+                    &weights[b + 1..],
+                    &base_of(component)[pairs.clone()],
+                    weight_b,
+                    component > 0,
+                    component + 1 == n_components,
+                );
             }
             column[0] = diag + diag_add;
         }
@@ -364,6 +367,25 @@ impl TrainingKernel {
             self.spec.weights(theta, &self.point_buf, &mut self.weight_buf);
             for (component, &weight) in self.weight_buf.iter().enumerate() {
                 out[component * n + a] = weight;
+            }
+        }
+    }
+}
+
+multiversion! {
+    /// `out[i] (+)= factor·weights[i]·base[i]` (added when `accumulate`), then, when `flush`,
+    /// entries below [`NEGLIGIBLE_ENTRY`] set to 0: such entries are 0 to any factorization
+    /// of a unit-diagonal matrix, but the products elimination forms from them would be
+    /// subnormal numbers, on which x86 arithmetic is ~100× slower.
+    fn weighted_product(out: &mut [f64], weights: &[f64], base: &[f64], factor: f64, accumulate: bool, flush: bool) {
+        let flush_value = |value: f64| if flush && value < NEGLIGIBLE_ENTRY { 0.0 } else { value };
+        if accumulate {
+            for ((slot, &k), &weight) in out.iter_mut().zip(base).zip(weights) {
+                *slot = flush_value(*slot + factor * weight * k);
+            }
+        } else {
+            for ((slot, &k), &weight) in out.iter_mut().zip(base).zip(weights) {
+                *slot = flush_value(factor * weight * k);
             }
         }
     }
