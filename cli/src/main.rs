@@ -1,1 +1,120 @@
-fn main() {}
+//! `robopt`: the command line for people and scripts.
+//!
+//! It only parses flags and prints: every RPC goes through the typed client in
+//! `robopt-client`, and every spec rule lives there too (STYLE §9.1). Results go to stdout —
+//! an aligned table by default, JSON with `--json`, CSV for `trials --csv` — and errors go to
+//! stderr as one line, `robopt: CODE: message`, with exit code 2 (STYLE §9.2).
+//!
+//! # Layout
+//! - this file: global flags, the subcommand tree, exit codes.
+//! - [`commands`]: one module per command group, each `async fn` taking a connection and an
+//!   output sink.
+//! - [`output`]: table, JSON and CSV rendering (pure functions, unit-tested).
+//! - [`failure`]: turning any error into the one-line message and its gRPC code.
+
+mod commands;
+mod failure;
+mod output;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+use commands::study::StudyCommand;
+use commands::trials::{BestArgs, ReportArgs, SuggestArgs, TrialsArgs};
+
+/// Exit code for every error, as ripgrep does (clap's usage errors exit with 2 as well).
+const EXIT_ERROR: u8 = 2;
+
+/// robopt: robust Bayesian optimization as a service. Create a study, let workers pull
+/// suggestions and report outcomes, read the recommendation.
+#[derive(Debug, Parser)]
+#[command(name = "robopt", version, about, long_about = None)]
+pub struct Cli {
+    /// Server URL (http://host:port, or https://host:port with --tls-ca).
+    #[arg(long, global = true, help_heading = "Global options", env = "ROBOPT_SERVER", default_value = robopt_client::DEFAULT_URL)]
+    server: String,
+    /// File holding the bearer token the server was started with (--auth-token-file).
+    #[arg(
+        long,
+        global = true,
+        help_heading = "Global options",
+        env = "ROBOPT_TOKEN_FILE",
+        value_name = "FILE"
+    )]
+    token_file: Option<PathBuf>,
+    /// PEM file of the CA that signed the server's TLS certificate (for https:// URLs).
+    #[arg(long, global = true, help_heading = "Global options", env = "ROBOPT_TLS_CA", value_name = "FILE")]
+    tls_ca: Option<PathBuf>,
+    /// Name to check the server's certificate against, if not the URL's host.
+    #[arg(long, global = true, help_heading = "Global options", value_name = "NAME")]
+    tls_domain: Option<String>,
+    /// How many times to re-dial a server that is not up yet, with backoff.
+    #[arg(long, global = true, help_heading = "Global options", default_value_t = 3, value_name = "N")]
+    connect_retries: u32,
+    /// Print JSON (proto3 JSON names, as grpcurl) instead of a table.
+    #[arg(long, global = true, help_heading = "Global options")]
+    json: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+/// The subcommands. Long-running ones (`demo`, `experiment`) will join this list in
+/// their own modules under `commands/`.
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Create, list, show or delete studies.
+    #[command(subcommand)]
+    Study(StudyCommand),
+    /// Lease trials to a worker: prints the parameters to evaluate.
+    Suggest(SuggestArgs),
+    /// Report a trial's outcome: a value, or a failure.
+    Report(ReportArgs),
+    /// List a study's trials.
+    Trials(TrialsArgs),
+    /// Show the study's current recommendation.
+    Best(BestArgs),
+    /// List the built-in evaluators (benchmark objectives) for `study create --from-evaluator`.
+    Evaluators,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let server = cli.server.clone();
+    let runtime = match tokio::runtime::Builder::new_current_thread().enable_all().build() {
+        Ok(runtime) => runtime,
+        Err(error) => {
+            eprintln!("robopt: INTERNAL: cannot start the async runtime: {error}");
+            return ExitCode::from(EXIT_ERROR);
+        }
+    };
+    match runtime.block_on(commands::run(cli)) {
+        Ok(()) => ExitCode::SUCCESS,
+        // A closed pipe (`robopt trials … | head`) means the reader has what it wanted.
+        Err(error) if failure::is_broken_pipe(&error) => ExitCode::SUCCESS,
+        Err(error) => {
+            eprintln!("robopt: {}", failure::one_line(&error, &server));
+            ExitCode::from(EXIT_ERROR)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::CommandFactory;
+
+    #[test]
+    fn the_command_tree_is_consistent() {
+        Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn global_flags_work_after_the_subcommand() {
+        let cli =
+            Cli::try_parse_from(["robopt", "study", "list", "--json", "--server", "http://h:1"]).unwrap();
+        assert!(cli.json);
+        assert_eq!(cli.server, "http://h:1");
+    }
+}

@@ -26,7 +26,7 @@ pub mod json;
 pub mod spec;
 
 pub use client::Client;
-pub use connect::{Backoff, BearerAuth, ConnectOptions};
+pub use connect::{Backoff, BearerAuth, ConnectOptions, DEFAULT_URL};
 pub use error::ClientError;
 
 /// The generated API types, re-exported so callers need no direct `robopt-proto` dependency.
