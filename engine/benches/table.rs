@@ -10,7 +10,8 @@
 //! ROBOPT_BENCH_SKIP_REFIT=1 …                                   # time Suggests only (profiling)
 //! ```
 //!
-//! "Suggest" is `propose(count = 1)` on a model just conditioned on the data, so it includes
+//! Each cell is "median wall time (median thread CPU time)" in ms; on a shared machine the CPU
+//! time is the number to compare. "Suggest" is `propose(count = 1)` on a model just conditioned on the data, so it includes
 //! the work the first Suggest after a refit does (the unscented incumbent and, for
 //! UBO_BOLTZ, the sampler's candidate set); later Suggests of the same fit are cheaper.
 
@@ -20,13 +21,48 @@ use common::{fresh, prepare, refit, suggest, Case};
 use robopt_engine::config::{HyperparameterMethod, StrategyKind};
 use std::time::{Duration, Instant};
 
-fn median(mut samples: Vec<Duration>) -> Duration {
-    samples.sort();
-    samples[samples.len() / 2]
+/// CPU time consumed by the calling thread (CLOCK_THREAD_CPUTIME_ID): on a machine shared
+/// with other jobs, wall time includes waiting for a core, CPU time does not.
+fn thread_cpu_time() -> Duration {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: `ts` is a valid out-pointer and the clock id a constant Linux supports.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    if rc != 0 {
+        return Duration::ZERO;
+    }
+    Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
 }
 
-fn millis(d: Duration) -> String {
-    format!("{:.1}", d.as_secs_f64() * 1e3)
+/// Wall and thread-CPU time of one call of `f`.
+fn timed<T>(f: impl FnOnce() -> T) -> (Duration, Duration) {
+    let (wall, cpu) = (Instant::now(), thread_cpu_time());
+    std::hint::black_box(f());
+    (wall.elapsed(), thread_cpu_time().saturating_sub(cpu))
+}
+
+/// Wall and CPU samples of one measured operation.
+#[derive(Default)]
+struct Samples {
+    wall: Vec<Duration>,
+    cpu: Vec<Duration>,
+}
+
+impl Samples {
+    fn push(&mut self, (wall, cpu): (Duration, Duration)) {
+        self.wall.push(wall);
+        self.cpu.push(cpu);
+    }
+
+    /// "wall (cpu)" medians in milliseconds, or "–" when nothing was timed.
+    fn cell(mut self) -> String {
+        if self.wall.is_empty() {
+            return "–".into();
+        }
+        self.wall.sort();
+        self.cpu.sort();
+        let ms = |d: Duration| d.as_secs_f64() * 1e3;
+        format!("{:.1} ({:.1})", ms(self.wall[self.wall.len() / 2]), ms(self.cpu[self.cpu.len() / 2]))
+    }
 }
 
 fn main() {
@@ -39,9 +75,7 @@ fn main() {
     let only = std::env::var("ROBOPT_BENCH_ONLY").unwrap_or_default();
     let (ns, dims): (Vec<usize>, Vec<usize>) =
         if grid == "quick" { (vec![100], vec![4]) } else { (vec![25, 50, 100, 200], vec![1, 2, 4]) };
-    println!(
-        "| strategy | hyperparameters | n | d | Suggest p50 (ms) | Later Suggest p50 (ms) | refit p50 (ms) |"
-    );
+    println!("| strategy | hyperparameters | n | d | Suggest p50 ms wall (CPU) | later Suggest | refit |");
     println!("|---|---|---|---|---|---|---|");
     for kind in [StrategyKind::Bo, StrategyKind::Ubo, StrategyKind::UboBoltz] {
         for method in [HyperparameterMethod::Map, HyperparameterMethod::Mcmc] {
@@ -58,24 +92,18 @@ fn main() {
                             continue;
                         }
                     };
-                    let mut first = Vec::with_capacity(reps);
-                    let mut later = Vec::with_capacity(reps);
-                    let mut refits = Vec::with_capacity(reps);
+                    let (mut first, mut later, mut refits) =
+                        (Samples::default(), Samples::default(), Samples::default());
                     for rep in 0..reps {
                         let model = fresh(&prepared).expect("condition");
-                        let start = Instant::now();
-                        suggest(model.as_ref(), n, rep as u64).expect("suggest");
-                        first.push(start.elapsed());
-                        let start = Instant::now();
-                        suggest(model.as_ref(), n, 100 + rep as u64).expect("suggest");
-                        later.push(start.elapsed());
-                        if skip_refit {
-                            refits.push(Duration::ZERO);
-                            continue;
+                        first.push(timed(|| suggest(model.as_ref(), n, rep as u64).expect("suggest")));
+                        later.push(timed(|| suggest(model.as_ref(), n, 100 + rep as u64).expect("suggest")));
+                        if !skip_refit {
+                            refits.push(timed(|| {
+                                refit(&prepared.strategy, &prepared.data, prepared.warm.as_ref())
+                                    .expect("refit")
+                            }));
                         }
-                        let start = Instant::now();
-                        refit(&prepared.strategy, &prepared.data, prepared.warm.as_ref()).expect("refit");
-                        refits.push(start.elapsed());
                     }
                     let method_name = if method == HyperparameterMethod::Mcmc { "MCMC" } else { "MAP" };
                     println!(
@@ -84,9 +112,9 @@ fn main() {
                         method_name,
                         n,
                         dim,
-                        millis(median(first)),
-                        millis(median(later)),
-                        millis(median(refits))
+                        first.cell(),
+                        later.cell(),
+                        refits.cell()
                     );
                 }
             }

@@ -119,15 +119,15 @@ pub struct ResamplerSettings {
 
 impl Default for ResamplerSettings {
     /// Sizes chosen so that at n = 100, d = 4 (10 GP samples × 9 sigma points per
-    /// candidate) the set costs about 530 acquisition evaluations; the chi-square tests in
+    /// candidate) the set costs about 390 acquisition evaluations; the chi-square tests in
     /// this module pass with these values.
     fn default() -> Self {
         Self {
-            uniform_per_dim: 48,
+            uniform_per_dim: 32,
             min_uniform: 64,
-            mixture_per_dim: 64,
+            mixture_per_dim: 48,
             min_mixture: 128,
-            polish_per_dim: 20,
+            polish_per_dim: 16,
             defensive_share: 0.2,
             widths: vec![0.1, 0.03, 0.01],
             resampled_centres: 8,
@@ -487,6 +487,68 @@ mod tests {
         let statistic = chi_square(&draws, 8, &probabilities);
         eprintln!("chi-square {statistic:.1}");
         assert!(statistic < CHI2_63_DOF_999, "chi-square {statistic}");
+    }
+
+    /// A 4-D landscape whose marginals have closed forms: two axis-aligned Gaussian bumps
+    /// (a narrow one and a broad one) on a uniform floor.
+    const BUMPS_4D: [(f64, [f64; 4], f64); 2] =
+        [(1.0, [0.2, 0.7, 0.4, 0.85], 0.03), (0.3, [0.65, 0.3, 0.5, 0.2], 0.12)];
+    const FLOOR_4D: f64 = 0.02;
+
+    fn acquisition_4d(x: &[f64]) -> f64 {
+        BUMPS_4D
+            .iter()
+            .map(|(height, centre, width)| {
+                height
+                    * x.iter()
+                        .zip(centre)
+                        .map(|(v, c)| (-(v - c).powi(2) / (2.0 * width * width)).exp())
+                        .product::<f64>()
+            })
+            .sum::<f64>()
+            + FLOOR_4D
+    }
+
+    /// ∫₀¹ exp(−(v − c)²/(2w²)) dv.
+    fn bump_mass(c: f64, w: f64) -> f64 {
+        let cdf = |t: f64| 0.5 * libm::erfc(-(t - c) / (w * std::f64::consts::SQRT_2));
+        w * (2.0 * std::f64::consts::PI).sqrt() * (cdf(1.0) - cdf(0.0))
+    }
+
+    /// Exact probabilities of `bins` equal bins of coordinate `axis` under p ∝ acquisition_4d:
+    /// the other coordinates integrate out in closed form, the kept one by a fine midpoint rule.
+    fn exact_marginal_4d(axis: usize, bins: usize) -> Vec<f64> {
+        let fine = 20_000;
+        let mut mass = vec![0.0; bins];
+        for i in 0..fine {
+            let t = (i as f64 + 0.5) / fine as f64;
+            let density: f64 = BUMPS_4D
+                .iter()
+                .map(|(height, centre, width)| {
+                    let others: f64 =
+                        (0..4).filter(|&j| j != axis).map(|j| bump_mass(centre[j], *width)).product();
+                    height * (-(t - centre[axis]).powi(2) / (2.0 * width * width)).exp() * others
+                })
+                .sum::<f64>()
+                + FLOOR_4D;
+            mass[i * bins / fine] += density;
+        }
+        let total: f64 = mass.iter().sum();
+        mass.iter().map(|m| m / total).collect()
+    }
+
+    #[test]
+    #[cfg_attr(debug_assertions, ignore = "1.5M density evaluations; run with --release")]
+    fn resampler_matches_the_exact_marginals_in_4d() {
+        // At d = 4 the set sizes are set by the per-dimension counts, not the minimums.
+        let draws = resampler_draws(4, acquisition_4d, 3000, 10);
+        for axis in 0..4 {
+            let marginal: Vec<Vec<f64>> = draws.iter().map(|d| vec![d[axis]]).collect();
+            let statistic = chi_square(&marginal, 10, &exact_marginal_4d(axis, 10));
+            eprintln!("axis {axis}: chi-square {statistic:.1}");
+            // 9 dof at p = 0.001 / 4 (Bonferroni over the four axes): 30.4.
+            assert!(statistic < 30.4, "axis {axis}: chi-square {statistic}");
+        }
     }
 
     #[test]

@@ -147,6 +147,12 @@ impl ModelStrategy {
                 kind.name()
             )));
         }
+        if dim == 0 || dim > sobol::MAX_DIM {
+            return Err(EngineError::InvalidSetting(format!(
+                "model-based strategies support 1 to {} dimensions, got {dim}",
+                sobol::MAX_DIM
+            )));
+        }
         if settings.input_noise.len() != dim {
             return Err(EngineError::DimensionMismatch { expected: dim, got: settings.input_noise.len() });
         }
