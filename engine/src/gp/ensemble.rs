@@ -103,8 +103,10 @@ pub struct GpEnsemble {
     samples: Vec<Vec<f64>>,
     members: Vec<FactorizedGp>,
     transform: OutputTransform,
-    /// Log-posterior evaluations the fit made (0 after [`GpEnsemble::condition_on`]).
+    /// Log-posterior evaluations the fit made (0 after [`GpEnsemble::condition_on`]), and how
+    /// many needed no factorization.
     evaluations: usize,
+    cached_evaluations: usize,
 }
 
 /// The dataset as points, model-unit residuals and transform, after validation.
@@ -186,6 +188,7 @@ pub fn fit_ensemble(
         members,
         transform,
         evaluations: target.evaluations(),
+        cached_evaluations: target.cached_evaluations(),
     })
 }
 
@@ -210,7 +213,15 @@ impl GpEnsemble {
         }
         let (points, residual, transform) = prepare(data, dim, settings.output_scaling)?;
         let members = factorize_members(&layout, points, &residual, transform, &samples)?;
-        Ok(GpEnsemble { settings: settings.clone(), layout, samples, members, transform, evaluations: 0 })
+        Ok(GpEnsemble {
+            settings: settings.clone(),
+            layout,
+            samples,
+            members,
+            transform,
+            evaluations: 0,
+            cached_evaluations: 0,
+        })
     }
 
     /// The state that warm-starts the next fit: every kept sample, last sample last.
@@ -231,14 +242,19 @@ impl GpEnsemble {
             members,
             transform,
             evaluations: 0,
+            cached_evaluations: 0,
         })
     }
 
     /// Writes into `out[..m]` the latent mean averaged over all samples at the rows of `xs`
     /// (`m × d`), in dataset units: the μ of the unscented outcome ĝ. Allocates one
-    /// workspace per call, not per point.
+    /// workspace per call, not per point. Writes NaN if `xs` does not have d columns.
     pub fn mean_all(&self, xs: MatRef<'_, f64>, out: &mut [f64]) {
         let m = xs.nrows().min(out.len());
+        if xs.ncols() != self.layout.dim {
+            out[..m].iter_mut().for_each(|value| *value = f64::NAN);
+            return;
+        }
         out[..m].iter_mut().for_each(|value| *value = 0.0);
         let mut ws = PredictWorkspace::new(&self.members[0]);
         let mut member_mean = vec![0.0; m];
@@ -266,7 +282,8 @@ impl GpEnsemble {
     }
 
     /// As [`Posterior::predict_sample`] with a caller-owned workspace, for hot loops that
-    /// should not allocate per batch. Writes NaN if `sample` is out of range.
+    /// should not allocate per batch. Writes NaN if `sample` is out of range or `xs` does not
+    /// have d columns.
     pub fn predict_sample_with(
         &self,
         sample: usize,
@@ -277,10 +294,7 @@ impl GpEnsemble {
     ) {
         match self.members.get(sample) {
             Some(member) if xs.ncols() == self.dim() => member.predict_into(xs, mean, variance, ws),
-            _ => {
-                debug_assert!(false, "sample {sample} or dimension {} out of range", xs.ncols());
-                mean.iter_mut().chain(variance.iter_mut()).for_each(|value| *value = f64::NAN);
-            }
+            _ => mean.iter_mut().chain(variance.iter_mut()).for_each(|value| *value = f64::NAN),
         }
     }
 
@@ -308,6 +322,12 @@ impl GpEnsemble {
     /// ensemble made by [`GpEnsemble::condition_on`]).
     pub fn evaluations(&self) -> usize {
         self.evaluations
+    }
+
+    /// How many of [`GpEnsemble::evaluations`] were answered without a factorization (the
+    /// Spartan centre far from all data).
+    pub fn cached_evaluations(&self) -> usize {
+        self.cached_evaluations
     }
 }
 
@@ -525,6 +545,23 @@ mod tests {
     }
 
     #[test]
+    fn out_of_range_samples_and_wrong_widths_give_nan_not_a_panic() {
+        let model = small_mcmc(KernelKind::Spartan);
+        let data = known_function_data(5, 2, 22);
+        let ensemble =
+            GpEnsemble::from_samples(&data, 2, &model, vec![model.layout(2).prior().means]).expect("fit");
+        let (mean, variance) = predict(&ensemble, 3, &rows(&[&[0.5, 0.5]]));
+        assert!(mean[0].is_nan() && variance[0].is_nan());
+        let (mean, _) = predict(&ensemble, 0, &rows(&[&[0.5, 0.5, 0.5]]));
+        assert!(mean[0].is_nan());
+        let mut out = [0.0];
+        ensemble.mean_all(rows(&[&[0.5]]).as_ref(), &mut out);
+        assert!(out[0].is_nan());
+        assert!(GpEnsemble::from_samples(&data, 2, &model, vec![vec![0.5; 3]]).is_err());
+        assert!(GpEnsemble::from_samples(&data, 2, &model, vec![]).is_err());
+    }
+
+    #[test]
     fn a_single_observation_is_enough_for_both_methods() {
         let data = Dataset { observations: vec![Observation { x: UnitPoint(vec![0.3, 0.7]), y: 4.0 }] };
         for method in [HyperparameterMethod::Mcmc, HyperparameterMethod::Map] {
@@ -704,10 +741,11 @@ mod tests {
             });
             println!(
                 "{kernel:?} MCMC refit n=100 d=4: cold {:.1} ms, warm {:.1} ms, {} log-posterior evaluations \
-                 ({:.1} µs each)",
+                 ({} from the global-only cache; {:.1} µs each)",
                 cold * 1e3,
                 warm_time * 1e3,
                 warm.evaluations(),
+                warm.cached_evaluations(),
                 warm_time * 1e6 / warm.evaluations() as f64
             );
             let (map_cold_time, map_cold) =

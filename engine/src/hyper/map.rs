@@ -1,11 +1,13 @@
 //! Maximum a posteriori hyperparameters: multi-start L-BFGS on log p(θ | D), the cheap
 //! alternative to slice sampling (DESIGN.md §4).
 //!
-//! Budget (the defaults): the warm start (the previous fit's last sample) if there is one,
-//! the prior mean, and [`MapSettings::n_random_starts`] random starts; each start runs at most
-//! [`MapSettings::max_iterations`] L-BFGS iterations (about 1.2 evaluations per iteration,
-//! each evaluation a Cholesky, an inverse and an O(n²·#θ) gradient contraction). The best end
-//! point wins.
+//! Budget (the defaults): with no warm start, the prior mean and
+//! [`MapSettings::n_random_starts`] = 2 random starts; with a warm start (the previous fit's
+//! answer, which after one new observation is almost always next to the new optimum), the
+//! warm start, the prior mean and [`MapSettings::n_random_starts_when_warm`] = 0 random
+//! starts. Each start runs at most [`MapSettings::max_iterations`] = 50 L-BFGS iterations
+//! (about 1.2 evaluations per iteration, each a Cholesky, an inverse and an O(n²·#θ)
+//! gradient contraction: ≈ 0.1 ms at n = 100, d = 4). The best end point wins.
 //!
 //! Random starts are *not* drawn from the prior itself: N(1, 5²) on a log-lengthscale puts
 //! most of its mass on ℓ < 0.01 or ℓ > 100, where the likelihood is flat and a local
@@ -22,8 +24,10 @@ use rand_distr::{Distribution, StandardNormal};
 /// The MAP search budget.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MapSettings {
-    /// Random starts besides the warm start and the prior mean.
+    /// Random starts besides the prior mean when there is no warm start.
     pub n_random_starts: usize,
+    /// Random starts besides the warm start and the prior mean when there is one.
+    pub n_random_starts_when_warm: usize,
     /// L-BFGS iterations per start.
     pub max_iterations: usize,
     /// Stop a start when ‖∇ log p‖_∞ is below this.
@@ -32,7 +36,12 @@ pub struct MapSettings {
 
 impl Default for MapSettings {
     fn default() -> Self {
-        Self { n_random_starts: 2, max_iterations: 50, gradient_tolerance: 1e-4 }
+        Self {
+            n_random_starts: 2,
+            n_random_starts_when_warm: 0,
+            max_iterations: 50,
+            gradient_tolerance: 1e-4,
+        }
     }
 }
 
@@ -48,11 +57,16 @@ pub fn maximize_posterior(
     let prior = target.prior().clone();
     let n = layout.len();
     let mut starts: Vec<Vec<f64>> = Vec::with_capacity(settings.n_random_starts + 2);
-    if let Some(warm) = warm_start.filter(|w| w.len() == n && w.iter().all(|v| v.is_finite())) {
-        starts.push(warm.to_vec());
-    }
+    let warm_start = warm_start.filter(|w| w.len() == n && w.iter().all(|v| v.is_finite()));
+    let n_random = match warm_start {
+        Some(warm) => {
+            starts.push(warm.to_vec());
+            settings.n_random_starts_when_warm
+        }
+        None => settings.n_random_starts,
+    };
     starts.push(prior.means.clone());
-    for _ in 0..settings.n_random_starts {
+    for _ in 0..n_random {
         let start = (0..n)
             .map(|k| {
                 if k >= layout.n_kernel() {

@@ -22,14 +22,22 @@ pub struct HyperTarget {
     /// The committed full vector and its log posterior.
     state: Vec<f64>,
     state_log_posterior: f64,
-    /// The last proposal (coordinate, value) and its log posterior.
+    /// Log prior of the committed state.
+    state_log_prior: f64,
+    /// The last proposal (coordinate, value), its log prior and its log posterior.
     proposal: Option<(usize, f64)>,
+    proposal_log_prior: f64,
     proposal_log_posterior: f64,
+    /// Log marginal likelihood of the global-only Spartan kernel (every local weight flushed
+    /// to 0), keyed by the kernel's global version and the noise variance's bits.
+    global_only: Option<(u64, u64, f64)>,
     /// Gradient buffers (K⁻¹, then W = ααᵀ − K⁻¹), allocated on first use.
     gradient_matrix: Option<Mat<f64>>,
     alpha: Vec<f64>,
-    /// Number of log-posterior evaluations so far (for budgets and reports).
+    /// Number of log-posterior evaluations so far (for budgets and reports), and how many
+    /// of them the global-only cache answered without a factorization.
     evaluations: usize,
+    cached_evaluations: usize,
 }
 
 impl HyperTarget {
@@ -48,11 +56,15 @@ impl HyperTarget {
             factorization: Factorization::new(n),
             state: initial.to_vec(),
             state_log_posterior: f64::NEG_INFINITY,
+            state_log_prior: f64::NEG_INFINITY,
             proposal: None,
+            proposal_log_prior: f64::NEG_INFINITY,
             proposal_log_posterior: f64::NEG_INFINITY,
+            global_only: None,
             gradient_matrix: None,
             alpha: vec![0.0; n],
             evaluations: 0,
+            cached_evaluations: 0,
         };
         target.state_log_posterior = target.evaluate(false);
         target
@@ -76,6 +88,12 @@ impl HyperTarget {
     /// Number of log-posterior evaluations made so far.
     pub fn evaluations(&self) -> usize {
         self.evaluations
+    }
+
+    /// How many of [`evaluations`](Self::evaluations) were answered from the global-only
+    /// cache (no factorization).
+    pub fn cached_evaluations(&self) -> usize {
+        self.cached_evaluations
     }
 
     /// Commits `hyper` (a full vector) and returns its log posterior (−∞ if K cannot be
@@ -141,9 +159,14 @@ impl HyperTarget {
                 let (mean, std) = (self.prior.means[coord], self.prior.stds[coord]);
                 let old = (self.state[coord] - mean) / std;
                 let new = (value - mean) / std;
-                self.prior.log_density(&self.state) - 0.5 * (new * new - old * old)
+                let log_prior = self.state_log_prior - 0.5 * (new * new - old * old);
+                self.proposal_log_prior = log_prior;
+                log_prior
             }
-            _ => self.prior.log_density(&self.state),
+            _ => {
+                self.state_log_prior = self.prior.log_density(&self.state);
+                self.state_log_prior
+            }
         };
         if !log_prior.is_finite() || !noise.is_finite() {
             return f64::NEG_INFINITY;
@@ -151,6 +174,15 @@ impl HyperTarget {
         // A proposal of the noise coordinate leaves the kernel at its committed θ (whatever
         // an earlier, rejected kernel proposal may have staged).
         let staged_kernel = staged && matches!(self.proposal, Some((coord, _)) if coord < n_kernel);
+        let global_only_key = (staged_kernel && self.kernel.staged_locals_vanish())
+            .then(|| (self.kernel.global_version(), noise.to_bits()));
+        if let (Some(key), Some((version, noise_bits, log_likelihood))) = (global_only_key, self.global_only)
+        {
+            if key == (version, noise_bits) {
+                self.cached_evaluations += 1;
+                return log_likelihood + log_prior;
+            }
+        }
         let kernel = &self.kernel;
         let factored = self.factorization.factor(noise, &self.residual, |matrix, diag_add| {
             if staged_kernel {
@@ -162,7 +194,11 @@ impl HyperTarget {
         if factored.is_none() {
             return f64::NEG_INFINITY;
         }
-        let value = self.factorization.log_marginal_likelihood() + log_prior;
+        let log_likelihood = self.factorization.log_marginal_likelihood();
+        if let Some((version, noise_bits)) = global_only_key {
+            self.global_only = Some((version, noise_bits, log_likelihood));
+        }
+        let value = log_likelihood + log_prior;
         if value.is_finite() {
             value
         } else {
@@ -199,6 +235,7 @@ impl CoordinateTarget for HyperTarget {
                 self.kernel.commit_staged();
             }
             self.state[coord] = value;
+            self.state_log_prior = self.proposal_log_prior;
             self.state_log_posterior = self.proposal_log_posterior;
         }
     }
@@ -279,6 +316,33 @@ mod tests {
     }
 
     #[test]
+    fn far_centre_proposals_reuse_the_global_only_likelihood_exactly() {
+        let (points, residual) = dataset(12, 2, 3);
+        let layout = layouts(2).swap_remove(1);
+        let start = interesting_point(&layout);
+        let mut target = HyperTarget::new(layout.clone(), points.clone(), residual.clone(), &start);
+        let fresh = |hyper: &[f64]| {
+            HyperTarget::new(layout.clone(), points.clone(), residual.clone(), hyper).log_density()
+        };
+        let mut committed = start.clone();
+        for value in [3.5, -2.6, 4.1] {
+            // Centre coordinate 0 far outside the cube: every local weight vanishes.
+            let proposed = target.propose(0, value);
+            let mut candidate = committed.clone();
+            candidate[0] = value;
+            assert_relative_eq!(proposed, fresh(&candidate), max_relative = 1e-12);
+        }
+        // A global lengthscale changes: the cached value must not be reused.
+        target.propose(4, committed[4] + 0.5);
+        target.accept();
+        committed[4] += 0.5;
+        let proposed = target.propose(1, -3.0);
+        let mut candidate = committed.clone();
+        candidate[1] = -3.0;
+        assert_relative_eq!(proposed, fresh(&candidate), max_relative = 1e-12);
+    }
+
+    #[test]
     fn analytic_gradient_matches_central_differences() {
         let (points, residual) = dataset(10, 2, 2);
         for layout in layouts(2) {
@@ -342,6 +406,10 @@ mod timing {
             factorization.factor(1e-4, &residual, |m, add| kernel.assemble(add, m));
             factorization.log_marginal_likelihood();
         });
+        let mut inverse = Mat::zeros(n, n);
+        time("K⁻¹ from L", &mut || factorization.inverse_into(&mut inverse));
+        let mut grad = vec![0.0; hyper.len()];
+        time("gradient contraction (kernel part)", &mut || kernel.accumulate_gradient(&inverse, &mut grad));
         let mut target = HyperTarget::new(layout, points, residual, &hyper);
         time("full proposal (lengthscale)", &mut || {
             target.propose(5, 0.3);
@@ -349,7 +417,6 @@ mod timing {
         time("full proposal (centre)", &mut || {
             target.propose(1, 0.45);
         });
-        let mut grad = vec![0.0; hyper.len()];
         time("value and gradient", &mut || {
             target.value_and_gradient(&hyper, &mut grad);
         });

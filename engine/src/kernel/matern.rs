@@ -35,7 +35,7 @@ pub fn matern52_dk_dsq(r_sq: f64) -> f64 {
 
 /// ∂k/∂(r²) recovered from the kernel value `k` already computed at the same `r_sq`, which
 /// saves the exponential: (1 + s)e^(−s) = k·(1 + s)/(1 + s + s²/3) with s = √5 r.
-#[inline]
+#[inline(always)]
 pub fn matern52_dk_dsq_from_value(r_sq: f64, k: f64) -> f64 {
     let s = SQRT_5 * clamp_sq(r_sq).sqrt();
     -(5.0 / 6.0) * k * (1.0 + s) / (1.0 + s + s * s / 3.0)
@@ -51,33 +51,30 @@ pub const NEGLIGIBLE_CORRELATION: f64 = 1e-100;
 /// FMA and for baseline x86-64, and picks the best the CPU supports at run time. The body
 /// must only call `#[inline(always)]` helpers so that they inherit the target features.
 macro_rules! multiversion {
-    ($(#[$doc:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $body:block) => {
+    ($(#[$doc:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
         $(#[$doc])*
-        pub fn $name($($arg: $ty),*) {
+        pub fn $name($($arg: $ty),*) $(-> $ret)? {
             #[cfg(target_arch = "x86_64")]
             {
                 #[target_feature(enable = "avx512f,avx2,fma")]
-                fn with_avx512($($arg: $ty),*) $body
+                fn with_avx512($($arg: $ty),*) $(-> $ret)? $body
                 #[target_feature(enable = "avx2,fma")]
-                fn with_avx2($($arg: $ty),*) $body
+                fn with_avx2($($arg: $ty),*) $(-> $ret)? $body
                 if std::arch::is_x86_feature_detected!("avx512f") {
                     // SAFETY: the CPU supports AVX-512F (and hence AVX2 and FMA), checked
                     // just above; that is the only requirement of `with_avx512`.
-                    unsafe { with_avx512($($arg),*) };
-                    return;
+                    return unsafe { with_avx512($($arg),*) };
                 }
                 if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
                     // SAFETY: the CPU supports AVX2 and FMA, checked just above; that is the
                     // only requirement of `with_avx2`.
-                    unsafe { with_avx2($($arg),*) };
-                    return;
+                    return unsafe { with_avx2($($arg),*) };
                 }
             }
             $body
         }
     };
 }
-
 pub(crate) use multiversion;
 
 multiversion! {

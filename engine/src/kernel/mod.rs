@@ -13,12 +13,19 @@
 //!   for predictions.
 //!
 //! Every kernel has unit amplitude (k(x, x) = 1): the signal variance lives in the GP.
+//!
+//! Numerical note: Matérn values below [`matern::NEGLIGIBLE_CORRELATION`] (1e−100), Spartan
+//! weights below [`spartan::NEGLIGIBLE_WEIGHT`] (1e−50) and assembled off-diagonal entries
+//! below [`training::NEGLIGIBLE_ENTRY`] (1e−100) are stored as 0. They are invisible to any
+//! factorization of a matrix with unit diagonal (the log-likelihood changes by < 1e−90),
+//! but left in they produce subnormal numbers in the Cholesky elimination, which made a
+//! slice-sampling fit 1.5× slower (measured).
 
 pub mod matern;
 pub mod spartan;
 
 mod cross;
-mod training;
+pub mod training;
 
 pub use cross::{CrossKernel, CrossScratch};
 pub use spartan::{SpartanSpec, WeightForm};

@@ -37,15 +37,20 @@ pub struct TrainingKernel {
     /// λ_j(x_a) at the committed centre, component-major (C × n). Empty for Matérn.
     lambda: Vec<f64>,
     staged: Staged,
+    /// Changes whenever the global kernel's matrix does (see [`TrainingKernel::global_version`]).
+    global_version: u64,
     staged_scaled: Vec<f64>,
     staged_base: Vec<f64>,
     staged_lambda: Vec<f64>,
     /// Per-point scratch: one point, and its weights.
     point_buf: Vec<f64>,
     weight_buf: Vec<f64>,
-    /// Gradient scratch: one packed triangle and one value per point.
+    /// Gradient scratch: two packed triangles and one value per point.
     pair_buf: Vec<f64>,
+    pair_buf_u: Vec<f64>,
     row_sums: Vec<f64>,
+    /// n ones: the weights of the single Matérn component, for the gradient.
+    unit_weights: Vec<f64>,
 }
 
 /// The cached state of base kernel j at the committed θ.
@@ -105,13 +110,16 @@ impl TrainingKernel {
             components,
             lambda: if spartan { vec![0.0; n_components * n] } else { Vec::new() },
             staged: Staged::Nothing,
+            global_version: 0,
             staged_scaled: vec![0.0; n_pairs],
             staged_base: vec![0.0; n_pairs],
             staged_lambda: if spartan { vec![0.0; n_components * n] } else { Vec::new() },
             point_buf: vec![0.0; dim],
             weight_buf: vec![0.0; n_components],
             pair_buf: vec![0.0; n_pairs],
+            pair_buf_u: vec![0.0; n_pairs],
             row_sums: vec![0.0; n],
+            unit_weights: vec![1.0; n],
         };
         kernel.set_theta(theta);
         kernel
@@ -147,6 +155,7 @@ impl TrainingKernel {
     pub fn set_theta(&mut self, theta: &[f64]) {
         self.theta.copy_from_slice(theta);
         self.staged = Staged::Nothing;
+        self.global_version += 1;
         for component in 0..self.components.len() {
             self.refresh_component(component);
         }
@@ -192,6 +201,24 @@ impl TrainingKernel {
         }
     }
 
+    /// Whether the staged candidate moves the Spartan centre so far from every training
+    /// point that all local weights vanish (are flushed to 0). Then K is the global kernel's
+    /// matrix alone, whatever the centre, so its likelihood can be cached: the slice
+    /// sampler's step-out brackets for θ_p (width 6 against a prior sd of 0.2) land there
+    /// often.
+    pub fn staged_locals_vanish(&self) -> bool {
+        let n_local = self.components.len() - 1;
+        matches!(self.staged, Staged::Centre { .. })
+            && !self.staged_lambda.is_empty()
+            && self.staged_lambda[..n_local * self.n()].iter().all(|&weight| weight == 0.0)
+    }
+
+    /// A counter that changes whenever the committed global kernel (the last component; the
+    /// only one for Matérn) changes, so that a cache keyed on it is invalidated.
+    pub fn global_version(&self) -> u64 {
+        self.global_version
+    }
+
     /// Makes the staged candidate the committed θ. Does nothing if nothing is staged.
     pub fn commit_staged(&mut self) {
         let dim = self.dim();
@@ -204,6 +231,9 @@ impl TrainingKernel {
             Staged::Lengthscale { component, dim: length_dim, value } => {
                 let offset = self.spec.lengthscale_offset(dim, component);
                 self.theta[offset + length_dim] = value;
+                if component + 1 == self.components.len() {
+                    self.global_version += 1;
+                }
                 let cache = &mut self.components[component];
                 std::mem::swap(&mut cache.base, &mut self.staged_base);
                 cache.inv_sq_len[length_dim] = (-2.0 * value).exp();
@@ -290,30 +320,34 @@ impl TrainingKernel {
         let n_pairs = self.n_pairs;
         for component in 0..self.components.len() {
             let cache = &self.components[component];
-            // pair_buf[p] = W_ab λ_j(a)λ_j(b) k_j′(r²) and row_sums[a] = Σ_b W_ab λλ k_j.
+            // pair_buf[p] = W_ab λ_j(a)λ_j(b) k_j′(r²), pair_buf_u[p] = W_ab λλ k_j, and
+            // row_sums[a] = Σ_{b≠a} W_ab λλ k_j (U is symmetric: column b's entries below the
+            // diagonal are row b's entries right of it).
             self.row_sums.iter_mut().for_each(|sum| *sum = 0.0);
-            let weights = (!self.lambda.is_empty()).then(|| &self.lambda[component * n..(component + 1) * n]);
-            for b in 0..n {
-                let offset = column_offset(n, b);
-                let w_column = &w.col_as_slice(b)[b + 1..];
-                let mut column_sum = 0.0;
-                for (step, &w_ab) in w_column.iter().enumerate() {
-                    let a = b + 1 + step;
-                    let p = offset + step;
-                    let weight = weights.map_or(1.0, |l| l[a] * l[b]);
-                    let weighted = w_ab * weight;
-                    let k = cache.base[p];
-                    self.pair_buf[p] = weighted * matern::matern52_dk_dsq_from_value(cache.scaled[p], k);
-                    let u = weighted * k;
-                    self.row_sums[a] += u;
-                    column_sum += u;
-                }
-                self.row_sums[b] += column_sum;
+            let weights = if self.lambda.is_empty() {
+                &self.unit_weights[..]
+            } else {
+                &self.lambda[component * n..(component + 1) * n]
+            };
+            for b in 0..n.saturating_sub(1) {
+                let pairs = column_offset(n, b)..column_offset(n, b) + (n - 1 - b);
+                gradient_terms(
+                    &w.col_as_slice(b)[b + 1..n],
+                    &weights[b + 1..],
+                    weights[b],
+                    &cache.scaled[pairs.clone()],
+                    &cache.base[pairs.clone()],
+                    &mut self.pair_buf[pairs.clone()],
+                    &mut self.pair_buf_u[pairs.clone()],
+                );
+                let u = &self.pair_buf_u[pairs];
+                self.row_sums[b] += sum(u);
+                add_assign(&mut self.row_sums[b + 1..], u);
             }
             let offset = self.spec.lengthscale_offset(dim, component);
             for i in 0..dim {
                 let diffs = &self.sq_diff[i * n_pairs..(i + 1) * n_pairs];
-                let dot: f64 = self.pair_buf.iter().zip(diffs).map(|(t, d)| t * d).sum();
+                let dot = dot(&self.pair_buf, diffs);
                 grad[offset + i] += -2.0 * cache.inv_sq_len[i] * dot;
             }
             if let KernelSpec::Spartan(spartan) = &self.spec {
@@ -368,6 +402,66 @@ impl TrainingKernel {
             for (component, &weight) in self.weight_buf.iter().enumerate() {
                 out[component * n + a] = weight;
             }
+        }
+    }
+}
+
+multiversion! {
+    /// One column b of the gradient terms: for each a > b (slices start at a = b + 1),
+    /// `t = W_ab λ_a λ_b k′(r²)` and `u = W_ab λ_a λ_b k`.
+    fn gradient_terms(
+        w: &[f64],
+        weights_a: &[f64],
+        weight_b: f64,
+        scaled: &[f64],
+        base: &[f64],
+        t_out: &mut [f64],
+        u_out: &mut [f64],
+    ) {
+        let inputs = w.iter().zip(weights_a).zip(scaled).zip(base);
+        for ((t, u), (((&w_ab, &weight_a), &r_sq), &k)) in t_out.iter_mut().zip(u_out.iter_mut()).zip(inputs) {
+            let weighted = w_ab * weight_a * weight_b;
+            *t = weighted * matern::matern52_dk_dsq_from_value(r_sq, k);
+            *u = weighted * k;
+        }
+    }
+}
+
+multiversion! {
+    /// Σ values, with eight independent accumulators so that it vectorizes.
+    fn sum(values: &[f64]) -> f64 {
+        let mut acc = [0.0_f64; 8];
+        let mut chunks = values.chunks_exact(8);
+        for chunk in &mut chunks {
+            for (slot, &value) in acc.iter_mut().zip(chunk) {
+                *slot += value;
+            }
+        }
+        acc.iter().sum::<f64>() + chunks.remainder().iter().sum::<f64>()
+    }
+}
+
+multiversion! {
+    /// Σ a_i b_i, with eight independent accumulators so that it vectorizes.
+    fn dot(a: &[f64], b: &[f64]) -> f64 {
+        let mut acc = [0.0_f64; 8];
+        let mut chunks_a = a.chunks_exact(8);
+        let mut chunks_b = b.chunks_exact(8);
+        for (chunk_a, chunk_b) in (&mut chunks_a).zip(&mut chunks_b) {
+            for ((slot, &x), &y) in acc.iter_mut().zip(chunk_a).zip(chunk_b) {
+                *slot += x * y;
+            }
+        }
+        let tail: f64 = chunks_a.remainder().iter().zip(chunks_b.remainder()).map(|(x, y)| x * y).sum();
+        acc.iter().sum::<f64>() + tail
+    }
+}
+
+multiversion! {
+    /// `target[i] += values[i]`.
+    fn add_assign(target: &mut [f64], values: &[f64]) {
+        for (slot, &value) in target.iter_mut().zip(values) {
+            *slot += value;
         }
     }
 }
