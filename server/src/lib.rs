@@ -45,6 +45,8 @@ pub struct ServerConfig {
     pub limits: Limits,
     /// Threads for engine work (fits and proposals).
     pub cpu_threads: usize,
+    /// How long a shutdown waits for in-flight calls before closing anyway.
+    pub shutdown_grace: Duration,
 }
 
 impl Default for ServerConfig {
@@ -57,6 +59,7 @@ impl Default for ServerConfig {
             concurrency_per_connection: 256,
             limits: Limits::default(),
             cpu_threads: std::thread::available_parallelism().map(|n| n.get()).unwrap_or(2),
+            shutdown_grace: Duration::from_secs(10),
         }
     }
 }
@@ -97,7 +100,9 @@ pub async fn run(
     faer::set_global_parallelism(faer::Par::Seq);
     let service = OptimizerService::new(store.clone(), config.limits.clone(), config.cpu_threads);
     let (health_reporter, health_service) = tonic_health::server::health_reporter();
-    health_reporter.set_serving::<robopt_proto::v1::optimizer_server::OptimizerServer<OptimizerService>>().await;
+    health_reporter
+        .set_serving::<robopt_proto::v1::optimizer_server::OptimizerServer<OptimizerService>>()
+        .await;
     let reflection = tonic_reflection::server::Builder::configure()
         .register_encoded_file_descriptor_set(robopt_proto::FILE_DESCRIPTOR_SET)
         .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
@@ -116,7 +121,6 @@ pub async fn run(
         builder = builder.tls_config(ServerTlsConfig::new().identity(Identity::from_pem(cert, key)))?;
     }
     let drained = {
-        let service = service.clone();
         let health_reporter = health_reporter.clone();
         async move {
             shutdown.await;
@@ -124,15 +128,30 @@ pub async fn run(
             health_reporter
                 .set_not_serving::<robopt_proto::v1::optimizer_server::OptimizerServer<OptimizerService>>()
                 .await;
-            let _ = &service;
         }
     };
-    builder
+    // Graceful shutdown waits for in-flight calls; idle client connections that never close
+    // must not keep the process alive, so the drain has a deadline.
+    let stopping = Arc::new(tokio::sync::Notify::new());
+    let drained = {
+        let stopping = stopping.clone();
+        async move {
+            drained.await;
+            stopping.notify_one();
+        }
+    };
+    let serve = builder
         .add_service(health_service)
         .add_service(reflection)
         .add_service(optimizer)
-        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), drained)
-        .await?;
+        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), drained);
+    tokio::pin!(serve);
+    tokio::select! {
+        result = &mut serve => result?,
+        () = async { stopping.notified().await; tokio::time::sleep(config.shutdown_grace).await } => {
+            tracing::warn!(grace = ?config.shutdown_grace, "in-flight calls outlived the shutdown grace period; closing");
+        }
+    }
     service.close();
     store.flush().await?;
     tracing::info!("store flushed; bye");

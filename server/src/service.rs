@@ -44,7 +44,12 @@ pub struct Limits {
 
 impl Default for Limits {
     fn default() -> Self {
-        Self { max_suggest_count: 100, max_studies: 10_000, max_trials_per_study: 100_000, max_page_size: 1000 }
+        Self {
+            max_suggest_count: 100,
+            max_studies: 10_000,
+            max_trials_per_study: 100_000,
+            max_page_size: 1000,
+        }
     }
 }
 
@@ -130,7 +135,9 @@ fn sorted<'a>(names: &HashSet<&'a str>) -> Vec<&'a str> {
 
 fn outcome_description(trial: &pb::Trial) -> String {
     match trial.value {
-        Some(value) if trial.state == pb::TrialState::Completed as i32 => format!("COMPLETED with value {value}"),
+        Some(value) if trial.state == pb::TrialState::Completed as i32 => {
+            format!("COMPLETED with value {value}")
+        }
         _ => format!("FAILED with reason {:?}", trial.failure_reason),
     }
 }
@@ -150,7 +157,9 @@ fn decode_page_token(token: &str) -> Result<Option<String>, ServiceError> {
     if token.is_empty() {
         return Ok(None);
     }
-    let invalid = || ServiceError::InvalidArgument(format!("page_token {token:?} is not a token this server issued; pass the previous response's next_page_token, or empty for the first page"));
+    let invalid = || {
+        ServiceError::InvalidArgument(format!("page_token {token:?} is not a token this server issued; pass the previous response's next_page_token, or empty for the first page"))
+    };
     if token.len() % 2 != 0 {
         return Err(invalid());
     }
@@ -196,7 +205,10 @@ impl OptimizerService {
     }
 
     /// Runs CPU-bound engine work on the blocking pool, behind the CPU semaphore.
-    async fn cpu<T: Send + 'static>(&self, work: impl FnOnce() -> T + Send + 'static) -> Result<T, ServiceError> {
+    async fn cpu<T: Send + 'static>(
+        &self,
+        work: impl FnOnce() -> T + Send + 'static,
+    ) -> Result<T, ServiceError> {
         let _permit = self.cpu_slots.acquire().await.map_err(|_| ServiceError::ShuttingDown)?;
         tokio::task::spawn_blocking(work)
             .await
@@ -218,7 +230,9 @@ impl OptimizerService {
         }
     }
 
-    fn engine_parts(record: &StudyRecord) -> Result<(SearchSpace, Arc<dyn Strategy>, u64, bool), ServiceError> {
+    fn engine_parts(
+        record: &StudyRecord,
+    ) -> Result<(SearchSpace, Arc<dyn Strategy>, u64, bool), ServiceError> {
         let spec = record
             .spec
             .as_ref()
@@ -239,7 +253,8 @@ impl OptimizerService {
                 continue;
             }
             let (Some(value), Ok(x)) = (trial.value, user_point(space, &trial.parameters)) else { continue };
-            data.observations.push(Observation { x: space.to_unit(&x), y: if maximize { -value } else { value } });
+            data.observations
+                .push(Observation { x: space.to_unit(&x), y: if maximize { -value } else { value } });
             ids.push(trial.id);
         }
         (data, ids)
@@ -351,7 +366,10 @@ impl OptimizerService {
         } else {
             String::new()
         };
-        Ok(pb::ListStudiesResponse { studies: records.iter().map(Self::study_message).collect(), next_page_token })
+        Ok(pb::ListStudiesResponse {
+            studies: records.iter().map(Self::study_message).collect(),
+            next_page_token,
+        })
     }
 
     async fn delete_study(&self, name: &str) -> Result<pb::DeleteStudyResponse, ServiceError> {
@@ -468,11 +486,18 @@ impl OptimizerService {
     }
 
     /// Whether `worker_id` already holds at least `count` unexpired PENDING trials.
-    fn holds_enough(&self, record: &StudyRecord, worker_id: &str, count: usize) -> Result<bool, ServiceError> {
+    fn holds_enough(
+        &self,
+        record: &StudyRecord,
+        worker_id: &str,
+        count: usize,
+    ) -> Result<bool, ServiceError> {
         let now = SystemTime::now();
         let mut held = 0;
         self.store.trials_from(record.id, 1, |mut trial| {
-            if !expire(&mut trial, now) && trial.state == pb::TrialState::Pending as i32 && trial.worker_id == worker_id
+            if !expire(&mut trial, now)
+                && trial.state == pb::TrialState::Pending as i32
+                && trial.worker_id == worker_id
             {
                 held += 1;
             }
@@ -510,7 +535,8 @@ impl OptimizerService {
                 trial.id, trial.worker_id, request.worker_id
             )));
         }
-        let lease_seconds = record.spec.as_ref().and_then(|s| s.lease_seconds).unwrap_or(spec::DEFAULT_LEASE_SECONDS);
+        let lease_seconds =
+            record.spec.as_ref().and_then(|s| s.lease_seconds).unwrap_or(spec::DEFAULT_LEASE_SECONDS);
         trial.lease_expire_time = Some(timestamp(now + Duration::from_secs(u64::from(lease_seconds))));
         self.commit_and_flush(&record, std::slice::from_ref(&trial), guard).await?;
         Ok(trial)
@@ -734,18 +760,28 @@ impl pb::optimizer_server::Optimizer for OptimizerService {
     }
 
     #[tracing::instrument(skip_all)]
-    async fn list_studies(&self, request: Request<pb::ListStudiesRequest>) -> RpcResult<pb::ListStudiesResponse> {
+    async fn list_studies(
+        &self,
+        request: Request<pb::ListStudiesRequest>,
+    ) -> RpcResult<pb::ListStudiesResponse> {
         reply(OptimizerService::list_studies(self, request.into_inner()))
     }
 
     #[tracing::instrument(skip_all, fields(study = %request.get_ref().name))]
-    async fn delete_study(&self, request: Request<pb::DeleteStudyRequest>) -> RpcResult<pb::DeleteStudyResponse> {
+    async fn delete_study(
+        &self,
+        request: Request<pb::DeleteStudyRequest>,
+    ) -> RpcResult<pb::DeleteStudyResponse> {
         reply(OptimizerService::delete_study(self, &request.get_ref().name).await)
     }
 
     #[tracing::instrument(skip_all, fields(study = %request.get_ref().study, worker = %request.get_ref().worker_id, count = request.get_ref().count))]
     async fn suggest(&self, request: Request<pb::SuggestRequest>) -> RpcResult<pb::SuggestResponse> {
-        reply(OptimizerService::suggest(self, request.into_inner()).await.map(|trials| pb::SuggestResponse { trials }))
+        reply(
+            OptimizerService::suggest(self, request.into_inner())
+                .await
+                .map(|trials| pb::SuggestResponse { trials }),
+        )
     }
 
     #[tracing::instrument(skip_all, fields(study = %request.get_ref().study, trial = request.get_ref().trial_id))]
@@ -760,11 +796,18 @@ impl pb::optimizer_server::Optimizer for OptimizerService {
 
     #[tracing::instrument(skip_all, fields(study = %request.get_ref().study, n = request.get_ref().trials.len()))]
     async fn add_trials(&self, request: Request<pb::AddTrialsRequest>) -> RpcResult<pb::AddTrialsResponse> {
-        reply(OptimizerService::add_trials(self, request.into_inner()).await.map(|trials| pb::AddTrialsResponse { trials }))
+        reply(
+            OptimizerService::add_trials(self, request.into_inner())
+                .await
+                .map(|trials| pb::AddTrialsResponse { trials }),
+        )
     }
 
     #[tracing::instrument(skip_all, fields(study = %request.get_ref().study))]
-    async fn list_trials(&self, request: Request<pb::ListTrialsRequest>) -> RpcResult<pb::ListTrialsResponse> {
+    async fn list_trials(
+        &self,
+        request: Request<pb::ListTrialsRequest>,
+    ) -> RpcResult<pb::ListTrialsResponse> {
         reply(OptimizerService::list_trials(self, request.into_inner()))
     }
 

@@ -167,7 +167,8 @@ pub fn resolve(raw: &pb::StudySpec) -> Result<pb::StudySpec, String> {
         }
     }
     if algorithm.initial_trials == Some(0) {
-        violations.add("algorithm.initial_trials", "must be at least 1 (omit it for the default max(5, 5·d))");
+        violations
+            .add("algorithm.initial_trials", "must be at least 1 (omit it for the default max(5, 5·d))");
     }
     positive_finite(algorithm.unscented_alpha, "algorithm.unscented_alpha", &mut violations);
     positive_finite(algorithm.boltzmann_beta, "algorithm.boltzmann_beta", &mut violations);

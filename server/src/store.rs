@@ -148,8 +148,15 @@ impl Store {
     }
 
     /// Makes every write so far durable. Call before acknowledging a mutation.
+    ///
+    /// Uses the blocking `flush` on the blocking pool rather than sled 0.34's `flush_async`,
+    /// whose concurrent callers can deadlock (spacejam/sled#1308, #1241; seen here with 32
+    /// concurrent reporters). Concurrent flushes still share fsyncs inside sled.
     pub async fn flush(&self) -> Result<(), StoreError> {
-        self.db.flush_async().await?;
+        let db = self.db.clone();
+        tokio::task::spawn_blocking(move || db.flush()).await.map_err(|err| {
+            StoreError::Sled(sled::Error::ReportableBug(format!("flush task failed: {err}")))
+        })??;
         Ok(())
     }
 
@@ -166,10 +173,9 @@ impl Store {
     /// Up to `limit` studies with names after `after`, in name order.
     pub fn studies_after(&self, after: Option<&str>, limit: usize) -> Result<Vec<StudyRecord>, StoreError> {
         let iter = match after {
-            Some(name) => self.studies.range::<&[u8], _>((
-                std::ops::Bound::Excluded(name.as_bytes()),
-                std::ops::Bound::Unbounded,
-            )),
+            Some(name) => self
+                .studies
+                .range::<&[u8], _>((std::ops::Bound::Excluded(name.as_bytes()), std::ops::Bound::Unbounded)),
             None => self.studies.iter(),
         };
         iter.take(limit)
@@ -257,11 +263,8 @@ impl Store {
 
     /// Deletes a study and all its trials in one transaction. Returns the trial count.
     pub fn delete_study(&self, study: &StudyRecord) -> Result<u64, StoreError> {
-        let keys: Vec<sled::IVec> = self
-            .trials
-            .scan_prefix(study.id.to_be_bytes())
-            .keys()
-            .collect::<Result<_, sled::Error>>()?;
+        let keys: Vec<sled::IVec> =
+            self.trials.scan_prefix(study.id.to_be_bytes()).keys().collect::<Result<_, sled::Error>>()?;
         (&self.studies, &self.trials)
             .transaction(|(studies, trials)| {
                 studies.remove(study.name.as_bytes())?;

@@ -16,19 +16,31 @@ fn with_parameters(parameters: Vec<pb::ParameterSpec>) -> pb::StudySpec {
 fn log_double(name: &str, min: f64, max: f64) -> pb::ParameterSpec {
     pb::ParameterSpec {
         name: name.into(),
-        kind: Some(pb::parameter_spec::Kind::Double(pb::DoubleRange { min, max, scale: pb::Scale::Log as i32 })),
+        kind: Some(pb::parameter_spec::Kind::Double(pb::DoubleRange {
+            min,
+            max,
+            scale: pb::Scale::Log as i32,
+        })),
     }
 }
 
 fn integer(name: &str, min: f64, max: f64) -> pb::ParameterSpec {
-    pb::ParameterSpec { name: name.into(), kind: Some(pb::parameter_spec::Kind::Integer(pb::IntegerRange { min, max })) }
+    pb::ParameterSpec {
+        name: name.into(),
+        kind: Some(pb::parameter_spec::Kind::Integer(pb::IntegerRange { min, max })),
+    }
 }
 
 async fn create_status(client: &mut Client, spec: pb::StudySpec) -> Result<(), tonic::Status> {
     client.create_study(pb::CreateStudyRequest { spec: Some(spec) }).await.map(|_| ())
 }
 
-async fn report_status(client: &mut Client, study: &str, trial_id: u64, value: f64) -> Result<(), tonic::Status> {
+async fn report_status(
+    client: &mut Client,
+    study: &str,
+    trial_id: u64,
+    value: f64,
+) -> Result<(), tonic::Status> {
     report(client, study, trial_id, value).await.map(|_| ())
 }
 
@@ -52,7 +64,9 @@ fn check(row: &str, expected: Code, result: Result<(), tonic::Status>) -> Option
         Err(status) if status.code() != expected => {
             Some(format!("{row}: expected {expected:?}, got {:?}: {}", status.code(), status.message()))
         }
-        Err(status) if status.message().len() < 10 => Some(format!("{row}: unhelpful message {:?}", status.message())),
+        Err(status) if status.message().len() < 10 => {
+            Some(format!("{row}: unhelpful message {:?}", status.message()))
+        }
         Err(_) => None,
     }
 }
@@ -77,23 +91,45 @@ async fn every_kind_of_bad_input_gets_its_status_code_and_the_server_survives() 
         Code::InvalidArgument,
         create_status(&mut c, with_parameters(vec![double("a", 0.0, 1.0), double("a", 0.0, 1.0)])).await,
     );
-    row("invalid parameter name", Code::InvalidArgument, create_status(&mut c, with_parameters(vec![double("1a", 0.0, 1.0)])).await);
+    row(
+        "invalid parameter name",
+        Code::InvalidArgument,
+        create_status(&mut c, with_parameters(vec![double("1a", 0.0, 1.0)])).await,
+    );
     row("empty parameter list", Code::InvalidArgument, create_status(&mut c, with_parameters(vec![])).await);
-    row("min >= max", Code::InvalidArgument, create_status(&mut c, with_parameters(vec![double("a", 1.0, 1.0)])).await);
+    row(
+        "min >= max",
+        Code::InvalidArgument,
+        create_status(&mut c, with_parameters(vec![double("a", 1.0, 1.0)])).await,
+    );
     row(
         "non-finite bounds",
         Code::InvalidArgument,
         create_status(&mut c, with_parameters(vec![double("a", 0.0, f64::INFINITY)])).await,
     );
-    row("LOG scale with min <= 0", Code::InvalidArgument, create_status(&mut c, with_parameters(vec![log_double("a", 0.0, 1.0)])).await);
-    row("integer bounds not integral", Code::InvalidArgument, create_status(&mut c, with_parameters(vec![integer("n", 0.5, 3.0)])).await);
-    row("missing spec", Code::InvalidArgument, c.create_study(pb::CreateStudyRequest { spec: None }).await.map(|_| ()));
+    row(
+        "LOG scale with min <= 0",
+        Code::InvalidArgument,
+        create_status(&mut c, with_parameters(vec![log_double("a", 0.0, 1.0)])).await,
+    );
+    row(
+        "integer bounds not integral",
+        Code::InvalidArgument,
+        create_status(&mut c, with_parameters(vec![integer("n", 0.5, 3.0)])).await,
+    );
+    row(
+        "missing spec",
+        Code::InvalidArgument,
+        c.create_study(pb::CreateStudyRequest { spec: None }).await.map(|_| ()),
+    );
     row("count = 0", Code::InvalidArgument, suggest_status(&mut c, "ok", 0).await);
     row("count above the limit", Code::InvalidArgument, suggest_status(&mut c, "ok", 11).await);
     row(
         "empty worker id",
         Code::InvalidArgument,
-        c.suggest(pb::SuggestRequest { study: "ok".into(), worker_id: String::new(), count: 1 }).await.map(|_| ()),
+        c.suggest(pb::SuggestRequest { study: "ok".into(), worker_id: String::new(), count: 1 })
+            .await
+            .map(|_| ()),
     );
     row("Report NaN", Code::InvalidArgument, report_status(&mut c, "ok", trial.id, f64::NAN).await);
     row("Report +inf", Code::InvalidArgument, report_status(&mut c, "ok", trial.id, f64::INFINITY).await);
@@ -102,21 +138,35 @@ async fn every_kind_of_bad_input_gets_its_status_code_and_the_server_survives() 
     row(
         "Report with no outcome",
         Code::InvalidArgument,
-        c.report(pb::ReportRequest { study: "ok".into(), trial_id: trial.id, ..Default::default() }).await.map(|_| ()),
+        c.report(pb::ReportRequest { study: "ok".into(), trial_id: trial.id, ..Default::default() })
+            .await
+            .map(|_| ()),
     );
     row("AddTrials missing parameter", Code::InvalidArgument, add_status(&mut c, &[("x", 0.0)]).await);
-    row("AddTrials unknown parameter", Code::InvalidArgument, add_status(&mut c, &[("x", 0.0), ("y", 1.0), ("z", 1.0)]).await);
+    row(
+        "AddTrials unknown parameter",
+        Code::InvalidArgument,
+        add_status(&mut c, &[("x", 0.0), ("y", 1.0), ("z", 1.0)]).await,
+    );
     row("AddTrials out of range", Code::InvalidArgument, add_status(&mut c, &[("x", 5.0), ("y", 1.0)]).await);
     row(
         "garbage page token",
         Code::InvalidArgument,
-        c.list_trials(pb::ListTrialsRequest { study: "ok".into(), page_token: "zz".into(), ..Default::default() })
-            .await
-            .map(|_| ()),
+        c.list_trials(pb::ListTrialsRequest {
+            study: "ok".into(),
+            page_token: "zz".into(),
+            ..Default::default()
+        })
+        .await
+        .map(|_| ()),
     );
     let mut conflicting = sobol_spec("ok");
     conflicting.parameters.push(double("z", 0.0, 1.0));
-    row("study name conflict with a different spec", Code::AlreadyExists, create_status(&mut c, conflicting).await);
+    row(
+        "study name conflict with a different spec",
+        Code::AlreadyExists,
+        create_status(&mut c, conflicting).await,
+    );
     drop(row);
     assert!(failures.is_empty(), "mismatches:\n{}", failures.join("\n"));
 
@@ -153,7 +203,8 @@ async fn with_auth_on_a_missing_or_wrong_token_is_unauthenticated() {
     std::fs::write(&token_file, "s3cret-token\n").expect("write token");
     let data = dir.path().join("data");
     let server = ServerProcess::start_in(&data, &["--auth-token-file", token_file.to_str().expect("utf-8")]);
-    let channel = tonic::transport::Endpoint::from_shared(server.url()).expect("url").connect().await.expect("connect");
+    let channel =
+        tonic::transport::Endpoint::from_shared(server.url()).expect("url").connect().await.expect("connect");
 
     let mut anonymous = OptimizerClient::new(channel.clone());
     let err = anonymous.get_study(pb::GetStudyRequest { name: "x".into() }).await.expect_err("no token");
@@ -165,7 +216,10 @@ async fn with_auth_on_a_missing_or_wrong_token_is_unauthenticated() {
             Ok(request)
         })
     };
-    let err = with_token("wrong").get_study(pb::GetStudyRequest { name: "x".into() }).await.expect_err("wrong token");
+    let err = with_token("wrong")
+        .get_study(pb::GetStudyRequest { name: "x".into() })
+        .await
+        .expect_err("wrong token");
     assert_eq!(err.code(), Code::Unauthenticated);
     let err = with_token("s3cret-token")
         .get_study(pb::GetStudyRequest { name: "x".into() })

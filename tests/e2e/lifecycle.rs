@@ -33,7 +33,8 @@ async fn create_suggest_report_list_and_recommend() {
 
     let trials = all_trials(&mut client, "life", &[pb::TrialState::Completed]).await;
     assert_eq!(trials.len(), 6);
-    let study = client.get_study(pb::GetStudyRequest { name: "life".into() }).await.expect("get").into_inner();
+    let study =
+        client.get_study(pb::GetStudyRequest { name: "life".into() }).await.expect("get").into_inner();
     assert_eq!((study.trial_count, study.completed_count), (6, 6));
 
     let best = values.iter().min_by(|a, b| a.1.total_cmp(&b.1)).expect("values");
@@ -80,13 +81,23 @@ async fn an_expired_lease_turns_stale_stops_counting_as_pending_and_a_late_repor
     // Heartbeat extends the lease while it is alive.
     tokio::time::sleep(Duration::from_millis(600)).await;
     let beat = client
-        .heartbeat(pb::HeartbeatRequest { study: "lease".into(), trial_id: trial.id, worker_id: "slow".into() })
+        .heartbeat(pb::HeartbeatRequest {
+            study: "lease".into(),
+            trial_id: trial.id,
+            worker_id: "slow".into(),
+        })
         .await
         .expect("heartbeat")
         .into_inner();
-    assert!(beat.lease_expire_time.expect("lease").seconds >= trial.lease_expire_time.expect("lease").seconds);
+    assert!(
+        beat.lease_expire_time.expect("lease").seconds >= trial.lease_expire_time.expect("lease").seconds
+    );
     let wrong_worker = client
-        .heartbeat(pb::HeartbeatRequest { study: "lease".into(), trial_id: trial.id, worker_id: "other".into() })
+        .heartbeat(pb::HeartbeatRequest {
+            study: "lease".into(),
+            trial_id: trial.id,
+            worker_id: "other".into(),
+        })
         .await
         .expect_err("not the holder");
     assert_eq!(wrong_worker.code(), tonic::Code::FailedPrecondition);
@@ -151,7 +162,12 @@ async fn two_hundred_fifty_trials_in_pages_of_one_hundred_come_back_exactly_once
     let mut pages = 0;
     loop {
         let page = client
-            .list_trials(pb::ListTrialsRequest { study: "pages".into(), states: vec![], page_size: 100, page_token })
+            .list_trials(pb::ListTrialsRequest {
+                study: "pages".into(),
+                states: vec![],
+                page_size: 100,
+                page_token,
+            })
             .await
             .expect("page")
             .into_inner();

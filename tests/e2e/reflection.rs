@@ -8,20 +8,28 @@ use tonic_reflection::pb::v1::server_reflection_request::MessageRequest;
 use tonic_reflection::pb::v1::server_reflection_response::MessageResponse;
 use tonic_reflection::pb::v1::ServerReflectionRequest;
 
-async fn ask(client: &mut ServerReflectionClient<tonic::transport::Channel>, request: MessageRequest) -> MessageResponse {
+async fn ask(
+    client: &mut ServerReflectionClient<tonic::transport::Channel>,
+    request: MessageRequest,
+) -> MessageResponse {
     let request = ServerReflectionRequest { host: String::new(), message_request: Some(request) };
-    let mut responses =
-        client.server_reflection_info(tokio_stream::once(request)).await.expect("reflection call").into_inner();
+    let mut responses = client
+        .server_reflection_info(tokio_stream::once(request))
+        .await
+        .expect("reflection call")
+        .into_inner();
     responses.next().await.expect("one response").expect("ok response").message_response.expect("payload")
 }
 
 #[tokio::test]
 async fn reflection_lists_the_optimizer_and_describes_its_methods() {
     let (server, _dir) = start_server(&[]);
-    let channel = tonic::transport::Endpoint::from_shared(server.url()).expect("url").connect().await.expect("connect");
+    let channel =
+        tonic::transport::Endpoint::from_shared(server.url()).expect("url").connect().await.expect("connect");
     let mut client = ServerReflectionClient::new(channel);
 
-    let MessageResponse::ListServicesResponse(list) = ask(&mut client, MessageRequest::ListServices(String::new())).await
+    let MessageResponse::ListServicesResponse(list) =
+        ask(&mut client, MessageRequest::ListServices(String::new())).await
     else {
         panic!("expected a service list")
     };

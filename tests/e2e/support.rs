@@ -107,7 +107,11 @@ pub async fn connect(url: &str) -> OptimizerClient<Channel> {
 pub fn double(name: &str, min: f64, max: f64) -> pb::ParameterSpec {
     pb::ParameterSpec {
         name: name.into(),
-        kind: Some(pb::parameter_spec::Kind::Double(pb::DoubleRange { min, max, scale: pb::Scale::Linear as i32 })),
+        kind: Some(pb::parameter_spec::Kind::Double(pb::DoubleRange {
+            min,
+            max,
+            scale: pb::Scale::Linear as i32,
+        })),
     }
 }
 
@@ -133,7 +137,12 @@ pub async fn create(client: &mut OptimizerClient<Channel>, spec: pb::StudySpec) 
 }
 
 /// Leases `count` trials to `worker`.
-pub async fn suggest(client: &mut OptimizerClient<Channel>, study: &str, worker: &str, count: u32) -> Vec<pb::Trial> {
+pub async fn suggest(
+    client: &mut OptimizerClient<Channel>,
+    study: &str,
+    worker: &str,
+    count: u32,
+) -> Vec<pb::Trial> {
     client
         .suggest(pb::SuggestRequest { study: study.into(), worker_id: worker.into(), count })
         .await
@@ -161,7 +170,11 @@ pub async fn report(
 }
 
 /// Every trial of a study, following pages.
-pub async fn all_trials(client: &mut OptimizerClient<Channel>, study: &str, states: &[pb::TrialState]) -> Vec<pb::Trial> {
+pub async fn all_trials(
+    client: &mut OptimizerClient<Channel>,
+    study: &str,
+    states: &[pb::TrialState],
+) -> Vec<pb::Trial> {
     let mut trials = Vec::new();
     let mut page_token = String::new();
     loop {
