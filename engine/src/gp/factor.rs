@@ -127,7 +127,21 @@ impl Factorization {
     pub fn log_marginal_likelihood(&self) -> f64 {
         let n = self.n();
         let quad: f64 = (0..n).map(|b| self.matrix[(n, b)] * self.matrix[(n, b)]).sum();
-        let half_log_det: f64 = (0..n).map(|i| self.matrix[(i, i)].ln()).sum();
+        // ln Π L_ii, one logarithm per 16 pivots rather than per pivot (this runs ~10⁴ times
+        // per fit). Pivots of our unit-diagonal matrices are rarely outside [1e−8, 1e3], so a
+        // product of 16 is normal; if one is not, that block falls back to a sum of logs.
+        let mut half_log_det = 0.0;
+        let mut i = 0;
+        while i < n {
+            let end = (i + 16).min(n);
+            let product: f64 = (i..end).map(|j| self.matrix[(j, j)]).product();
+            half_log_det += if product.is_normal() {
+                product.ln()
+            } else {
+                (i..end).map(|j| self.matrix[(j, j)].ln()).sum()
+            };
+            i = end;
+        }
         -0.5 * quad - half_log_det - 0.5 * n as f64 * LN_2PI
     }
 

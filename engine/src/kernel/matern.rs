@@ -49,7 +49,8 @@ pub const NEGLIGIBLE_CORRELATION: f64 = 1e-100;
 
 /// Defines `pub fn $name(args)` whose body is compiled three times, for AVX-512, for AVX2 +
 /// FMA and for baseline x86-64, and picks the best the CPU supports at run time. The body
-/// must only call `#[inline(always)]` helpers so that they inherit the target features.
+/// must only call `#[inline(always)]` helpers so that they inherit the target features; it
+/// may read the constant `FUSED` (whether this version has hardware FMA) and pass it on.
 macro_rules! multiversion {
     ($(#[$doc:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
         $(#[$doc])*
@@ -57,9 +58,18 @@ macro_rules! multiversion {
             #[cfg(target_arch = "x86_64")]
             {
                 #[target_feature(enable = "avx512f,avx2,fma")]
-                fn with_avx512($($arg: $ty),*) $(-> $ret)? $body
+                fn with_avx512($($arg: $ty),*) $(-> $ret)? {
+                    // The body may pass this to `fma` to get one fused instruction.
+                    #[allow(dead_code)]
+                    const FUSED: bool = true;
+                    $body
+                }
                 #[target_feature(enable = "avx2,fma")]
-                fn with_avx2($($arg: $ty),*) $(-> $ret)? $body
+                fn with_avx2($($arg: $ty),*) $(-> $ret)? {
+                    #[allow(dead_code)]
+                    const FUSED: bool = true;
+                    $body
+                }
                 if std::arch::is_x86_feature_detected!("avx512f") {
                     // SAFETY: the CPU supports AVX-512F (and hence AVX2 and FMA), checked
                     // just above; that is the only requirement of `with_avx512`.
@@ -71,6 +81,9 @@ macro_rules! multiversion {
                     return unsafe { with_avx2($($arg),*) };
                 }
             }
+            // Without hardware FMA, `mul_add` would be a slow library call.
+            #[allow(dead_code)]
+            const FUSED: bool = false;
             $body
         }
     };
@@ -82,7 +95,7 @@ multiversion! {
     /// [`NEGLIGIBLE_CORRELATION`] (the shorter slice's length wins).
     fn matern52_batch(r_sq: &[f64], out: &mut [f64]) {
         for (o, &r2) in out.iter_mut().zip(r_sq) {
-            *o = matern52_scalar_inline(r2);
+            *o = matern52_scalar_inline::<FUSED>(r2);
         }
     }
 }
@@ -92,7 +105,7 @@ multiversion! {
     /// [`NEGLIGIBLE_CORRELATION`].
     fn matern52_batch_in_place(values: &mut [f64]) {
         for value in values.iter_mut() {
-            *value = matern52_scalar_inline(*value);
+            *value = matern52_scalar_inline::<FUSED>(*value);
         }
     }
 }
@@ -102,17 +115,27 @@ multiversion! {
     /// and `k_out[p]` its Matérn value, in one pass.
     fn matern52_update_batch(scaled: &[f64], sq_diff: &[f64], delta: f64, scaled_out: &mut [f64], k_out: &mut [f64]) {
         for (((out_sq, out_k), &committed), &diff) in scaled_out.iter_mut().zip(k_out.iter_mut()).zip(scaled).zip(sq_diff) {
-            let r_sq = committed + delta * diff;
+            let r_sq = fma::<FUSED>(delta, diff, committed);
             *out_sq = r_sq;
-            *out_k = matern52_scalar_inline(r_sq);
+            *out_k = matern52_scalar_inline::<FUSED>(r_sq);
         }
     }
 }
 
+/// a·b + c, fused into one instruction (one rounding) when `FUSED`.
 #[inline(always)]
-fn matern52_scalar_inline(r_sq: f64) -> f64 {
+pub fn fma<const FUSED: bool>(a: f64, b: f64, c: f64) -> f64 {
+    if FUSED {
+        a.mul_add(b, c)
+    } else {
+        a * b + c
+    }
+}
+
+#[inline(always)]
+fn matern52_scalar_inline<const FUSED: bool>(r_sq: f64) -> f64 {
     let s = SQRT_5 * clamp_sq(r_sq).sqrt();
-    let k = (1.0 + s + s * s * (1.0 / 3.0)) * exp_neg(s);
+    let k = fma::<FUSED>(s, fma::<FUSED>(s, 1.0 / 3.0, 1.0), 1.0) * exp_neg_with::<FUSED>(s);
     // Flush negligible correlations to 0 (see `NEGLIGIBLE_CORRELATION`); NaN stays NaN.
     if k < NEGLIGIBLE_CORRELATION {
         0.0
@@ -130,6 +153,12 @@ fn matern52_scalar_inline(r_sq: f64) -> f64 {
 /// interval), and 2^k built from the exponent bits.
 #[inline(always)]
 pub fn exp_neg(s: f64) -> f64 {
+    exp_neg_with::<false>(s)
+}
+
+/// [`exp_neg`], with the polynomial's multiply-adds fused when `FUSED`.
+#[inline(always)]
+pub fn exp_neg_with<const FUSED: bool>(s: f64) -> f64 {
     const LOG2_E: f64 = std::f64::consts::LOG2_E;
     // ln 2 split (fdlibm's constants) into a high part with 21 trailing zero bits, so that
     // k·LN2_HI is exact, and a low correction.
@@ -140,24 +169,24 @@ pub fn exp_neg(s: f64) -> f64 {
     const SHIFTER: f64 = 6_755_399_441_055_744.0;
     // Written as a comparison (not `max`) so that NaN propagates instead of being clamped.
     let x = if -s < -708.0 { -708.0 } else { -s };
-    let shifted = x * LOG2_E + SHIFTER;
+    let shifted = fma::<FUSED>(x, LOG2_E, SHIFTER);
     let k = shifted - SHIFTER;
-    let t = (x - k * LN2_HI) - k * LN2_LO;
+    let t = fma::<FUSED>(-k, LN2_LO, fma::<FUSED>(-k, LN2_HI, x));
     // Horner form of Σ_{i ≤ 13} t^i / i!.
     let mut p = 1.0 / 6_227_020_800.0;
-    p = p * t + 1.0 / 479_001_600.0;
-    p = p * t + 1.0 / 39_916_800.0;
-    p = p * t + 1.0 / 3_628_800.0;
-    p = p * t + 1.0 / 362_880.0;
-    p = p * t + 1.0 / 40_320.0;
-    p = p * t + 1.0 / 5_040.0;
-    p = p * t + 1.0 / 720.0;
-    p = p * t + 1.0 / 120.0;
-    p = p * t + 1.0 / 24.0;
-    p = p * t + 1.0 / 6.0;
-    p = p * t + 0.5;
-    p = p * t + 1.0;
-    p = p * t + 1.0;
+    p = fma::<FUSED>(p, t, 1.0 / 479_001_600.0);
+    p = fma::<FUSED>(p, t, 1.0 / 39_916_800.0);
+    p = fma::<FUSED>(p, t, 1.0 / 3_628_800.0);
+    p = fma::<FUSED>(p, t, 1.0 / 362_880.0);
+    p = fma::<FUSED>(p, t, 1.0 / 40_320.0);
+    p = fma::<FUSED>(p, t, 1.0 / 5_040.0);
+    p = fma::<FUSED>(p, t, 1.0 / 720.0);
+    p = fma::<FUSED>(p, t, 1.0 / 120.0);
+    p = fma::<FUSED>(p, t, 1.0 / 24.0);
+    p = fma::<FUSED>(p, t, 1.0 / 6.0);
+    p = fma::<FUSED>(p, t, 0.5);
+    p = fma::<FUSED>(p, t, 1.0);
+    p = fma::<FUSED>(p, t, 1.0);
     // k ∈ [−1021, 0], so 1023 + k is a valid biased exponent; the shift drops the bits of
     // the shifter constant.
     let scale = f64::from_bits(shifted.to_bits().wrapping_add(1023) << 52);
