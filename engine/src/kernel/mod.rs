@@ -174,6 +174,25 @@ impl KernelSpec {
         }
     }
 
+    /// The kernel matrix k(A, B) (`m × n`) between the rows of `a` (`m × d`) and the rows of
+    /// `b` (`n × d`) under `theta`, one unit-cube point per row (points outside the cube are
+    /// fine). Allocates the result and one scratch buffer, nothing per element.
+    pub fn cross_matrix(&self, theta: &[f64], a: MatRef<'_, f64>, b: MatRef<'_, f64>) -> faer::Mat<f64> {
+        let cross = CrossKernel::new(self.clone(), PointSet::from_mat(b), theta);
+        let mut scratch = cross.scratch();
+        let (m, n, dim) = (a.nrows(), b.nrows(), b.ncols());
+        // Columns of kᵀ are contiguous: fill k(B, A) (n × m) column by column, then transpose.
+        let mut transposed = faer::Mat::<f64>::zeros(n, m);
+        let mut point = vec![0.0; dim];
+        for q in 0..m {
+            for (i, slot) in point.iter_mut().enumerate() {
+                *slot = a[(q, i)];
+            }
+            cross.column_into(&point, transposed.col_as_slice_mut(q), &mut scratch);
+        }
+        transposed.transpose().to_owned()
+    }
+
     /// k(x, x′) for two single points, straight from the definition. The matrix types
     /// below are the fast paths; this is their reference and the test vectors' entry point.
     pub fn eval(&self, theta: &[f64], x: &[f64], x_prime: &[f64]) -> f64 {
@@ -326,6 +345,22 @@ mod tests {
         let expected = matern::matern52(1.16_f64.sqrt());
         assert_relative_eq!(spec.eval(&theta, &[0.1, 0.9], &[0.4, 0.1]), expected, epsilon = 1e-14);
         assert_relative_eq!(spec.eval(&[0.0], &[0.0], &[1.0]), 0.523_994_108_8, epsilon = 1e-10);
+    }
+
+    #[test]
+    fn cross_matrix_matches_the_pointwise_definition() {
+        let spec = KernelSpec::Spartan(SpartanSpec::default());
+        let theta = [0.4, 0.6, 0.2_f64.ln(), 0.3_f64.ln(), 0.0, 2.0_f64.ln()];
+        let a = faer::Mat::from_fn(3, 2, |r, c| 0.1 + 0.3 * r as f64 + 0.2 * c as f64);
+        let b = faer::Mat::from_fn(4, 2, |r, c| 0.9 - 0.25 * r as f64 + 0.05 * c as f64);
+        let k = spec.cross_matrix(&theta, a.as_ref(), b.as_ref());
+        assert_eq!((k.nrows(), k.ncols()), (3, 4));
+        for r in 0..3 {
+            for c in 0..4 {
+                let expected = spec.eval(&theta, &[a[(r, 0)], a[(r, 1)]], &[b[(c, 0)], b[(c, 1)]]);
+                assert_relative_eq!(k[(r, c)], expected, max_relative = 1e-13);
+            }
+        }
     }
 
     #[test]
