@@ -8,3 +8,4 @@ mod crash;
 mod lifecycle;
 mod python_client;
 mod reflection;
+mod workers;

@@ -30,7 +30,11 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
         parameters: (0..4)
             .map(|i| pb::ParameterSpec {
                 name: format!("x{i}"),
-                kind: Some(pb::parameter_spec::Kind::Double(pb::DoubleRange { min: 0.0, max: 1.0, scale: 1 })),
+                kind: Some(pb::parameter_spec::Kind::Double(pb::DoubleRange {
+                    min: 0.0,
+                    max: 1.0,
+                    scale: 1,
+                })),
             })
             .collect(),
         algorithm: Some(pb::AlgorithmConfig { strategy: pb::Strategy::Sobol as i32, ..Default::default() }),
