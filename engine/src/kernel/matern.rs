@@ -47,12 +47,21 @@ pub fn matern52_dk_dsq_from_value(r_sq: f64, k: f64) -> f64 {
 /// arithmetic is about a hundred times slower.
 pub const NEGLIGIBLE_CORRELATION: f64 = 1e-100;
 
-/// Defines `pub fn $name(args)` whose body is compiled three times, for AVX-512, for AVX2 +
+/// `fn name / name_portable(args) body` defines `pub fn name(args)` whose body is compiled three times, for AVX-512, for AVX2 +
 /// FMA and for baseline x86-64, and picks the best the CPU supports at run time. The body
 /// must only call `#[inline(always)]` helpers so that they inherit the target features; it
 /// may read the constant `FUSED` (whether this version has hardware FMA) and pass it on.
 macro_rules! multiversion {
-    ($(#[$doc:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
+    ($(#[$doc:meta])* fn $name:ident / $portable:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? $body:block) => {
+        /// The baseline (no SIMD extension, no FMA) version, for tests that check that every
+        /// version computes the same thing.
+        #[cfg(test)]
+        #[allow(dead_code)]
+        pub(crate) fn $portable($($arg: $ty),*) $(-> $ret)? {
+            const FUSED: bool = false;
+            $body
+        }
+
         $(#[$doc])*
         pub fn $name($($arg: $ty),*) $(-> $ret)? {
             #[cfg(target_arch = "x86_64")]
@@ -93,7 +102,7 @@ pub(crate) use multiversion;
 multiversion! {
     /// `out[p] = matern52_from_sq(r_sq[p])` for every p, up to the flush of
     /// [`NEGLIGIBLE_CORRELATION`] (the shorter slice's length wins).
-    fn matern52_batch(r_sq: &[f64], out: &mut [f64]) {
+    fn matern52_batch / matern52_batch_portable(r_sq: &[f64], out: &mut [f64]) {
         for (o, &r2) in out.iter_mut().zip(r_sq) {
             *o = matern52_scalar_inline::<FUSED>(r2);
         }
@@ -103,7 +112,7 @@ multiversion! {
 multiversion! {
     /// `values[p] ← matern52_from_sq(values[p])` in place, up to the flush of
     /// [`NEGLIGIBLE_CORRELATION`].
-    fn matern52_batch_in_place(values: &mut [f64]) {
+    fn matern52_batch_in_place / matern52_batch_in_place_portable(values: &mut [f64]) {
         for value in values.iter_mut() {
             *value = matern52_scalar_inline::<FUSED>(*value);
         }
@@ -113,7 +122,7 @@ multiversion! {
 multiversion! {
     /// One lengthscale changed: `scaled_out[p] = scaled[p] + delta·sq_diff[p]` (the new r²)
     /// and `k_out[p]` its Matérn value, in one pass.
-    fn matern52_update_batch(scaled: &[f64], sq_diff: &[f64], delta: f64, scaled_out: &mut [f64], k_out: &mut [f64]) {
+    fn matern52_update_batch / matern52_update_batch_portable(scaled: &[f64], sq_diff: &[f64], delta: f64, scaled_out: &mut [f64], k_out: &mut [f64]) {
         for (((out_sq, out_k), &committed), &diff) in scaled_out.iter_mut().zip(k_out.iter_mut()).zip(scaled).zip(sq_diff) {
             let r_sq = fma::<FUSED>(delta, diff, committed);
             *out_sq = r_sq;
@@ -243,6 +252,32 @@ mod tests {
         matern52_batch(&r_sq, &mut out);
         for (&r2, &k) in r_sq.iter().zip(&out) {
             assert_relative_eq!(k, matern52_from_sq(r2), max_relative = 1e-14, epsilon = 1e-300);
+        }
+    }
+
+    #[test]
+    fn every_simd_version_matches_the_baseline_version() {
+        let r_sq: Vec<f64> =
+            (0..997).map(|i| (i as f64 * 0.017).powi(2)).chain([0.0, -1e-18, 9e4, f64::NAN]).collect();
+        let diffs: Vec<f64> = (0..r_sq.len()).map(|i| (i % 7) as f64 * 0.01).collect();
+        let (mut fast, mut slow) = (vec![0.0; r_sq.len()], vec![0.0; r_sq.len()]);
+        matern52_batch(&r_sq, &mut fast);
+        matern52_batch_portable(&r_sq, &mut slow);
+        let (mut fast_sq, mut slow_sq) = (vec![0.0; r_sq.len()], vec![0.0; r_sq.len()]);
+        let (mut fast_k, mut slow_k) = (vec![0.0; r_sq.len()], vec![0.0; r_sq.len()]);
+        matern52_update_batch(&r_sq, &diffs, 0.3, &mut fast_sq, &mut fast_k);
+        matern52_update_batch_portable(&r_sq, &diffs, 0.3, &mut slow_sq, &mut slow_k);
+        for pairs in [(&fast, &slow), (&fast_sq, &slow_sq), (&fast_k, &slow_k)] {
+            for (&a, &b) in pairs.0.iter().zip(pairs.1) {
+                assert!(a.is_nan() && b.is_nan() || (a - b).abs() <= 1e-14 * b.abs() + 1e-300, "{a} vs {b}");
+            }
+        }
+        let mut in_place = r_sq.clone();
+        matern52_batch_in_place(&mut in_place);
+        let mut in_place_slow = r_sq.clone();
+        matern52_batch_in_place_portable(&mut in_place_slow);
+        for (&a, &b) in in_place.iter().zip(&in_place_slow) {
+            assert!(a.is_nan() && b.is_nan() || (a - b).abs() <= 1e-14 * b.abs() + 1e-300, "{a} vs {b}");
         }
     }
 

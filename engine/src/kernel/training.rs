@@ -409,7 +409,7 @@ impl TrainingKernel {
 multiversion! {
     /// One column b of the gradient terms: for each a > b (slices start at a = b + 1),
     /// `t = W_ab λ_a λ_b k′(r²)` and `u = W_ab λ_a λ_b k`.
-    fn gradient_terms(
+    fn gradient_terms / gradient_terms_portable(
         w: &[f64],
         weights_a: &[f64],
         weight_b: f64,
@@ -429,7 +429,7 @@ multiversion! {
 
 multiversion! {
     /// Σ values, with eight independent accumulators so that it vectorizes.
-    fn sum(values: &[f64]) -> f64 {
+    fn sum / sum_portable(values: &[f64]) -> f64 {
         let mut acc = [0.0_f64; 8];
         let mut chunks = values.chunks_exact(8);
         for chunk in &mut chunks {
@@ -443,7 +443,7 @@ multiversion! {
 
 multiversion! {
     /// Σ a_i b_i, with eight independent accumulators so that it vectorizes.
-    fn dot(a: &[f64], b: &[f64]) -> f64 {
+    fn dot / dot_portable(a: &[f64], b: &[f64]) -> f64 {
         let mut acc = [0.0_f64; 8];
         let mut chunks_a = a.chunks_exact(8);
         let mut chunks_b = b.chunks_exact(8);
@@ -459,7 +459,7 @@ multiversion! {
 
 multiversion! {
     /// `target[i] += values[i]`.
-    fn add_assign(target: &mut [f64], values: &[f64]) {
+    fn add_assign / add_assign_portable(target: &mut [f64], values: &[f64]) {
         for (slot, &value) in target.iter_mut().zip(values) {
             *slot += value;
         }
@@ -471,7 +471,7 @@ multiversion! {
     /// entries below [`NEGLIGIBLE_ENTRY`] set to 0: such entries are 0 to any factorization
     /// of a unit-diagonal matrix, but the products elimination forms from them would be
     /// subnormal numbers, on which x86 arithmetic is ~100× slower.
-    fn weighted_product(out: &mut [f64], weights: &[f64], base: &[f64], factor: f64, accumulate: bool, flush: bool) {
+    fn weighted_product / weighted_product_portable(out: &mut [f64], weights: &[f64], base: &[f64], factor: f64, accumulate: bool, flush: bool) {
         let flush_value = |value: f64| if flush && value < NEGLIGIBLE_ENTRY { 0.0 } else { value };
         if accumulate {
             for ((slot, &k), &weight) in out.iter_mut().zip(base).zip(weights) {
@@ -583,6 +583,34 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    #[test]
+    fn simd_helpers_match_their_baseline_versions() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let values: Vec<f64> = (0..203).map(|_| rng.random::<f64>() - 0.3).collect();
+        let other: Vec<f64> = (0..203).map(|_| rng.random::<f64>()).collect();
+        assert_relative_eq!(sum(&values), sum_portable(&values), max_relative = 1e-13);
+        assert_relative_eq!(dot(&values, &other), dot_portable(&values, &other), max_relative = 1e-13);
+        let (mut fast, mut slow) = (values.clone(), values.clone());
+        add_assign(&mut fast, &other);
+        add_assign_portable(&mut slow, &other);
+        assert_eq!(fast, slow);
+        for (accumulate, flush) in [(false, false), (true, true), (false, true)] {
+            let (mut fast, mut slow) = (values.clone(), values.clone());
+            weighted_product(&mut fast, &other, &values, 0.7, accumulate, flush);
+            weighted_product_portable(&mut slow, &other, &values, 0.7, accumulate, flush);
+            assert_eq!(fast, slow);
+        }
+        let (mut t_fast, mut u_fast, mut t_slow, mut u_slow) =
+            (vec![0.0; 203], vec![0.0; 203], vec![0.0; 203], vec![0.0; 203]);
+        let r_sq: Vec<f64> = other.iter().map(|v| v * 3.0).collect();
+        let k: Vec<f64> = r_sq.iter().map(|&r| matern::matern52_from_sq(r)).collect();
+        gradient_terms(&values, &other, 0.4, &r_sq, &k, &mut t_fast, &mut u_fast);
+        gradient_terms_portable(&values, &other, 0.4, &r_sq, &k, &mut t_slow, &mut u_slow);
+        for (a, b) in t_fast.iter().chain(&u_fast).zip(t_slow.iter().chain(&u_slow)) {
+            assert_relative_eq!(*a, *b, max_relative = 1e-14, epsilon = 1e-300);
         }
     }
 
