@@ -19,23 +19,30 @@ mod common;
 use common::{fresh, prepare, refit, suggest, Case, Prepared};
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use robopt_engine::config::{HyperparameterMethod, StrategyKind};
+use robopt_engine::strategy::BoltzmannSampler;
 use std::time::Duration;
 
 fn cases() -> Vec<Case> {
     let mut cases = Vec::new();
     for kind in [StrategyKind::Bo, StrategyKind::Ubo, StrategyKind::UboBoltz] {
         for method in [HyperparameterMethod::Map, HyperparameterMethod::Mcmc] {
-            cases.push(Case { kind, method, n: 100, dim: 4 });
+            cases.push(Case {
+                kind,
+                method,
+                n: 100,
+                dim: 4,
+                sampler: BoltzmannSampler::ImportanceResampling,
+            });
         }
     }
     for (kind, method) in
         [(StrategyKind::UboBoltz, HyperparameterMethod::Mcmc), (StrategyKind::Bo, HyperparameterMethod::Map)]
     {
         for n in [25, 50, 200] {
-            cases.push(Case { kind, method, n, dim: 4 });
+            cases.push(Case { kind, method, n, dim: 4, sampler: BoltzmannSampler::ImportanceResampling });
         }
         for dim in [1, 2] {
-            cases.push(Case { kind, method, n: 100, dim });
+            cases.push(Case { kind, method, n: 100, dim, sampler: BoltzmannSampler::ImportanceResampling });
         }
     }
     cases

@@ -19,6 +19,7 @@ mod common;
 
 use common::{fresh, prepare, refit, suggest, Case};
 use robopt_engine::config::{HyperparameterMethod, StrategyKind};
+use robopt_engine::strategy::BoltzmannSampler;
 use std::time::{Duration, Instant};
 
 /// CPU time consumed by the calling thread (CLOCK_THREAD_CPUTIME_ID): on a machine shared
@@ -77,47 +78,60 @@ fn main() {
         if grid == "quick" { (vec![100], vec![4]) } else { (vec![25, 50, 100, 200], vec![1, 2, 4]) };
     println!("| strategy | hyperparameters | n | d | Suggest p50 ms wall (CPU) | later Suggest | refit |");
     println!("|---|---|---|---|---|---|---|");
+    let mut cases = Vec::new();
     for kind in [StrategyKind::Bo, StrategyKind::Ubo, StrategyKind::UboBoltz] {
         for method in [HyperparameterMethod::Map, HyperparameterMethod::Mcmc] {
             for &dim in &dims {
                 for &n in &ns {
-                    let case = Case { kind, method, n, dim };
-                    if !case.label().contains(&only) {
-                        continue;
-                    }
-                    let prepared = match prepare(case) {
-                        Ok(p) => p,
-                        Err(e) => {
-                            eprintln!("{}: {e}", case.label());
-                            continue;
-                        }
-                    };
-                    let (mut first, mut later, mut refits) =
-                        (Samples::default(), Samples::default(), Samples::default());
-                    for rep in 0..reps {
-                        let model = fresh(&prepared).expect("condition");
-                        first.push(timed(|| suggest(model.as_ref(), n, rep as u64).expect("suggest")));
-                        later.push(timed(|| suggest(model.as_ref(), n, 100 + rep as u64).expect("suggest")));
-                        if !skip_refit {
-                            refits.push(timed(|| {
-                                refit(&prepared.strategy, &prepared.data, prepared.warm.as_ref())
-                                    .expect("refit")
-                            }));
-                        }
-                    }
-                    let method_name = if method == HyperparameterMethod::Mcmc { "MCMC" } else { "MAP" };
-                    println!(
-                        "| {} | {} | {} | {} | {} | {} | {} |",
-                        prepared.case.kind.name(),
-                        method_name,
-                        n,
-                        dim,
-                        first.cell(),
-                        later.cell(),
-                        refits.cell()
-                    );
+                    let case = Case { kind, method, n, dim, sampler: BoltzmannSampler::ImportanceResampling };
+                    cases.push(case);
                 }
             }
         }
+    }
+    // The paper's Metropolis–Hastings sampler, for comparison, at the targets' point only.
+    for method in [HyperparameterMethod::Map, HyperparameterMethod::Mcmc] {
+        cases.push(Case {
+            kind: StrategyKind::UboBoltz,
+            method,
+            n: 100,
+            dim: 4,
+            sampler: BoltzmannSampler::Paper,
+        });
+    }
+    for case in cases {
+        let n = case.n;
+        if !case.label().contains(&only) {
+            continue;
+        }
+        let prepared = match prepare(case) {
+            Ok(p) => p,
+            Err(e) => {
+                eprintln!("{}: {e}", case.label());
+                continue;
+            }
+        };
+        let (mut first, mut later, mut refits) = (Samples::default(), Samples::default(), Samples::default());
+        for rep in 0..reps {
+            let model = fresh(&prepared).expect("condition");
+            first.push(timed(|| suggest(model.as_ref(), n, rep as u64).expect("suggest")));
+            later.push(timed(|| suggest(model.as_ref(), n, 100 + rep as u64).expect("suggest")));
+            if !skip_refit {
+                refits.push(timed(|| {
+                    refit(&prepared.strategy, &prepared.data, prepared.warm.as_ref()).expect("refit")
+                }));
+            }
+        }
+        let method_name = if case.method == HyperparameterMethod::Mcmc { "MCMC" } else { "MAP" };
+        println!(
+            "| {} | {} | {} | {} | {} | {} | {} |",
+            case.label().split('/').next().unwrap_or_default(),
+            method_name,
+            n,
+            case.dim,
+            first.cell(),
+            later.cell(),
+            refits.cell()
+        );
     }
 }

@@ -1,11 +1,15 @@
 //! Shared set-up of the Suggest/refit benchmarks: a study state at n observations in d
 //! dimensions, fitted the way the server fits it (warm-started from the fit at n − 1).
 
+// Each bench binary uses a different subset of these helpers.
+#![allow(dead_code)]
+
 use robopt_engine::config::{AlgorithmSettings, HyperparameterMethod, KernelKind, StrategyKind};
 use robopt_engine::rng::{stage_rng, Stage};
 use robopt_engine::space::UnitPoint;
 use robopt_engine::strategy::{
-    Dataset, FittedModel, ModelStrategy, Observation, ProposalContext, Strategy, WarmStart,
+    BoltzmannSampler, Dataset, FittedModel, ModelStrategy, Observation, ProposalContext, SelectionSettings,
+    Strategy, WarmStart,
 };
 use robopt_engine::{sobol, EngineError};
 use std::sync::Arc;
@@ -17,6 +21,8 @@ pub struct Case {
     pub method: HyperparameterMethod,
     pub n: usize,
     pub dim: usize,
+    /// The Boltzmann sampler (UBO_BOLTZ only).
+    pub sampler: BoltzmannSampler,
 }
 
 impl Case {
@@ -25,7 +31,11 @@ impl Case {
             HyperparameterMethod::Mcmc => "MCMC",
             HyperparameterMethod::Map => "MAP",
         };
-        format!("{}/{}/n{}/d{}", self.kind.name(), method, self.n, self.dim)
+        let sampler = match (self.kind, self.sampler) {
+            (StrategyKind::UboBoltz, BoltzmannSampler::Paper) => "-paperMH",
+            _ => "",
+        };
+        format!("{}{sampler}/{}/n{}/d{}", self.kind.name(), method, self.n, self.dim)
     }
 
     /// The paper's settings for UBO strategies (Spartan, σ = 0.02); BO uses Matérn-5/2 ARD,
@@ -79,7 +89,8 @@ pub struct Prepared {
 }
 
 pub fn prepare(case: Case) -> Result<Prepared, EngineError> {
-    let strategy = ModelStrategy::new(&case.settings(), case.dim)?;
+    let selection = SelectionSettings { sampler: case.sampler, ..SelectionSettings::default() };
+    let strategy = ModelStrategy::with_selection(&case.settings(), case.dim, selection)?;
     let data = dataset(case.n, case.dim);
     let previous = Dataset { observations: data.observations[..case.n - 1].to_vec() };
     let warm = strategy

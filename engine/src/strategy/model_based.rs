@@ -447,7 +447,11 @@ impl ModelFit {
             return Ok((0..count).map(|_| super::uniform_point(dim, rng)).collect());
         };
         let acquisition = EiAcquisition::new(ensemble, self.config.transform.clone(), incumbent.value)?;
-        let state = self.boltzmann_state(ensemble, &acquisition)?;
+        let Ok(state) = self.boltzmann_state(ensemble, &acquisition) else {
+            // The density is zero at every candidate (EI exactly 0 everywhere: a degenerate,
+            // fully confident model). Every point is then equally (un)promising.
+            return Ok((0..count).map(|_| super::uniform_point(dim, rng)).collect());
+        };
         let mut target = AcquisitionTarget::new(&acquisition, TargetScale::Boltzmann(state.density));
         let steps = self.config.selection.paper_steps_per_dim * dim;
         Ok((0..count)
