@@ -1,16 +1,16 @@
-//! Behaviour test: on the 1-D RKHS function with input noise, UBO's recommendation lands in
-//! the safe (broad) basin more often than plain BO's, which is drawn to the narrow global
-//! peak (algorithm.md §11.1; the paper's Fig. on RKHS).
+//! Behaviour test: on the 1-D RKHS function with input noise, the recommendations of UBO and
+//! UBO_BOLTZ land in the safe (broad) basin more often than plain BO's, which is drawn to the
+//! narrow global peak (algorithm.md §11.1; the paper's Fig. on RKHS).
 //!
 //! Protocol as algorithm.md §10: 5 Sobol points, then 40 model-based evaluations, the noise
 //! ε ~ N(0, 0.02²) applied to the *executed* point while the data are stored at the intended
 //! point; a refit (paper settings: Spartan kernel, slice sampling with 100 burn-in sweeps and
 //! 10 samples, warm-started) before every proposal; the greedy search and `force_jump` at
-//! their defaults. Eight seeds; the noise stream is shared by both methods for a seed
-//! (common random numbers). Release-only: about 25 s on this machine.
+//! their defaults. Eight seeds; the noise stream is shared by all methods for a seed
+//! (common random numbers). Release-only: about 35 s on this machine.
 //!
 //! The safe basin is where the robust value g(x) = E f(x + ε) beats the best g reachable
-//! near the narrow peak; the test also checks that UBO's mean g is higher.
+//! near the narrow peak; the test also checks that their mean g is higher than BO's.
 
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
@@ -109,7 +109,7 @@ fn the_reference_function_matches_the_spec() {
 }
 
 #[test]
-#[cfg_attr(debug_assertions, ignore = "16 full optimization runs; run with --release")]
+#[cfg_attr(debug_assertions, ignore = "24 full optimization runs; run with --release")]
 fn ubo_recommends_the_safe_basin_more_often_than_bo() {
     // The safe basin: the broad hill around x ≈ 0.077 where the robust value g beats the
     // best g anywhere near the narrow global peak (≈ 3.52 at σ = 0.02).
@@ -118,10 +118,12 @@ fn ubo_recommends_the_safe_basin_more_often_than_bo() {
     assert!((best_near_peak - 3.55).abs() < 0.1, "best g near the narrow peak {best_near_peak}");
     let in_safe_basin = |x: f64| x < 0.3 && integrated(x) > best_near_peak;
     let seeds = 0..8u64;
-    let mut safe = [0usize; 2];
-    let mut robust_value = [0.0f64; 2];
+    let mut safe = [0usize; 3];
+    let mut robust_value = [0.0f64; 3];
     for seed in seeds.clone() {
-        for (slot, kind) in [StrategyKind::Ubo, StrategyKind::Bo].into_iter().enumerate() {
+        for (slot, kind) in
+            [StrategyKind::Ubo, StrategyKind::Bo, StrategyKind::UboBoltz].into_iter().enumerate()
+        {
             let x = run(kind, seed);
             let g = integrated(x);
             eprintln!("seed {seed} {:>3}: recommends x = {x:.4}, g(x) = {g:.3}", kind.name());
@@ -130,8 +132,16 @@ fn ubo_recommends_the_safe_basin_more_often_than_bo() {
         }
     }
     eprintln!(
-        "safe-basin recommendations: UBO {} BO {}; mean g: UBO {:.3} BO {:.3}",
-        safe[0], safe[1], robust_value[0], robust_value[1]
+        "safe-basin recommendations: UBO {} BO {} UBO_BOLTZ {}; mean g: UBO {:.3} BO {:.3} UBO_BOLTZ {:.3}",
+        safe[0], safe[1], safe[2], robust_value[0], robust_value[1], robust_value[2]
+    );
+    // UBO_BOLTZ (the default strategy) is held to the same bar.
+    assert!(safe[2] > safe[1], "UBO_BOLTZ {} vs BO {} recommendations in the safe basin", safe[2], safe[1]);
+    assert!(
+        robust_value[2] > robust_value[1],
+        "mean robust value UBO_BOLTZ {} vs BO {}",
+        robust_value[2],
+        robust_value[1]
     );
     assert!(safe[0] > safe[1], "UBO {} vs BO {} recommendations in the safe basin", safe[0], safe[1]);
     assert!(
