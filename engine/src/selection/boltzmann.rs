@@ -10,16 +10,19 @@
 //!   candidate set built once per fitted model, followed by a few steps of the same
 //!   Metropolis–Hastings kernel. The candidates come from two stages, each an exact
 //!   importance sample of p: a randomly shifted Sobol set (proposal U[0,1]^d) and draws from a
-//!   defensive mixture q = δ·U[0,1]^d + (1 − δ)·(Gaussians around the greedy maximizer, the
-//!   good observed points and resampled stage-1 points, at several widths). Weights are
+//!   defensive mixture q = δ·U[0,1]^d + (1 − δ)·(Gaussians around a mode estimate — the best
+//!   stage-1 point or caller's centre, polished by Nelder–Mead —, the caller's centres (good
+//!   observed points) and stage-1 points resampled ∝ p, at several widths). Weights are
 //!   p/q per stage (never larger than p/δ, which bounds their variance). A draw picks a
 //!   candidate with probability ∝ its weight and then moves it with
 //!   [`ResamplerSettings::move_steps`] kernel steps, which leave p invariant, remove the
 //!   discreteness of the candidate set, and make k draws from one set distinct.
 //!
 //! Both run on log densities, so acquisitions far below 1e-300 neither underflow nor stall
-//! the chain. `tests::*_matches_the_exact_density` show by chi-square against the exact bin
-//! probabilities that both samplers draw from p.
+//! the chain. `tests::*_matches_the_exact_density*` / `*_marginals_in_4d` show by
+//! chi-square against exact bin probabilities (1-D, 2-D, and the 4-D marginals) that both
+//! samplers draw from p, and `the_chi_square_check_rejects_a_wrong_density` that the check
+//! has power (draws from p² fail it).
 
 use super::{in_unit_cube, LogTarget};
 use crate::rng::EngineRng;
