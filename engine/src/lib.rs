@@ -27,12 +27,12 @@
 
 pub mod acquisition;
 pub mod config;
-pub mod posterior;
 pub mod error;
 pub mod gp;
 pub mod hyper;
 pub mod kernel;
 pub mod mcmc;
+pub mod posterior;
 pub mod rng;
 pub mod selection;
 pub mod sobol;
