@@ -359,10 +359,8 @@ impl SocketEvaluator {
                 return Err(self.protocol_error("a batch reply holds a non-object".to_string()));
             };
             let id = match fields.get("id") {
-                Some(id) => {
-                    id.as_u64().ok_or_else(|| self.protocol_error(format!("id {id} is not a request id")))?
-                }
-                None => {
+                // `"id": null` is how a peer says it could not read our id.
+                Some(Value::Null) | None => {
                     // The peer could not tell which request it answers (it failed to parse
                     // ours): every outstanding request gets its message.
                     let message =
@@ -371,6 +369,9 @@ impl SocketEvaluator {
                         address: self.address.clone(),
                         message: message.to_string(),
                     });
+                }
+                Some(id) => {
+                    id.as_u64().ok_or_else(|| self.protocol_error(format!("id {id} is not a request id")))?
                 }
             };
             if !requests.iter().any(|(request_id, _)| *request_id == id) {

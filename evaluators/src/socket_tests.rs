@@ -182,15 +182,17 @@ fn duplicate_reply_for_one_id_is_a_protocol_error() {
 
 #[test]
 fn reply_without_an_id_fails_every_outstanding_request_with_its_message() {
-    let (address, _) = serve(|_, stream| {
-        answer_lines(stream, |_| Some(json!({"error": "cannot parse request"}).to_string()))
-    });
-    let evaluator = SocketEvaluator::with_space(&address, plane(), quick());
-    let results = evaluator.evaluate_batch(&[vec![0.0, 1.0], vec![0.0, 2.0]]);
-    for result in results {
-        assert!(
-            matches!(&result, Err(EvalError::Remote { message, .. }) if message == "cannot parse request")
-        );
+    for reply in
+        [json!({"error": "cannot parse request"}), json!({"id": null, "error": "cannot parse request"})]
+    {
+        let (address, _) = serve(move |_, stream| answer_lines(stream, |_| Some(reply.to_string())));
+        let evaluator = SocketEvaluator::with_space(&address, plane(), quick());
+        let results = evaluator.evaluate_batch(&[vec![0.0, 1.0], vec![0.0, 2.0]]);
+        for result in results {
+            assert!(
+                matches!(&result, Err(EvalError::Remote { message, .. }) if message == "cannot parse request")
+            );
+        }
     }
 }
 

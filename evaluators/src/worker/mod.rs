@@ -612,7 +612,10 @@ impl<S: TrialService> PullLoop<S> {
                 }
                 () = tokio::time::sleep(wait.unwrap_or(Duration::MAX)), if heartbeating && wait.is_some() => {
                     match self.service.heartbeat(&self.config.study, trial.id, &self.worker_id).await {
-                        Ok(updated) => lease_expire_time = updated.lease_expire_time,
+                        Ok(updated) => {
+                            tracing::debug!(slot = self.slot, trial_id = trial.id, "heartbeat extended the lease");
+                            lease_expire_time = updated.lease_expire_time;
+                        }
                         Err(status) => {
                             let error = WorkerError::rpc("Heartbeat", &status);
                             self.observer.observe(&WorkerEvent::HeartbeatFailed { slot: self.slot, trial_id: trial.id, error });
