@@ -13,6 +13,8 @@
 //!
 //! **Architecture invariant:** evaluators reach the server only through `robopt-client`.
 
+#![warn(missing_docs)]
+
 pub mod evaluator;
 pub mod push;
 pub mod registry;

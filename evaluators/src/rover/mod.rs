@@ -175,7 +175,8 @@ impl Rover {
         finite_value(self.name, value)
     }
 
-    /// The fitted trajectory through `via_points` (with start and goal added if forced).
+    /// The fitted trajectory through `via_points`, given in raw coordinates (for rover60
+    /// p = x·1.2 − 0.1), with start and goal added if forced.
     pub fn trajectory(&self, via_points: &[Point]) -> Spline {
         let mut points = Vec::with_capacity(via_points.len() + 2);
         if self.forced_endpoints {
