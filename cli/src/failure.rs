@@ -93,7 +93,10 @@ pub fn one_line(error: &anyhow::Error, server: &str) -> String {
 /// What to do next, for the codes where the fix is usually the same.
 fn hint(code: Code, line: &str, server: &str) -> Option<String> {
     match code {
-        Code::NotFound if line.contains("study") => Some("list studies with `robopt study list`".to_string()),
+        // The server may give this hint itself; say it once.
+        Code::NotFound if line.contains("no study") && !line.contains("robopt study list") => {
+            Some("list studies with `robopt study list`".to_string())
+        }
         Code::Unauthenticated => {
             Some("pass the server's token with --token-file or ROBOPT_TOKEN_FILE".to_string())
         }
@@ -128,6 +131,19 @@ mod tests {
             one_line(&error, SERVER),
             "NOT_FOUND: no study 'push4' (list studies with `robopt study list`)"
         );
+    }
+
+    #[test]
+    fn hints_are_not_repeated_or_given_where_they_do_not_fit() {
+        let server_hinted = anyhow::Error::new(Status::not_found(
+            "no study named \"x\" (list studies with `robopt study list`)",
+        ));
+        assert_eq!(
+            one_line(&server_hinted, SERVER),
+            "NOT_FOUND: no study named \"x\" (list studies with `robopt study list`)"
+        );
+        let missing_trial = anyhow::Error::new(Status::not_found("study \"arm\" has no trial 99"));
+        assert_eq!(one_line(&missing_trial, SERVER), "NOT_FOUND: study \"arm\" has no trial 99");
     }
 
     #[test]

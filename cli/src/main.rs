@@ -110,6 +110,70 @@ mod tests {
         Cli::command().debug_assert();
     }
 
+    /// Splits a shell command line into words (single and double quotes, no expansion),
+    /// stopping at an unquoted `|`, `>`, `;`, `&` or `#`.
+    fn shell_words(line: &str) -> Vec<String> {
+        let (mut words, mut word, mut quote, mut in_word) = (Vec::new(), String::new(), None, false);
+        for c in line.chars() {
+            match (quote, c) {
+                (Some(q), c) if c == q => quote = None,
+                (Some(_), c) => word.push(c),
+                (None, '\'' | '"') => (quote, in_word) = (Some(c), true),
+                (None, '|' | '>' | ';' | '&' | '#') => break,
+                (None, c) if c.is_whitespace() => {
+                    if in_word {
+                        words.push(std::mem::take(&mut word));
+                    }
+                    in_word = false;
+                }
+                (None, c) => (word, in_word) = (word + &c.to_string(), true),
+            }
+        }
+        if in_word {
+            words.push(word);
+        }
+        words
+    }
+
+    #[test]
+    fn every_robopt_command_in_the_usage_doc_parses() {
+        let usage = include_str!("../../docs/usage.md");
+        let mut in_code_block = false;
+        let code_lines: Vec<&str> = usage
+            .lines()
+            .filter(|line| {
+                if line.starts_with("```") {
+                    in_code_block = !in_code_block;
+                    return false;
+                }
+                in_code_block
+            })
+            .collect();
+        let commands: Vec<Vec<String>> = code_lines
+            .into_iter()
+            .map(|line| line.strip_prefix("$ ").unwrap_or(line))
+            .filter(|line| line.starts_with("robopt ") && !line.contains("robopt: "))
+            .map(shell_words)
+            .collect();
+        assert!(commands.len() >= 15, "only {} robopt commands found in docs/usage.md", commands.len());
+        for words in &commands {
+            if let Err(error) = Cli::try_parse_from(words) {
+                // `--help` exits through clap's "error" path on purpose.
+                if error.kind() != clap::error::ErrorKind::DisplayHelp {
+                    panic!("docs/usage.md: `{}` does not parse:\n{error}", words.join(" "));
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn shell_words_handles_quotes_and_stops_at_redirections() {
+        assert_eq!(
+            shell_words(r#"robopt report --failure "robot fell over" --x 'a b' > out # c"#),
+            ["robopt", "report", "--failure", "robot fell over", "--x", "a b"]
+        );
+    }
+
     #[test]
     fn global_flags_work_after_the_subcommand() {
         let cli =

@@ -160,8 +160,7 @@ pub fn json_one<M: ProtoMessage>(message: &M) -> anyhow::Result<String> {
 
 /// A list of messages as a pretty JSON array.
 pub fn json_list<M: ProtoMessage>(messages: &[M]) -> anyhow::Result<String> {
-    let values = messages.iter().map(json::to_value).collect::<Result<Vec<_>, _>>()?;
-    Ok(serde_json::to_string_pretty(&values)? + "\n")
+    Ok(json::list_to_string_pretty(messages)? + "\n")
 }
 
 /// `study list`: one row per study.
@@ -465,6 +464,8 @@ id,state,value,failure_reason,worker_id,create_time,complete_time,lease_expire_t
                 "parameters": {"x": 0.125, "n": 10.0},
                 "failureReason": "robot fell over, twice",
                 "workerId": "w2",
+                "executedParameters": {},
+                "metadata": {},
             }])
         );
         assert_eq!(json_list::<pb::Trial>(&[]).unwrap(), "[]\n");

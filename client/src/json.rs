@@ -14,7 +14,7 @@
 use std::sync::LazyLock;
 
 use prost_reflect::{
-    DescriptorPool, DeserializeOptions, DynamicMessage, MessageDescriptor, SerializeOptions,
+    DescriptorPool, DeserializeOptions, DynamicMessage, Kind, MessageDescriptor, SerializeOptions,
 };
 use robopt_proto::v1;
 
@@ -40,15 +40,23 @@ proto_messages!(
     AlgorithmConfig,
     Study,
     CreateStudyRequest,
+    GetStudyRequest,
+    ListStudiesRequest,
     ListStudiesResponse,
+    DeleteStudyRequest,
     DeleteStudyResponse,
     Trial,
     SuggestRequest,
     SuggestResponse,
+    HeartbeatRequest,
     ReportRequest,
     CompletedTrial,
     AddTrialsRequest,
+    AddTrialsResponse,
+    ListTrialsRequest,
     ListTrialsResponse,
+    GetTrialRequest,
+    GetRecommendationRequest,
     Recommendation,
 );
 
@@ -82,20 +90,111 @@ fn dynamic<M: ProtoMessage>(message: &M) -> Result<DynamicMessage, JsonError> {
     Ok(dynamic)
 }
 
-/// Output options: the standard mapping (camelCase names, enum names, unset fields left
-/// out) except that 64-bit integers are numbers (see the module doc).
+/// Output options: the standard mapping (camelCase names, enum names) with two choices made
+/// for readers and scripts: 64-bit integers are numbers (see the module doc), and fields
+/// without presence are written even when they hold their default, so a bound of `0` reads
+/// `"min": 0.0` instead of vanishing and every trial has the same keys. Fields with presence
+/// (`optional`, oneofs, messages) still appear only when set: a PENDING trial has no `value`.
 fn output_options() -> SerializeOptions {
-    SerializeOptions::new().stringify_64_bit_integers(false)
+    SerializeOptions::new().stringify_64_bit_integers(false).skip_default_fields(false)
 }
 
-/// `message` as a proto3 JSON value.
+/// A message that serializes with [`output_options`], in the `.proto`'s field order.
+struct Output(DynamicMessage);
+
+impl serde::Serialize for Output {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        self.0.serialize_with_options(serializer, &output_options())
+    }
+}
+
+/// `message` as a proto3 JSON value (object keys in `serde_json::Value`'s own order).
 pub fn to_value<M: ProtoMessage>(message: &M) -> Result<serde_json::Value, JsonError> {
-    Ok(dynamic(message)?.serialize_with_options(serde_json::value::Serializer, &output_options())?)
+    Ok(serde_json::to_value(Output(dynamic(message)?))?)
 }
 
-/// `message` as pretty-printed proto3 JSON.
+/// `message` as pretty-printed proto3 JSON: fields in `.proto` order, map entries sorted by
+/// key, so the same message always prints the same text.
 pub fn to_string_pretty<M: ProtoMessage>(message: &M) -> Result<String, JsonError> {
-    Ok(serde_json::to_string_pretty(&to_value(message)?)?)
+    let ordered = in_proto_order(to_value(message)?, &descriptor(M::FULL_NAME)?);
+    Ok(serde_json::to_string_pretty(&ordered)?)
+}
+
+/// `messages` as a pretty-printed JSON array, each element as in [`to_string_pretty`].
+pub fn list_to_string_pretty<M: ProtoMessage>(messages: &[M]) -> Result<String, JsonError> {
+    let descriptor = descriptor(M::FULL_NAME)?;
+    let ordered = messages
+        .iter()
+        .map(|message| Ok(in_proto_order(to_value(message)?, &descriptor)))
+        .collect::<Result<Vec<_>, JsonError>>()?;
+    Ok(serde_json::to_string_pretty(&Ordered::Array(ordered))?)
+}
+
+/// A JSON value whose object keys keep the order they were put in (`serde_json::Value`
+/// sorts them, and `DynamicMessage` writes map entries in hash order).
+enum Ordered {
+    Plain(serde_json::Value),
+    Object(Vec<(String, Ordered)>),
+    Array(Vec<Ordered>),
+}
+
+impl serde::Serialize for Ordered {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::{SerializeMap, SerializeSeq};
+        match self {
+            Ordered::Plain(value) => value.serialize(serializer),
+            Ordered::Object(entries) => {
+                let mut map = serializer.serialize_map(Some(entries.len()))?;
+                for (key, value) in entries {
+                    map.serialize_entry(key, value)?;
+                }
+                map.end()
+            }
+            Ordered::Array(items) => {
+                let mut seq = serializer.serialize_seq(Some(items.len()))?;
+                for item in items {
+                    seq.serialize_element(item)?;
+                }
+                seq.end()
+            }
+        }
+    }
+}
+
+/// Puts the fields of `value` (proto3 JSON of a `message`) in the order the `.proto`
+/// declares them, recursively, and map entries in key order. Well-known types that are not
+/// JSON objects (timestamps are strings) pass through unchanged.
+fn in_proto_order(value: serde_json::Value, message: &MessageDescriptor) -> Ordered {
+    let serde_json::Value::Object(mut object) = value else { return Ordered::Plain(value) };
+    let mut entries = Vec::with_capacity(object.len());
+    for field in message.fields() {
+        let Some(field_value) = object.remove(field.json_name()) else { continue };
+        let ordered = match (field.kind(), field_value) {
+            (Kind::Message(entry), serde_json::Value::Object(map)) if field.is_map() => {
+                let value_kind = entry.map_entry_value_field().kind();
+                let mut pairs: Vec<(String, serde_json::Value)> = map.into_iter().collect();
+                pairs.sort_by(|a, b| a.0.cmp(&b.0));
+                Ordered::Object(
+                    pairs
+                        .into_iter()
+                        .map(|(key, item)| match &value_kind {
+                            Kind::Message(item_message) => (key, in_proto_order(item, item_message)),
+                            _ => (key, Ordered::Plain(item)),
+                        })
+                        .collect(),
+                )
+            }
+            (Kind::Message(item_message), serde_json::Value::Array(items)) if field.is_list() => {
+                Ordered::Array(items.into_iter().map(|item| in_proto_order(item, &item_message)).collect())
+            }
+            (Kind::Message(field_message), field_value) => in_proto_order(field_value, &field_message),
+            (_, field_value) => Ordered::Plain(field_value),
+        };
+        entries.push((field.json_name().to_string(), ordered));
+    }
+    // Nothing should be left; if the mapping ever adds keys, keep them rather than drop them.
+    entries.extend(object.into_iter().map(|(key, item)| (key, Ordered::Plain(item))));
+    Ordered::Object(entries)
 }
 
 /// Parses proto3 JSON text into `M`. Unknown fields are an error, so a typo in a spec file
@@ -148,10 +247,39 @@ mod tests {
                 "state": "COMPLETED",
                 "parameters": {"x": 0.25},
                 "value": 1.5,
+                "failureReason": "",
                 "workerId": "w1",
                 "completeTime": "2023-11-14T22:13:20Z",
                 "executedParameters": {"x": 0.26},
+                "metadata": {},
             })
+        );
+    }
+
+    #[test]
+    fn pretty_output_keeps_proto_field_order_and_zero_bounds() {
+        let parameter = v1::ParameterSpec {
+            name: "ki".into(),
+            kind: Some(v1::parameter_spec::Kind::Double(v1::DoubleRange { min: 0.0, max: 1.0, scale: 0 })),
+        };
+        let text = to_string_pretty(&parameter).unwrap();
+        let compact: String = text.split_whitespace().collect();
+        assert_eq!(compact, r#"{"name":"ki","double":{"min":0.0,"max":1.0,"scale":"SCALE_UNSPECIFIED"}}"#);
+        let trial = v1::Trial {
+            id: 2,
+            parameters: (0..20).map(|i| (format!("p{i:02}"), f64::from(i))).collect(),
+            ..Default::default()
+        };
+        let text = to_string_pretty(&trial).unwrap();
+        let keys: Vec<usize> = (0..20).map(|i| text.find(&format!("\"p{i:02}\"")).unwrap()).collect();
+        assert!(keys.windows(2).all(|pair| pair[0] < pair[1]), "map keys out of order:\n{text}");
+        assert!(text.find("\"id\"").unwrap() < text.find("\"parameters\"").unwrap());
+        assert!(text.find("\"parameters\"").unwrap() < text.find("\"metadata\"").unwrap());
+        let list = list_to_string_pretty(&[v1::Trial { id: 2, ..Default::default() }]).unwrap();
+        let compact: String = list.split_whitespace().collect();
+        assert!(
+            compact.starts_with(r#"[{"id":2,"study":"","state":"TRIAL_STATE_UNSPECIFIED","#),
+            "{compact}"
         );
     }
 
