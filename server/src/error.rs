@@ -97,3 +97,34 @@ impl From<ServiceError> for Status {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_error_maps_to_its_status_code() {
+        let cases = [
+            (ServiceError::from(EngineError::StrategyUnavailable("UBO".into())), tonic::Code::Unimplemented),
+            (ServiceError::InvalidArgument("count".into()), tonic::Code::InvalidArgument),
+            (ServiceError::StudyNotFound("s".into()), tonic::Code::NotFound),
+            (ServiceError::TrialNotFound { study: "s".into(), trial_id: 3 }, tonic::Code::NotFound),
+            (ServiceError::StudyConflict("s".into()), tonic::Code::AlreadyExists),
+            (
+                ServiceError::ConflictingReport { study: "s".into(), trial_id: 1, stored: "value 1".into() },
+                tonic::Code::AlreadyExists,
+            ),
+            (ServiceError::FailedPrecondition("stale".into()), tonic::Code::FailedPrecondition),
+            (ServiceError::ResourceExhausted("limit".into()), tonic::Code::ResourceExhausted),
+            (ServiceError::ShuttingDown, tonic::Code::Unavailable),
+            (ServiceError::Internal("bug".into()), tonic::Code::Internal),
+            (ServiceError::from(EngineError::Numerical("nan".into())), tonic::Code::Internal),
+        ];
+        for (err, code) in cases {
+            let text = err.to_string();
+            let status = Status::from(err);
+            assert_eq!(status.code(), code, "{text}");
+            assert!(!status.message().is_empty());
+        }
+    }
+}

@@ -160,7 +160,7 @@ fn decode_page_token(token: &str) -> Result<Option<String>, ServiceError> {
     let invalid = || {
         ServiceError::InvalidArgument(format!("page_token {token:?} is not a token this server issued; pass the previous response's next_page_token, or empty for the first page"))
     };
-    if token.len() % 2 != 0 {
+    if !token.len().is_multiple_of(2) {
         return Err(invalid());
     }
     let bytes: Result<Vec<u8>, _> =

@@ -167,7 +167,6 @@ async fn every_kind_of_bad_input_gets_its_status_code_and_the_server_survives() 
         Code::AlreadyExists,
         create_status(&mut c, conflicting).await,
     );
-    drop(row);
     assert!(failures.is_empty(), "mismatches:\n{}", failures.join("\n"));
 
     // Still alive and correct after all that.
