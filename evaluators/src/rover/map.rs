@@ -142,11 +142,58 @@ impl PixelMap {
     }
 }
 
+/// Cells per side of [`BoxIndex`]'s grid over `[0, 1)²`.
+const INDEX_CELLS: usize = 20;
+
+/// Obstacle boxes bucketed by a uniform grid over `[0, 1)²`, so a point is tested against the
+/// few boxes of its cell instead of all of them. Only a speed-up: membership is still the exact
+/// half-open test of each box. A box is filed under every cell from ⌊20·l⌋ to ⌊20·h⌋ per
+/// axis, and since rounding of `20·v` and `floor` are monotone, any point `l ≤ p < h` falls in
+/// one of those cells. Points outside `[0, 1)²` are out of bounds anyway and never looked up.
+#[derive(Debug, Clone)]
+struct BoxIndex {
+    boxes: Vec<HalfOpenBox>,
+    /// Indices into `boxes`, per cell `[i_y * INDEX_CELLS + i_x]`.
+    cells: Vec<Vec<u32>>,
+}
+
+impl BoxIndex {
+    /// Files every box under the cells it may cover.
+    fn new(boxes: Vec<HalfOpenBox>) -> BoxIndex {
+        let mut cells = vec![Vec::new(); INDEX_CELLS * INDEX_CELLS];
+        for (box_index, obstacle) in boxes.iter().enumerate() {
+            let [x_cells, y_cells] = [0, 1].map(|axis| cell(obstacle.low[axis])..=cell(obstacle.high[axis]));
+            for i_y in y_cells {
+                for i_x in x_cells.clone() {
+                    cells[i_y * INDEX_CELLS + i_x].push(box_index as u32);
+                }
+            }
+        }
+        BoxIndex { boxes, cells }
+    }
+
+    /// Whether any box contains `p`, a point of `[0, 1)²`.
+    fn any_contains(&self, p: Point) -> bool {
+        self.cells[cell(p[1]) * INDEX_CELLS + cell(p[0])].iter().any(|&i| self.boxes[i as usize].contains(p))
+    }
+}
+
+/// The grid cell of a coordinate, clamped to the grid (so edges of boxes that stick out of
+/// `[0, 1)` land in the border cells).
+fn cell(coordinate: f64) -> usize {
+    let scaled = (coordinate * INDEX_CELLS as f64).floor();
+    if scaled >= 0.0 {
+        (scaled as usize).min(INDEX_CELLS - 1)
+    } else {
+        0
+    }
+}
+
 /// Where the obstacles of a domain come from.
 #[derive(Debug, Clone)]
 enum Obstacles {
     /// EBO/BBS tree squares (`create_cost_large`, `create_cost_small`).
-    Boxes(Vec<HalfOpenBox>),
+    Boxes(BoxIndex),
     /// The hill map's black pixels, with its grey pixels as slopes.
     Map(Box<PixelMap>),
 }
@@ -160,7 +207,7 @@ pub struct CostMap {
 impl CostMap {
     /// Obstacle squares only (rover60, rover4default).
     pub fn with_boxes(boxes: Vec<HalfOpenBox>) -> CostMap {
-        CostMap { obstacles: Obstacles::Boxes(boxes) }
+        CostMap { obstacles: Obstacles::Boxes(BoxIndex::new(boxes)) }
     }
 
     /// The hill map: black pixels are obstacles, grey pixels slopes (rover4).
@@ -173,8 +220,8 @@ impl CostMap {
         // OOB is the complement of the half-open [0, 1)².
         let out_of_bounds = !(0.0 <= p[0] && p[0] < 1.0 && 0.0 <= p[1] && p[1] < 1.0);
         match &self.obstacles {
-            Obstacles::Boxes(boxes) => {
-                let blocked = out_of_bounds || boxes.iter().any(|b| b.contains(p));
+            Obstacles::Boxes(index) => {
+                let blocked = out_of_bounds || index.any_contains(p);
                 indicator(blocked) * OBSTACLE_COST + CONSTANT_COST
             }
             Obstacles::Map(map) => {
@@ -233,6 +280,40 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn box_index_agrees_with_testing_every_box() {
+        let trees: serde_json::Value =
+            serde_json::from_str(include_str!("../../data/rover60_trees.json")).unwrap();
+        let boxes: Vec<HalfOpenBox> = trees["centers"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| HalfOpenBox::square([c[0].as_f64().unwrap(), c[1].as_f64().unwrap()], 0.025))
+            .collect();
+        let index = BoxIndex::new(boxes.clone());
+        // A fine grid plus every box's exact edges and their neighbours one ulp away.
+        let mut coordinates: Vec<f64> = (0..400).map(|k| k as f64 / 400.0 + 1e-4).collect();
+        for b in &boxes {
+            for edge in [b.low[0], b.high[0], b.low[1], b.high[1]] {
+                coordinates.extend([
+                    edge,
+                    f64::from_bits(edge.to_bits() - 1),
+                    f64::from_bits(edge.to_bits() + 1),
+                ]);
+            }
+        }
+        coordinates.retain(|c| (0.0..1.0).contains(c));
+        let mut inside = 0;
+        for &x in &coordinates {
+            for &y in coordinates.iter().step_by(3) {
+                let expected = boxes.iter().any(|b| b.contains([x, y]));
+                assert_eq!(index.any_contains([x, y]), expected, "({x}, {y})");
+                inside += usize::from(expected);
+            }
+        }
+        assert!(inside > 1000, "the grid must hit many boxes, hit {inside}");
     }
 
     #[test]
