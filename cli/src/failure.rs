@@ -97,10 +97,14 @@ fn hint(code: Code, line: &str, server: &str) -> Option<String> {
         Code::NotFound if line.contains("no study") && !line.contains("robopt study list") => {
             Some("list studies with `robopt study list`".to_string())
         }
+        // What a plaintext client sees when it talks to a TLS server.
+        _ if line.contains("h2 protocol error") || line.contains("frame with invalid size") => {
+            Some("does the server use TLS? then use an https:// URL with --tls-ca".to_string())
+        }
         Code::Unauthenticated => {
             Some("pass the server's token with --token-file or ROBOPT_TOKEN_FILE".to_string())
         }
-        Code::Unavailable if !line.contains("robopt-server running") => {
+        Code::Unavailable if !line.contains("robopt-server running") && !line.contains("TLS handshake") => {
             Some(format!("is robopt-server running at {server}? set --server or ROBOPT_SERVER"))
         }
         _ => None,
@@ -180,6 +184,15 @@ mod tests {
         assert!(line.ends_with(
             "(is robopt-server running at http://127.0.0.1:50051? set --server or ROBOPT_SERVER)"
         ));
+    }
+
+    #[test]
+    fn a_plaintext_client_talking_to_a_tls_server_is_told_so() {
+        let status = Status::internal(
+            "h2 protocol error: http2 error: connection error detected: frame with invalid size",
+        );
+        assert!(one_line(&anyhow::Error::new(status), SERVER)
+            .ends_with("(does the server use TLS? then use an https:// URL with --tls-ca)"));
     }
 
     #[test]

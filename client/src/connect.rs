@@ -242,6 +242,7 @@ pub(crate) async fn dial(opts: &ConnectOptions) -> Result<Channel, ClientError> 
         attempts += 1;
         match endpoint.connect().await {
             Ok(channel) => return Ok(channel),
+            Err(source) if is_permanent(&source) => return Err(ClientError::TlsHandshake { url, source }),
             Err(source) if attempts > opts.retries => {
                 return Err(ClientError::Unreachable { url, attempts, source });
             }
@@ -252,6 +253,23 @@ pub(crate) async fn dial(opts: &ConnectOptions) -> Result<Channel, ClientError> 
             }
         }
     }
+}
+
+/// True for connection errors that no amount of waiting fixes: the TLS handshake was
+/// rejected (rustls reports an untrusted or malformed certificate as an `InvalidData` I/O
+/// error). Refused or timed-out connections are worth retrying — the server may be starting.
+fn is_permanent(error: &(dyn std::error::Error + 'static)) -> bool {
+    let mut cause = Some(error);
+    while let Some(current) = cause {
+        if current
+            .downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::InvalidData)
+        {
+            return true;
+        }
+        cause = current.source();
+    }
+    false
 }
 
 /// Response size limit shared by every generated client we build.
@@ -350,6 +368,29 @@ mod tests {
         let opts = ConnectOptions { token: Some("s3cret-token".into()), ..ConnectOptions::default() };
         assert!(!format!("{opts:?}").contains("s3cret"));
         assert!(!format!("{:?}", BearerAuth::new(Some("s3cret-token")).unwrap()).contains("s3cret"));
+    }
+
+    #[derive(Debug)]
+    struct Wrapper(std::io::Error);
+    impl fmt::Display for Wrapper {
+        fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+            f.write_str("connect failed")
+        }
+    }
+    impl std::error::Error for Wrapper {
+        fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+            Some(&self.0)
+        }
+    }
+
+    #[test]
+    fn rejected_certificates_are_permanent_and_refused_connections_are_not() {
+        let bad_certificate =
+            Wrapper(std::io::Error::new(std::io::ErrorKind::InvalidData, "invalid peer certificate"));
+        assert!(is_permanent(&bad_certificate));
+        let refused = Wrapper(std::io::Error::from(std::io::ErrorKind::ConnectionRefused));
+        assert!(!is_permanent(&refused));
+        assert!(!is_permanent(&std::io::Error::from(std::io::ErrorKind::TimedOut)));
     }
 
     #[test]

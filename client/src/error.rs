@@ -47,6 +47,19 @@ pub enum ClientError {
         #[source]
         source: tonic::transport::Error,
     },
+    /// The server answered but the TLS handshake failed (an untrusted or malformed
+    /// certificate). Not retried: waiting does not fix a certificate.
+    #[error(
+        "TLS handshake with {url} failed (is the CA file the one that signed the server's certificate, \
+         and the TLS domain the name in it?)"
+    )]
+    TlsHandshake {
+        /// The server URL.
+        url: String,
+        /// The handshake error.
+        #[source]
+        source: tonic::transport::Error,
+    },
 }
 
 impl ClientError {
@@ -55,7 +68,7 @@ impl ClientError {
     /// server is `Unavailable` (worth retrying later).
     pub fn code(&self) -> tonic::Code {
         match self {
-            ClientError::Unreachable { .. } => tonic::Code::Unavailable,
+            ClientError::Unreachable { .. } | ClientError::TlsHandshake { .. } => tonic::Code::Unavailable,
             ClientError::InvalidUrl { .. }
             | ClientError::InvalidOptions(_)
             | ClientError::ReadCa { .. }
