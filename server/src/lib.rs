@@ -25,6 +25,7 @@ use store::Store;
 use subtle::ConstantTimeEq;
 use tokio::net::TcpListener;
 use tokio_stream::wrappers::TcpListenerStream;
+use tonic::codegen::http;
 use tonic::transport::{Identity, Server, ServerTlsConfig};
 use tonic::{Request, Status};
 
@@ -87,6 +88,21 @@ impl tonic::service::Interceptor for BearerAuth {
     }
 }
 
+/// tonic answers a request above the message-size limit with OUT_OF_RANGE; the gRPC spec
+/// (and DESIGN §7: limits are RESOURCE_EXHAUSTED) wants RESOURCE_EXHAUSTED, so clients can
+/// tell "too big" from "bad value". The status travels in the trailers-only headers.
+fn oversize_is_resource_exhausted<B>(mut response: http::Response<B>) -> http::Response<B> {
+    let headers = response.headers_mut();
+    let is_oversize = headers.get("grpc-status").is_some_and(|v| v == "11")
+        && headers.get("grpc-message").and_then(|v| v.to_str().ok()).is_some_and(|m| {
+            m.contains("message%20length%20too%20large") || m.contains("message length too large")
+        });
+    if is_oversize {
+        headers.insert("grpc-status", http::HeaderValue::from_static("8"));
+    }
+    response
+}
+
 /// Serves on `listener` until `shutdown` completes, then finishes in-flight calls and
 /// flushes the store. Tests call this directly with an ephemeral port.
 pub async fn run(
@@ -116,7 +132,8 @@ pub async fn run(
     let mut builder = Server::builder()
         .timeout(config.request_timeout)
         .concurrency_limit_per_connection(config.concurrency_per_connection)
-        .trace_fn(|request| tracing::info_span!("rpc", method = %request.uri().path()));
+        .trace_fn(|request| tracing::info_span!("rpc", method = %request.uri().path()))
+        .layer(tower::util::MapResponseLayer::new(oversize_is_resource_exhausted));
     if let Some((cert, key)) = &config.tls {
         builder = builder.tls_config(ServerTlsConfig::new().identity(Identity::from_pem(cert, key)))?;
     }

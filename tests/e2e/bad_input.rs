@@ -186,12 +186,8 @@ async fn an_oversize_message_is_refused_and_the_server_keeps_serving() {
         })
         .collect();
     let err = c.add_trials(pb::AddTrialsRequest { study: "ok".into(), trials }).await.expect_err("too large");
-    assert!(
-        matches!(err.code(), Code::ResourceExhausted | Code::OutOfRange),
-        "oversize message: {:?} {}",
-        err.code(),
-        err.message()
-    );
+    assert_eq!(err.code(), Code::ResourceExhausted, "oversize message: {}", err.message());
+    assert!(err.message().contains("limit"), "{}", err.message());
     suggest(&mut c, "ok", "w", 1).await;
 }
 
