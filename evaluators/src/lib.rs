@@ -16,6 +16,7 @@
 #![warn(missing_docs)]
 
 pub mod evaluator;
+pub mod integrated;
 pub mod push;
 pub mod registry;
 pub mod rover;
