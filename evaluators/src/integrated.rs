@@ -170,6 +170,21 @@ mod tests {
     }
 
     #[test]
+    fn rkhs_integrated_optima_match_the_spec_values() {
+        // spec/algorithm.md §11.1: at σ = 0.02 the safe optimum x ≈ 0.077 has g ≈ 4.853 while
+        // the global maximum 0.89236 has g ≈ 3.52; at σ = 0.015, x ≈ 0.0775 has g ≈ 4.902.
+        let rkhs = crate::get("rkhs").expect("registered");
+        for (x, sigma, expected, rounding) in
+            [(0.077, 0.02, 4.853, 0.0005), (0.89236, 0.02, 3.52, 0.005), (0.0775, 0.015, 4.902, 0.0005)]
+        {
+            let perturbations = Perturbations::draw(1, sigma, 40_000, 3).expect("draw");
+            let g = integrated_outcome(rkhs.as_ref(), &[x], &perturbations).expect("g");
+            let tolerance = 4.0 * g.std_dev / (perturbations.len() as f64).sqrt() + rounding;
+            assert!((g.mean - expected).abs() < tolerance, "g({x}) = {} vs {expected} ± {tolerance}", g.mean);
+        }
+    }
+
+    #[test]
     fn bad_arguments_are_errors_not_panics() {
         let f = quadratic();
         assert!(Perturbations::draw(3, f64::NAN, 10, 0).is_err());

@@ -60,6 +60,22 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
+    /// Integrated outcome g(x) = mean of f(x + ε_j) over fixed perturbations ε_j ~ N(0, σ²I)
+    /// (unit-cube units, not clipped): one JSON array per stdin line (original units), one
+    /// `{"mean": …, "std_dev": …}` per stdout line. The metric of the paper's experiments.
+    Integrate {
+        #[command(flatten)]
+        source: EvaluatorArgs,
+        /// Input-noise σ in unit-cube units.
+        #[arg(long)]
+        sigma: f64,
+        /// Number of Monte Carlo perturbations.
+        #[arg(long, default_value_t = 1000)]
+        samples: usize,
+        /// Seed of the perturbations (the same seed gives common random numbers).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
     /// Pull trials from a robopt server and report their values: K concurrent loops of
     /// Suggest → evaluate → Report. SIGINT/SIGTERM finish and report the running evaluations;
     /// a second signal exits at once.
@@ -128,6 +144,7 @@ fn main() -> ExitCode {
     let outcome = match cli.command {
         Command::List { json } => list(json).map(|()| ExitCode::SUCCESS),
         Command::Eval { source, original_noise, seed } => eval(&source, original_noise, seed),
+        Command::Integrate { source, sigma, samples, seed } => integrate(&source, sigma, samples, seed),
         Command::Run(args) => run(args, progress),
     };
     match outcome {
@@ -295,6 +312,45 @@ fn eval(args: &EvaluatorArgs, original_noise: bool, seed: u64) -> Result<ExitCod
     }
     if bad_lines > 0 {
         eprintln!("robopt-worker: {bad_lines} line(s) could not be evaluated");
+        return Ok(ExitCode::from(1));
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// `integrate`: g(x) for each stdin line, over one perturbation set shared by all lines.
+fn integrate(args: &EvaluatorArgs, sigma: f64, samples: usize, seed: u64) -> Result<ExitCode> {
+    let evaluator = resolve_evaluator(args)?;
+    let perturbations =
+        robopt_evaluators::integrated::Perturbations::draw(evaluator.dimension(), sigma, samples, seed)?;
+    let mut out = io::stdout().lock();
+    let mut bad_lines = 0usize;
+    for (index, line) in io::stdin().lock().lines().enumerate() {
+        let line = line.context("reading stdin")?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let result = serde_json::from_str::<Vec<f64>>(&line)
+            .map_err(|e| format!("not a JSON array of numbers ({e})"))
+            .and_then(|x| {
+                robopt_evaluators::integrated::integrated_outcome(evaluator.as_ref(), &x, &perturbations)
+                    .map_err(|e| e.to_string())
+            });
+        let printed = match result {
+            Ok(g) => writeln!(out, "{}", serde_json::json!({ "mean": g.mean, "std_dev": g.std_dev })),
+            Err(reason) => {
+                bad_lines += 1;
+                eprintln!("robopt-worker: line {}: {reason}", index + 1);
+                writeln!(out, "null")
+            }
+        };
+        match printed.and_then(|()| out.flush()) {
+            Ok(()) => {}
+            Err(error) if error.kind() == io::ErrorKind::BrokenPipe => return Ok(ExitCode::SUCCESS),
+            Err(error) => return Err(error).context("writing stdout"),
+        }
+    }
+    if bad_lines > 0 {
+        eprintln!("robopt-worker: {bad_lines} line(s) could not be integrated");
         return Ok(ExitCode::from(1));
     }
     Ok(ExitCode::SUCCESS)
