@@ -278,6 +278,32 @@ fn resolve_evaluator(args: &EvaluatorArgs) -> Result<Arc<dyn Evaluator>> {
 fn eval(args: &EvaluatorArgs, original_noise: bool, seed: u64) -> Result<ExitCode> {
     let evaluator = resolve_evaluator(args)?;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    map_stdin_points("evaluated", |x| {
+        let value =
+            if original_noise { evaluator.evaluate_noisy(&x, &mut rng) } else { evaluator.evaluate(&x) };
+        value.map(serde_json::Value::from).map_err(|e| e.to_string())
+    })
+}
+
+/// `integrate`: g(x) for each stdin line, over one perturbation set shared by all lines.
+fn integrate(args: &EvaluatorArgs, sigma: f64, samples: usize, seed: u64) -> Result<ExitCode> {
+    let evaluator = resolve_evaluator(args)?;
+    let perturbations =
+        robopt_evaluators::integrated::Perturbations::draw(evaluator.dimension(), sigma, samples, seed)?;
+    map_stdin_points("integrated", |x| {
+        robopt_evaluators::integrated::integrated_outcome(evaluator.as_ref(), &x, &perturbations)
+            .map(|g| serde_json::json!({ "mean": g.mean, "std_dev": g.std_dev }))
+            .map_err(|e| e.to_string())
+    })
+}
+
+/// Reads one JSON array of numbers per stdin line, writes `point_to_json`'s answer per line
+/// (`null` for a bad line, whose error goes to stderr, so output lines stay aligned with
+/// input lines). Exits 1 at the end if any line was bad; a closed stdout pipe is success.
+fn map_stdin_points(
+    verb: &str,
+    mut point_to_json: impl FnMut(Vec<f64>) -> Result<serde_json::Value, String>,
+) -> Result<ExitCode> {
     let mut out = io::stdout().lock();
     let mut bad_lines = 0usize;
     for (index, line) in io::stdin().lock().lines().enumerate() {
@@ -287,16 +313,9 @@ fn eval(args: &EvaluatorArgs, original_noise: bool, seed: u64) -> Result<ExitCod
         }
         let result = serde_json::from_str::<Vec<f64>>(&line)
             .map_err(|e| format!("not a JSON array of numbers ({e})"))
-            .and_then(|x| {
-                let value = if original_noise {
-                    evaluator.evaluate_noisy(&x, &mut rng)
-                } else {
-                    evaluator.evaluate(&x)
-                };
-                value.map_err(|e| e.to_string())
-            });
+            .and_then(&mut point_to_json);
         let printed = match result {
-            Ok(value) => writeln!(out, "{}", serde_json::Value::from(value)),
+            Ok(value) => writeln!(out, "{value}"),
             Err(reason) => {
                 bad_lines += 1;
                 eprintln!("robopt-worker: line {}: {reason}", index + 1);
@@ -311,46 +330,7 @@ fn eval(args: &EvaluatorArgs, original_noise: bool, seed: u64) -> Result<ExitCod
         }
     }
     if bad_lines > 0 {
-        eprintln!("robopt-worker: {bad_lines} line(s) could not be evaluated");
-        return Ok(ExitCode::from(1));
-    }
-    Ok(ExitCode::SUCCESS)
-}
-
-/// `integrate`: g(x) for each stdin line, over one perturbation set shared by all lines.
-fn integrate(args: &EvaluatorArgs, sigma: f64, samples: usize, seed: u64) -> Result<ExitCode> {
-    let evaluator = resolve_evaluator(args)?;
-    let perturbations =
-        robopt_evaluators::integrated::Perturbations::draw(evaluator.dimension(), sigma, samples, seed)?;
-    let mut out = io::stdout().lock();
-    let mut bad_lines = 0usize;
-    for (index, line) in io::stdin().lock().lines().enumerate() {
-        let line = line.context("reading stdin")?;
-        if line.trim().is_empty() {
-            continue;
-        }
-        let result = serde_json::from_str::<Vec<f64>>(&line)
-            .map_err(|e| format!("not a JSON array of numbers ({e})"))
-            .and_then(|x| {
-                robopt_evaluators::integrated::integrated_outcome(evaluator.as_ref(), &x, &perturbations)
-                    .map_err(|e| e.to_string())
-            });
-        let printed = match result {
-            Ok(g) => writeln!(out, "{}", serde_json::json!({ "mean": g.mean, "std_dev": g.std_dev })),
-            Err(reason) => {
-                bad_lines += 1;
-                eprintln!("robopt-worker: line {}: {reason}", index + 1);
-                writeln!(out, "null")
-            }
-        };
-        match printed.and_then(|()| out.flush()) {
-            Ok(()) => {}
-            Err(error) if error.kind() == io::ErrorKind::BrokenPipe => return Ok(ExitCode::SUCCESS),
-            Err(error) => return Err(error).context("writing stdout"),
-        }
-    }
-    if bad_lines > 0 {
-        eprintln!("robopt-worker: {bad_lines} line(s) could not be integrated");
+        eprintln!("robopt-worker: {bad_lines} line(s) could not be {verb}");
         return Ok(ExitCode::from(1));
     }
     Ok(ExitCode::SUCCESS)
