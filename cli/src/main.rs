@@ -32,9 +32,10 @@ const EXIT_ERROR: u8 = 2;
 #[derive(Debug, Parser)]
 #[command(name = "robopt", version, about, long_about = None)]
 pub struct Cli {
-    /// Server URL (http://host:port, or https://host:port with --tls-ca).
-    #[arg(long, global = true, help_heading = "Global options", env = "ROBOPT_SERVER", default_value = robopt_client::DEFAULT_URL)]
-    server: String,
+    /// Server URL (http://host:port, or https://host:port with --tls-ca) [default:
+    /// http://127.0.0.1:50051; `experiment` and `demo` start an embedded server instead].
+    #[arg(long, global = true, help_heading = "Global options", env = "ROBOPT_SERVER", value_name = "URL")]
+    server: Option<String>,
     /// File holding the bearer token the server was started with (--auth-token-file).
     #[arg(
         long,
@@ -60,8 +61,7 @@ pub struct Cli {
     command: Command,
 }
 
-/// The subcommands. Long-running ones (`demo`, `experiment`) will join this list in
-/// their own modules under `commands/`.
+/// The subcommands.
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Create, list, show or delete studies.
@@ -77,12 +77,27 @@ enum Command {
     Best(BestArgs),
     /// List the built-in evaluators (benchmark objectives) for `study create --from-evaluator`.
     Evaluators,
+    /// Run the paper's experiments: methods × repetitions of real studies with real workers,
+    /// scored by the integrated outcome; writes JSON, CSV, a markdown table and a plot.
+    Experiment(commands::experiment::ExperimentArgs),
+    /// UBO-Boltz against BO on the rover under input noise, 4 workers each, on an embedded
+    /// server: prints both recommendations and their integrated outcomes, writes the plot.
+    Demo(commands::demo::DemoArgs),
+}
+
+impl Cli {
+    /// The server to talk to: `--server`, `ROBOPT_SERVER`, or the local default.
+    fn server_url(&self) -> &str {
+        self.server.as_deref().unwrap_or(robopt_client::DEFAULT_URL)
+    }
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let server = cli.server.clone();
-    let runtime = match tokio::runtime::Builder::new_current_thread().enable_all().build() {
+    let server = cli.server_url().to_string();
+    // Multi-threaded: `experiment` and `demo` run an embedded server and the workers in this
+    // process, and the server's engine work needs its blocking pool beside the reactor.
+    let runtime = match tokio::runtime::Builder::new_multi_thread().enable_all().build() {
         Ok(runtime) => runtime,
         Err(error) => {
             eprintln!("robopt: INTERNAL: cannot start the async runtime: {error}");
@@ -179,6 +194,6 @@ mod tests {
         let cli =
             Cli::try_parse_from(["robopt", "study", "list", "--json", "--server", "http://h:1"]).unwrap();
         assert!(cli.json);
-        assert_eq!(cli.server, "http://h:1");
+        assert_eq!(cli.server_url(), "http://h:1");
     }
 }

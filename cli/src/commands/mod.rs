@@ -6,11 +6,14 @@
 //! - [`trials`]: `suggest`, `report`, `trials`, `best` — the worker's and the analyst's view.
 //! - [`evaluators`]: `evaluators`, the registry of built-in objectives (no server needed).
 //!
-//! `demo` and `experiment` (DESIGN §6) belong here as their own modules once the embedded
-//! server and the worker fleet they drive can be linked in; they reuse [`connect`] and the
-//! renderers in [`crate::output`].
+//! - [`experiment`]: `experiment`, the paper's experiments through the service (DESIGN §6).
+//! - [`demo`]: `demo`, a one-repetition experiment on rover4 (the README's first command).
+//! - [`embedded`]: the in-process server those two start when no `--server` is given.
 
+pub mod demo;
+pub mod embedded;
 pub mod evaluators;
+pub mod experiment;
 pub mod study;
 pub mod trials;
 
@@ -34,6 +37,8 @@ pub async fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Report(args) => trials::report(&cli, args, format).await?,
         Command::Trials(args) => trials::list(&cli, args, format).await?,
         Command::Best(args) => trials::best(&connect(&cli).await?, args, format).await?,
+        Command::Experiment(args) => experiment::run(&cli, args).await?,
+        Command::Demo(args) => demo::run(&cli, args).await?,
     };
     let mut stdout = std::io::stdout().lock();
     stdout.write_all(text.as_bytes()).context("writing to stdout")?;
@@ -49,7 +54,7 @@ pub async fn connect(cli: &Cli) -> anyhow::Result<Client> {
         tls_ca: cli.tls_ca.clone(),
         tls_domain: cli.tls_domain.clone(),
         retries: cli.connect_retries,
-        ..ConnectOptions::new(cli.server.clone())
+        ..ConnectOptions::new(cli.server_url())
     };
     Ok(Client::connect(options).await?)
 }

@@ -163,6 +163,27 @@ fn render_study(study: &pb::Study, format: Format) -> anyhow::Result<String> {
     }
 }
 
+/// Gives `spec` the evaluator's search space (its parameters as LINEAR doubles) and goal, so
+/// a study made for a benchmark optimizes exactly the benchmark's box.
+pub fn adopt_evaluator_space(spec: &mut pb::StudySpec, evaluator: &dyn robopt_evaluators::Evaluator) {
+    spec.parameters = evaluator
+        .parameters()
+        .iter()
+        .map(|parameter| pb::ParameterSpec {
+            name: parameter.name.clone(),
+            kind: Some(pb::parameter_spec::Kind::Double(pb::DoubleRange {
+                min: parameter.lower,
+                max: parameter.upper,
+                scale: pb::Scale::Linear as i32,
+            })),
+        })
+        .collect();
+    spec.goal = match evaluator.goal() {
+        robopt_evaluators::Goal::Minimize => pb::Goal::Minimize,
+        robopt_evaluators::Goal::Maximize => pb::Goal::Maximize,
+    } as i32;
+}
+
 /// The spec `study create` sends: `base` (from `--spec`, or empty) with the evaluator's
 /// search space if `--from-evaluator` is given, then every flag that was given applied on
 /// top, then validated.
@@ -170,22 +191,7 @@ pub fn build_spec(mut spec: pb::StudySpec, args: &CreateArgs) -> anyhow::Result<
     if let Some(name) = &args.from_evaluator {
         let evaluator = robopt_evaluators::get(name).map_err(|error| usage(error.to_string()))?;
         spec.name = evaluator.name().to_string();
-        spec.parameters = evaluator
-            .parameters()
-            .iter()
-            .map(|parameter| pb::ParameterSpec {
-                name: parameter.name.clone(),
-                kind: Some(pb::parameter_spec::Kind::Double(pb::DoubleRange {
-                    min: parameter.lower,
-                    max: parameter.upper,
-                    scale: pb::Scale::Linear as i32,
-                })),
-            })
-            .collect();
-        spec.goal = match evaluator.goal() {
-            robopt_evaluators::Goal::Minimize => pb::Goal::Minimize,
-            robopt_evaluators::Goal::Maximize => pb::Goal::Maximize,
-        } as i32;
+        adopt_evaluator_space(&mut spec, evaluator.as_ref());
     }
     if let Some(name) = &args.name {
         spec.name = name.clone();

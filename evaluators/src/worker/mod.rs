@@ -2,8 +2,10 @@
 //! with its own worker id, doing Suggest → evaluate → Report against a robopt study.
 //!
 //! # How a loop runs
-//! 1. If `max_trials` is set, stop once the study has that many COMPLETED trials (checked
-//!    before every Suggest, so K loops overshoot by at most K − 1 trials already in flight).
+//! 1. If `max_trials` is set, stop once the study's COMPLETED trials plus the trials this run's
+//!    loops are still evaluating reach it (checked before every Suggest, under one lock shared
+//!    by the K loops, so this run never overshoots; other processes working on the same study
+//!    are only seen through the study's count and can still make it overshoot).
 //! 2. Suggest one trial (retrying `UNAVAILABLE` with backoff, [`retry`]).
 //! 3. Map its parameters to the evaluator's order ([`ParameterMapping`]), add simulated input
 //!    noise if asked ([`noise`]), and evaluate on tokio's blocking pool, so CPU-bound
@@ -46,7 +48,8 @@ pub struct WorkerConfig {
     pub study: String,
     /// Number of concurrent pull loops (K).
     pub concurrency: usize,
-    /// Stop once the study has this many COMPLETED trials.
+    /// Stop once the study has this many COMPLETED trials, counting the trials this run is
+    /// still evaluating as if they had completed (so K loops do not overshoot).
     pub max_trials: Option<u64>,
     /// σ of simulated input noise in unit-cube units (0 = none).
     pub input_noise: f64,
@@ -335,6 +338,7 @@ pub async fn run<S: TrialService>(
     let config = Arc::new(config);
     let mapping = Arc::new(mapping);
     let mut loops = JoinSet::new();
+    let budget = Arc::new(std::sync::Mutex::new(Budget::default()));
     for slot in 0..config.concurrency {
         let pull_loop = PullLoop {
             slot,
@@ -349,6 +353,7 @@ pub async fn run<S: TrialService>(
             // (which draw jitter) cannot change which noise a trial gets.
             noise_rng: slot_rng(config.seed, 2 * slot),
             jitter_rng: slot_rng(config.seed, 2 * slot + 1),
+            budget: Arc::clone(&budget),
         };
         loops.spawn(pull_loop.run());
     }
@@ -395,6 +400,42 @@ fn mapping_for(
     Ok(mapping)
 }
 
+/// The trials this run's loops hold, shared by the loops so that together they take exactly
+/// `max_trials − completed` more trials rather than one each when the budget is nearly spent.
+#[derive(Debug, Default)]
+struct Budget {
+    /// Trials leased (or about to be) and not yet reported.
+    in_flight: u64,
+    /// Values this run reported and the server acknowledged.
+    completed_here: u64,
+    /// The study's COMPLETED count when the run started.
+    completed_at_start: Option<u64>,
+}
+
+impl Budget {
+    /// Claims one trial of `max_trials` if the study's count (the larger of the server's
+    /// `completed_count`, which may be stale by the reports that landed since it was read,
+    /// and this run's own tally) plus the trials in flight leaves room for it.
+    fn try_claim(&mut self, completed_count: u64, max_trials: u64) -> bool {
+        let start = *self.completed_at_start.get_or_insert(completed_count);
+        let completed = completed_count.max(start + self.completed_here);
+        if completed + self.in_flight >= max_trials {
+            return false;
+        }
+        self.in_flight += 1;
+        true
+    }
+
+    /// Returns a claim: the trial completed (`completed`) or did not (failed, refused, or no
+    /// trial was handed out).
+    fn release(&mut self, completed: bool) {
+        self.in_flight = self.in_flight.saturating_sub(1);
+        if completed {
+            self.completed_here += 1;
+        }
+    }
+}
+
 /// What one loop did.
 struct LoopOutcome {
     slot: usize,
@@ -416,6 +457,7 @@ struct PullLoop<S> {
     stop: watch::Receiver<bool>,
     noise_rng: WorkerRng,
     jitter_rng: WorkerRng,
+    budget: Arc<std::sync::Mutex<Budget>>,
 }
 
 impl<S: TrialService> PullLoop<S> {
@@ -439,6 +481,7 @@ impl<S: TrialService> PullLoop<S> {
             if self.stopping() {
                 return StopReason::Shutdown;
             }
+            let claimed = self.config.max_trials.is_some();
             if let Some(max_trials) = self.config.max_trials {
                 let study =
                     with_retry(&self.config.retry, &mut self.jitter_rng, Some(&mut self.stop), || {
@@ -446,8 +489,11 @@ impl<S: TrialService> PullLoop<S> {
                     })
                     .await;
                 match study {
-                    Ok(study) if study.completed_count >= max_trials => return StopReason::MaxTrialsReached,
-                    Ok(_) => {}
+                    Ok(study) => {
+                        if !self.lock_budget().try_claim(study.completed_count, max_trials) {
+                            return StopReason::MaxTrialsReached;
+                        }
+                    }
                     Err(_) if self.stopping() => return StopReason::Shutdown,
                     Err(status) => return StopReason::Error(WorkerError::rpc("GetStudy", &status)),
                 }
@@ -458,9 +504,18 @@ impl<S: TrialService> PullLoop<S> {
                 })
                 .await;
             let trials = match suggested {
-                Ok(trials) => trials,
-                Err(_) if self.stopping() => return StopReason::Shutdown,
-                Err(status) => return StopReason::Error(WorkerError::rpc("Suggest", &status)),
+                Ok(trials) if !trials.is_empty() => trials,
+                other => {
+                    if claimed {
+                        self.lock_budget().release(false);
+                    }
+                    match other {
+                        Ok(_) => {}
+                        Err(_) if self.stopping() => return StopReason::Shutdown,
+                        Err(status) => return StopReason::Error(WorkerError::rpc("Suggest", &status)),
+                    }
+                    Vec::new()
+                }
             };
             if trials.is_empty() {
                 let mut stop = self.stop.clone();
@@ -472,7 +527,11 @@ impl<S: TrialService> PullLoop<S> {
             }
             // Trials already leased, even if a stop arrived meanwhile: finish them.
             for trial in trials {
-                if let Err(error) = self.process(trial, outcome).await {
+                let processed = self.process(trial, outcome).await;
+                if claimed {
+                    self.lock_budget().release(matches!(processed, Ok(true)));
+                }
+                if let Err(error) = processed {
                     return StopReason::Error(error);
                 }
             }
@@ -484,8 +543,15 @@ impl<S: TrialService> PullLoop<S> {
         *self.stop.borrow()
     }
 
-    /// Evaluates and reports one trial. Only a study that vanished is an error for the loop.
-    async fn process(&mut self, trial: Trial, outcome: &mut LoopOutcome) -> Result<(), WorkerError> {
+    /// The run's shared budget. A loop that panicked while holding it left only counters
+    /// behind, so a poisoned lock is still usable.
+    fn lock_budget(&self) -> std::sync::MutexGuard<'_, Budget> {
+        self.budget.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
+    /// Evaluates and reports one trial; `Ok(true)` when a value was acknowledged. Only a
+    /// study that vanished is an error for the loop.
+    async fn process(&mut self, trial: Trial, outcome: &mut LoopOutcome) -> Result<bool, WorkerError> {
         let trial_id = trial.id;
         self.observer.observe(&WorkerEvent::TrialStarted { slot: self.slot, trial_id });
         let started = Instant::now();
@@ -525,6 +591,7 @@ impl<S: TrialService> PullLoop<S> {
                     value,
                     seconds,
                 });
+                return Ok(true);
             }
             (Ok(_), Err(reason)) => {
                 outcome.failed += 1;
@@ -543,7 +610,7 @@ impl<S: TrialService> PullLoop<S> {
                 }
             }
         }
-        Ok(())
+        Ok(false)
     }
 
     /// The Report for a result: a value or a failure, `x + ε` when noise was added, and

@@ -243,7 +243,8 @@ async fn k_loops_with_their_own_ids_report_the_evaluators_values_until_max_trial
     let fake = Fake::with_parameters(&["a", "b"]);
     let summary = run_to_completion(&fake, Arc::new(Sum::new()), config(3, 12)).await;
     let state = fake.lock();
-    assert!(state.completed >= 12 && state.completed <= 14, "completed {}", state.completed);
+    // The loops share one budget: exactly max_trials, not up to K − 1 more.
+    assert_eq!(state.completed, 12);
     assert_eq!(summary.completed, state.completed);
     assert_eq!(summary.failed, 0);
     assert!(summary.errors.is_empty(), "{:?}", summary.errors);
