@@ -11,6 +11,9 @@
 //! The residual r rides along as an extra row: factorizing [[K, ·], [rᵀ, c]] (c huge) gives
 //! L (the leading block) and, as its last row, (L⁻¹r)ᵀ, so the log marginal likelihood needs
 //! no separate triangular solve: the hyperparameter samplers evaluate it ~10⁴ times per fit.
+//!
+//! Every matrix that faer's kernels work on is made by [`zeroed_matrix`], never by
+//! `Mat::zeros` alone: see there for the 5× slowdown that prevents.
 
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::linalg::cholesky::llt;
@@ -26,6 +29,38 @@ const LN_2PI: f64 = 1.837_877_066_409_345_5;
 /// The last diagonal entry of the augmented matrix: large enough that its pivot
 /// c − ‖L⁻¹r‖² stays positive for any residual a GP can meet (|L⁻¹r| < 1e149).
 const AUGMENTED_DIAGONAL: f64 = 1e300;
+
+/// An `nrows × ncols` matrix of zeros whose whole allocation is zero, including the rows faer
+/// adds below each column to align it (it rounds the column stride up to 64 bytes, e.g. 104
+/// for 101 rows) and leaves uninitialized.
+///
+/// faer's Cholesky computes on those padding rows with full-width SIMD and discards the
+/// result, so whatever the heap left there is multiplied thousands of times per fit. When
+/// it is subnormal numbers (freed buffers of an earlier Suggest hold plenty: EI tails,
+/// far-away kernel values), every such operation takes a microcode assist and a whole
+/// slice-sampling refit ran 4.7–5.5× slower (1.37 s instead of 0.29 s at n = 100, d = 4),
+/// depending only on what ran before it in the process. Zero padding keeps the kernels on
+/// the fast path and makes timings independent of heap history. The values computed are
+/// the same either way (the padding never reaches a result).
+pub fn zeroed_matrix(nrows: usize, ncols: usize) -> Mat<f64> {
+    // The column stride faer picks for `nrows` rows; a multiple of it gets no more padding.
+    let stride = Mat::<f64>::zeros(nrows, 1).col_stride().unsigned_abs().max(nrows);
+    let mut matrix = Mat::zeros(stride, ncols);
+    // Truncation keeps the allocation (and its zeros); only the logical row count shrinks.
+    matrix.truncate(nrows, ncols);
+    debug_assert!(nrows == 0 || matrix.col_stride().unsigned_abs() == stride);
+    matrix
+}
+
+/// A scratch buffer for faer with every byte zeroed (faer carves padded temporary matrices
+/// out of it; see [`zeroed_matrix`] for why uninitialized bytes are a hazard).
+fn zeroed_scratch(req: StackReq) -> MemBuffer {
+    let mut buffer = MemBuffer::new(req);
+    buffer.iter_mut().for_each(|byte| {
+        byte.write(0);
+    });
+    buffer
+}
 
 /// Reusable storage for factorizing an n × n kernel matrix and solving with it.
 pub struct Factorization {
@@ -58,9 +93,9 @@ impl Factorization {
             llt::inverse::inverse_scratch::<f64>(n, Par::Seq),
         ]);
         Self {
-            matrix: Mat::zeros(n + 1, n + 1),
-            rhs: Mat::zeros(n, 1),
-            stack: MemBuffer::new(req),
+            matrix: zeroed_matrix(n + 1, n + 1),
+            rhs: zeroed_matrix(n, 1),
+            stack: zeroed_scratch(req),
             jitter: 0.0,
         }
     }
@@ -166,7 +201,10 @@ impl Factorization {
 
     /// A copy of L (n × n), for a fitted GP that keeps it.
     pub fn chol_to_owned(&self) -> Mat<f64> {
-        self.chol().to_owned()
+        let n = self.n();
+        let mut chol = zeroed_matrix(n, n);
+        chol.copy_from(self.chol());
+        chol
     }
 }
 
@@ -250,5 +288,35 @@ mod tests {
         };
         assert_eq!(fact.factor(0.0, &[1e160, 0.0], identity), None);
         assert_eq!(fact.factor(0.0, &[1e140, 0.0], identity), Some(0.0));
+    }
+
+    #[test]
+    fn issue_3_matrices_for_faer_have_zero_padding_below_every_column() {
+        /// The rows faer adds below each column of `matrix` (column stride − nrows).
+        fn padding(matrix: &Mat<f64>) -> Vec<f64> {
+            let (nrows, ncols) = (matrix.nrows(), matrix.ncols());
+            let stride = matrix.col_stride().unsigned_abs();
+            assert!(stride >= nrows);
+            // SAFETY: faer allocates `stride` values per column, contiguously; the callers'
+            // matrices come from `zeroed_matrix`, which initialized all of them.
+            let storage = unsafe { std::slice::from_raw_parts(matrix.as_ptr(), stride * ncols) };
+            storage.chunks_exact(stride).flat_map(|column| column[nrows..].iter().copied()).collect()
+        }
+        // Fill the heap with subnormal garbage first, so that an allocation that skipped the
+        // padding would very likely find some there.
+        drop((0..64).map(|_| vec![f64::from_bits(1); 4096]).collect::<Vec<_>>());
+        for (nrows, ncols) in [(1, 1), (3, 2), (100, 1), (100, 256), (101, 101), (104, 3)] {
+            let matrix = zeroed_matrix(nrows, ncols);
+            assert_eq!((matrix.nrows(), matrix.ncols()), (nrows, ncols));
+            assert!(matrix.col_iter().all(|column| column.iter().all(|&v| v == 0.0)));
+            assert!(padding(&matrix).iter().all(|&v| v.to_bits() == 0), "{nrows}×{ncols}");
+        }
+        let mut fact = Factorization::new(5);
+        assert!(padding(&fact.matrix).iter().all(|&v| v.to_bits() == 0));
+        let identity = |m: &mut Mat<f64>, add: f64| (0..5).for_each(|i| m[(i, i)] = 1.0 + add);
+        assert_eq!(fact.factor(0.0, &[0.1; 5], identity), Some(0.0));
+        // Factorizing keeps the padding zero, and so does the copy a fitted GP keeps.
+        assert!(padding(&fact.matrix).iter().all(|&v| v.to_bits() == 0));
+        assert!(padding(&fact.chol_to_owned()).iter().all(|&v| v.to_bits() == 0));
     }
 }

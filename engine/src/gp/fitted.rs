@@ -42,7 +42,9 @@ impl PredictWorkspace {
     pub fn new(gp: &FactorizedGp) -> Self {
         let n = gp.n_observations();
         Self {
-            cross: Mat::zeros(n, BLOCK),
+            // The triangular solve runs over this block: no uninitialized padding (see
+            // `zeroed_matrix`).
+            cross: super::zeroed_matrix(n, BLOCK),
             self_covariance: vec![0.0; BLOCK],
             point: vec![0.0; gp.dim()],
             scratch: gp.cross.scratch(),

@@ -1,7 +1,9 @@
 //! The GP surrogate (DESIGN.md §4, algorithm.md §4).
 //!
 //! - [`Factorization`]: K = k(X, X) + σ_n² I, its Cholesky factor with the jitter fallback,
-//!   the log marginal likelihood and α = K⁻¹(y − m).
+//!   the log marginal likelihood and α = K⁻¹(y − m). [`zeroed_matrix`] makes every matrix
+//!   faer works on, with its alignment padding zeroed (uninitialized padding holding
+//!   subnormal garbage made refits up to 5× slower).
 //! - [`OutputTransform`]: standardized or raw outputs, and the map back to dataset units.
 //! - [`FactorizedGp`]: one GP at one hyperparameter vector, ready to predict in batches:
 //!   μ(x) = m + k*ᵀα and σ²(x) = σ_s²(k(x, x) − ‖L⁻¹k*‖²) (latent, no noise; σ_s² = 1 in
@@ -18,6 +20,6 @@ mod fitted;
 mod scaling;
 
 pub use ensemble::{fit_ensemble, GpEnsemble, ModelSettings};
-pub use factor::{Factorization, JITTER_LADDER};
+pub use factor::{zeroed_matrix, Factorization, JITTER_LADDER};
 pub use fitted::{FactorizedGp, PredictWorkspace};
 pub use scaling::OutputTransform;

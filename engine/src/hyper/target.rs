@@ -123,7 +123,7 @@ impl HyperTarget {
         }
         let n = self.kernel.n();
         self.factorization.alpha_into(&mut self.alpha);
-        let w = self.gradient_matrix.get_or_insert_with(|| Mat::zeros(n, n));
+        let w = self.gradient_matrix.get_or_insert_with(|| crate::gp::zeroed_matrix(n, n));
         self.factorization.inverse_into(w);
         // W = ααᵀ − K⁻¹ on the lower triangle.
         for b in 0..n {
