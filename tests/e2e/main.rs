@@ -5,6 +5,7 @@ mod support;
 mod bad_input;
 mod concurrency;
 mod crash;
+mod experiment;
 mod lifecycle;
 mod python_client;
 mod reflection;

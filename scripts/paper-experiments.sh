@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# The full protocol of DESIGN §6 / issue 5: 20 repetitions × 100 evaluations of BO, UBO,
+# UBO-Boltz and UBO-Boltz with 4 workers, scored every 5 evaluations over 1000 perturbations,
+# each problem into docs/results/PROBLEM-sigmaSIGMA/. Runs resume: rerun the same command after
+# an interruption and only the missing runs are done.
+#
+#   scripts/paper-experiments.sh                      # every problem, one after the other
+#   scripts/paper-experiments.sh rkhs:0.02 gm:0.02    # some of them
+#
+# ROBOPT (default target/release/robopt) picks the binary; REPS overrides the repetitions.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+ROBOPT=${ROBOPT:-target/release/robopt}
+REPS=${REPS:-20}
+problems=("$@")
+if [ ${#problems[@]} -eq 0 ]; then
+  problems=(rkhs:0.02 gm:0.02 michalewicz4:0.02 push3:0.02 push4:0.01 rover4:0.015 rover4:0.02)
+fi
+for entry in "${problems[@]}"; do
+  problem=${entry%%:*}
+  sigma=${entry#*:}
+  echo "== $problem σ = $sigma ($(date -u +%FT%TZ))" >&2
+  "$ROBOPT" experiment --problem "$problem" --sigma "$sigma" --reps "$REPS" --budget 100 \
+    --metric-every 5 --mc 1000 --seed 1 --out "docs/results/$problem-sigma$sigma"
+done
