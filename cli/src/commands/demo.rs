@@ -23,7 +23,7 @@ const PROBLEM: &str = "rover4";
 #[derive(Debug, Args)]
 pub struct DemoArgs {
     /// Evaluations per method after the 30-trial initial design.
-    #[arg(long, default_value_t = 30, value_name = "B")]
+    #[arg(long, default_value_t = 100, value_name = "B")]
     pub budget: u64,
     /// Input noise σ in unit-cube units.
     #[arg(long, default_value_t = 0.02, value_name = "SIGMA")]
