@@ -113,6 +113,7 @@ pub async fn run(cli: &Cli, args: &ExperimentArgs) -> anyhow::Result<String> {
         .unwrap_or_else(|| PathBuf::from(format!("experiment-{}-sigma{}", args.problem, settings.sigma)));
     let outcome = execute(cli, evaluator, settings, &methods, args.reps, &out, ExecuteMode::Resume).await?;
     let mut text = summary::markdown(&outcome.settings, &outcome.curves);
+    text.push_str(&summary::comparisons_markdown(&summary::comparisons(&outcome.settings, &outcome.runs)));
     text.push('\n');
     for file in &outcome.files {
         text.push_str(&format!("wrote {}\n", file.display()));
@@ -275,7 +276,12 @@ fn write_reports(
     let mut files = vec![
         out.write("curves.csv", &summary::runs_csv(runs)?)?,
         out.write("curves_mean.csv", &summary::curves_csv(&curves)?)?,
-        out.write("summary.md", summary::markdown(settings, &curves).as_bytes())?,
+        out.write(
+            "summary.md",
+            (summary::markdown(settings, &curves)
+                + &summary::comparisons_markdown(&summary::comparisons(settings, runs)))
+                .as_bytes(),
+        )?,
     ];
     let png = out.root().join(format!("{}.png", settings.problem));
     let reps = curves.iter().map(|c| c.wall_seconds.n).max().unwrap_or(0);

@@ -195,6 +195,99 @@ pub fn markdown(settings: &Settings, curves: &[Curve]) -> String {
     text
 }
 
+/// The paper's claims as method pairs (first, second): UBO beats BO, UBO-Boltz beats UBO,
+/// and four workers match one at equal evaluations in less time.
+pub const CLAIMS: [(&str, &str); 3] = [("ubo", "bo"), ("ubo-boltz", "ubo"), ("ubo-boltz-x4", "ubo-boltz")];
+
+/// A paired comparison of two methods over the repetitions both finished.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Comparison {
+    /// The method claimed to be better (or as good, for `-x4`).
+    pub first: String,
+    /// The method it is compared with.
+    pub second: String,
+    /// Evaluations after the initial design at which g is compared (the last checkpoint).
+    pub evaluations: u64,
+    /// Improvement of `first` over `second` in g, per repetition (positive = `first` better),
+    /// averaged: paired differences, which common random numbers make far tighter than
+    /// comparing the two means.
+    pub improvement: Estimate,
+    /// Wall time of `first` divided by that of `second`, per repetition, averaged.
+    pub wall_ratio: Estimate,
+}
+
+/// Paired comparisons for every claim whose two methods were both run.
+pub fn comparisons(settings: &Settings, runs: &[RunRecord]) -> Vec<Comparison> {
+    let sign = if settings.goal == "maximize" { 1.0 } else { -1.0 };
+    CLAIMS
+        .iter()
+        .filter_map(|&(first, second)| {
+            let final_g = |method: &str, rep: u32| {
+                runs.iter()
+                    .find(|run| run.method == method && run.rep == rep)
+                    .and_then(|run| run.checkpoints.last().map(|c| (c.evaluations, c.g, run.wall_seconds)))
+            };
+            let pairs: Vec<((u64, f64, f64), (u64, f64, f64))> = runs
+                .iter()
+                .filter(|run| run.method == first)
+                .filter_map(|run| Some((final_g(first, run.rep)?, final_g(second, run.rep)?)))
+                .filter(|(a, b)| a.0 == b.0)
+                .collect();
+            let evaluations = pairs.first()?.0 .0;
+            let improvements: Vec<f64> = pairs.iter().map(|(a, b)| sign * (a.1 - b.1)).collect();
+            let ratios: Vec<f64> = pairs.iter().map(|(a, b)| a.2 / b.2).collect();
+            Some(Comparison {
+                first: first.to_string(),
+                second: second.to_string(),
+                evaluations,
+                improvement: Estimate::of(&improvements),
+                wall_ratio: Estimate::of(&ratios),
+            })
+        })
+        .collect()
+}
+
+impl Comparison {
+    /// What the interval says: better, worse, or no difference resolved at 95%.
+    pub fn verdict(&self) -> &'static str {
+        let Estimate { mean, half_width, .. } = self.improvement;
+        if !half_width.is_finite() {
+            "too few repetitions to tell"
+        } else if mean - half_width > 0.0 {
+            "better (95% CI above 0)"
+        } else if mean + half_width < 0.0 {
+            "worse (95% CI below 0)"
+        } else {
+            "no significant difference (95% CI contains 0)"
+        }
+    }
+}
+
+/// The comparisons as a markdown table.
+pub fn comparisons_markdown(comparisons: &[Comparison]) -> String {
+    if comparisons.is_empty() {
+        return String::new();
+    }
+    let mut text = String::from(
+        "\nPaired by repetition (same seeds and perturbations): improvement in final g of the first \
+         method over the second (positive = first better), and the ratio of their wall times.\n\n\
+         | claim | at | improvement in g | verdict | wall-time ratio |\n|---|---|---|---|---|\n",
+    );
+    for c in comparisons {
+        let _ = writeln!(
+            text,
+            "| {} vs {} | {} | {} | {} | {} |",
+            c.first,
+            c.second,
+            c.evaluations,
+            c.improvement.display(),
+            c.verdict(),
+            c.wall_ratio.display()
+        );
+    }
+    text
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -263,6 +356,40 @@ mod tests {
         let mean = String::from_utf8(curves_csv(&curves(&["bo".into()], &runs)).unwrap()).unwrap();
         assert_eq!(mean.lines().count(), 1 + 2);
         assert!(mean.lines().nth(2).unwrap().starts_with("bo,5,2,3,"), "{mean}");
+    }
+
+    #[test]
+    fn comparisons_are_paired_by_rep_and_oriented_by_the_goal() {
+        let mut settings = Settings {
+            problem: "p".into(),
+            goal: "minimize".into(),
+            parameters: vec![],
+            sigma: 0.02,
+            initial: None,
+            budget: 5,
+            mc: 1,
+            metric_every: 5,
+            seed: 1,
+        };
+        let runs = [
+            run("bo", 1, &[(5, 10.0)], 10.0),
+            run("bo", 2, &[(5, 20.0)], 10.0),
+            run("bo", 3, &[(5, 30.0)], 10.0),
+            run("ubo", 1, &[(5, 9.0)], 20.0),
+            run("ubo", 2, &[(5, 18.9)], 20.0),
+            run("ubo", 3, &[(5, 29.1)], 30.0),
+        ];
+        let found = comparisons(&settings, &runs);
+        assert_eq!(found.len(), 1, "only ubo vs bo has both methods");
+        let c = &found[0];
+        assert_eq!((c.first.as_str(), c.second.as_str(), c.evaluations), ("ubo", "bo", 5));
+        // Lower is better: improvements 1.0, 1.1, 0.9 — tight, although the means overlap.
+        assert!((c.improvement.mean - 1.0).abs() < 1e-12);
+        assert_eq!(c.verdict(), "better (95% CI above 0)");
+        assert!((c.wall_ratio.mean - (2.0 + 2.0 + 3.0) / 3.0).abs() < 1e-12);
+        settings.goal = "maximize".into();
+        assert_eq!(comparisons(&settings, &runs)[0].verdict(), "worse (95% CI below 0)");
+        assert!(comparisons_markdown(&found).contains("| ubo vs bo | 5 | 1.000 ± "));
     }
 
     #[test]
