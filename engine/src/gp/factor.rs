@@ -1,7 +1,9 @@
 //! The Cholesky factorization of K = k(X, X) + σ_n² I with a jitter fallback, and the
 //! quantities every GP computation takes from it: log marginal likelihood, α = K⁻¹(y − m).
 //!
-//! faer's `cholesky_in_place` reports a non-positive pivot instead of producing NaNs; we then
+//! The factorization is our blocked [`cholesky_lower_in_place`] (1.3–1.5× faster than faer's
+//! `cholesky_in_place` at these sizes; same results to rounding, tested below). It reports a
+//! non-positive pivot instead of producing NaNs; we then
 //! reassemble K with a jitter j·(1 + σ_n²) added to its diagonal for j = 1e−10, 1e−9, …,
 //! 1e−2 (the diagonal of K is 1 + σ_n² for our unit-amplitude kernels) and record which one
 //! worked. Duplicated inputs with σ_n² = 0, or a learned noise driven to 0, need this; with
@@ -12,13 +14,15 @@
 //! L (the leading block) and, as its last row, (L⁻¹r)ᵀ, so the log marginal likelihood needs
 //! no separate triangular solve: the hyperparameter samplers evaluate it ~10⁴ times per fit.
 //!
-//! Every matrix that faer's kernels work on is made by [`zeroed_matrix`], never by
-//! `Mat::zeros` alone: see there for the 5× slowdown that prevents.
+//! Every matrix that faer's kernels work on (the solves, the inverse, the stored factor) is
+//! made by [`zeroed_matrix`], never by `Mat::zeros` alone: see there for the 5× slowdown
+//! that prevents. The augmented matrix lives in a plain zeroed `Vec` with ≥ 7 padding rows.
 
+use super::cholesky::cholesky_lower_in_place;
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::linalg::cholesky::llt;
 use faer::linalg::triangular_solve::solve_upper_triangular_in_place;
-use faer::{Mat, MatRef, Par};
+use faer::{Mat, MatMut, MatRef, Par};
 
 /// Relative jitters tried, in order, after a plain factorization fails.
 pub const JITTER_LADDER: [f64; 9] = [1e-10, 1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2];
@@ -64,10 +68,16 @@ fn zeroed_scratch(req: StackReq) -> MemBuffer {
 
 /// Reusable storage for factorizing an n × n kernel matrix and solving with it.
 pub struct Factorization {
-    /// The augmented (n + 1) × (n + 1) matrix [[K, ·], [rᵀ, c]], then its Cholesky factor in
-    /// the lower triangle: L in the leading block, (L⁻¹r)ᵀ in the last row. The strict upper
-    /// triangle is scratch for faer and never read.
-    matrix: Mat<f64>,
+    /// The augmented (n + 1) × (n + 1) matrix [[K, ·], [rᵀ, c]], column-major with column
+    /// stride [`Self::stride`], then its Cholesky factor in the lower triangle: L in the
+    /// leading block, (L⁻¹r)ᵀ in the last row. The strict upper triangle is scratch, never
+    /// read. At least 7 zero rows pad every column, so that the factorization
+    /// ([`cholesky_lower_in_place`]) works in whole vectors; they stay zero.
+    storage: Vec<f64>,
+    /// Column stride of `storage`: n + 1 + 7 rounded up to a multiple of 8.
+    stride: usize,
+    /// n.
+    n: usize,
     /// One right-hand side, for α.
     rhs: Mat<f64>,
     stack: MemBuffer,
@@ -87,13 +97,12 @@ impl std::fmt::Debug for Factorization {
 impl Factorization {
     /// Buffers for n × n kernel matrices.
     pub fn new(n: usize) -> Self {
-        let params = Default::default();
-        let req = StackReq::any_of(&[
-            llt::factor::cholesky_in_place_scratch::<f64>(n + 1, Par::Seq, params),
-            llt::inverse::inverse_scratch::<f64>(n, Par::Seq),
-        ]);
+        let req = llt::inverse::inverse_scratch::<f64>(n, Par::Seq);
+        let stride = (n + 1 + 7).next_multiple_of(8);
         Self {
-            matrix: zeroed_matrix(n + 1, n + 1),
+            storage: vec![0.0; stride * (n + 1)],
+            stride,
+            n,
             rhs: zeroed_matrix(n, 1),
             stack: zeroed_scratch(req),
             jitter: 0.0,
@@ -102,7 +111,17 @@ impl Factorization {
 
     /// Kernel matrix size n.
     pub fn n(&self) -> usize {
-        self.matrix.nrows() - 1
+        self.n
+    }
+
+    /// The augmented matrix, (n + 1) × (n + 1).
+    fn matrix(&self) -> MatRef<'_, f64> {
+        MatRef::from_column_major_slice_with_stride(&self.storage, self.n + 1, self.n + 1, self.stride)
+    }
+
+    /// Entry (row, col) of the augmented matrix.
+    fn at(&self, row: usize, col: usize) -> f64 {
+        self.storage[col * self.stride + row]
     }
 
     /// Assembles K with `assemble(matrix, diag_add)`, which must write the lower triangle and
@@ -115,31 +134,26 @@ impl Factorization {
         &mut self,
         noise: f64,
         residual: &[f64],
-        mut assemble: impl FnMut(&mut Mat<f64>, f64),
+        mut assemble: impl FnMut(MatMut<'_, f64>, f64),
     ) -> Option<f64> {
-        let n = self.n();
+        let (n, stride) = (self.n, self.stride);
         let diag_scale = 1.0 + noise;
         for jitter in std::iter::once(0.0).chain(JITTER_LADDER.iter().map(|j| j * diag_scale)) {
-            assemble(&mut self.matrix, noise + jitter);
-            for (b, &value) in residual.iter().enumerate().take(n) {
-                self.matrix[(n, b)] = value;
-            }
-            self.matrix[(n, n)] = AUGMENTED_DIAGONAL;
-            let stack = MemStack::new(&mut self.stack);
-            let factored = llt::factor::cholesky_in_place(
-                self.matrix.as_mut(),
-                Default::default(),
-                Par::Seq,
-                stack,
-                Default::default(),
+            assemble(
+                MatMut::from_column_major_slice_with_stride_mut(&mut self.storage, n + 1, n + 1, stride),
+                noise + jitter,
             );
-            match factored {
-                Ok(_) => {
+            for (b, &value) in residual.iter().enumerate().take(n) {
+                self.storage[b * stride + n] = value;
+            }
+            self.storage[n * stride + n] = AUGMENTED_DIAGONAL;
+            match cholesky_lower_in_place(&mut self.storage, stride, n + 1) {
+                Ok(()) => {
                     self.jitter = jitter;
                     return Some(jitter);
                 }
                 // Only the residual's own pivot failed: K is fine, r is absurd (|r| ~ 1e150).
-                Err(llt::factor::LltError::NonPositivePivot { index }) if index == n => return None,
+                Err(index) if index == n => return None,
                 Err(_) => {}
             }
         }
@@ -154,14 +168,14 @@ impl Factorization {
     /// The Cholesky factor L of K (n × n; lower triangle only is meaningful).
     pub fn chol(&self) -> MatRef<'_, f64> {
         let n = self.n();
-        self.matrix.as_ref().submatrix(0, 0, n, n)
+        self.matrix().submatrix(0, 0, n, n)
     }
 
     /// log N(y; m, K) = −½ rᵀK⁻¹r − ½ ln|K| − (n/2) ln 2π for the residual r = y − m passed
     /// to the last successful [`factor`](Self::factor).
     pub fn log_marginal_likelihood(&self) -> f64 {
         let n = self.n();
-        let quad: f64 = (0..n).map(|b| self.matrix[(n, b)] * self.matrix[(n, b)]).sum();
+        let quad: f64 = (0..n).map(|b| self.at(n, b) * self.at(n, b)).sum();
         // ln Π L_ii, one logarithm per 16 pivots rather than per pivot (this runs ~10⁴ times
         // per fit). Pivots of our unit-diagonal matrices are rarely outside [1e−8, 1e3], so a
         // product of 16 is normal; if one is not, that block falls back to a sum of logs.
@@ -169,12 +183,9 @@ impl Factorization {
         let mut i = 0;
         while i < n {
             let end = (i + 16).min(n);
-            let product: f64 = (i..end).map(|j| self.matrix[(j, j)]).product();
-            half_log_det += if product.is_normal() {
-                product.ln()
-            } else {
-                (i..end).map(|j| self.matrix[(j, j)].ln()).sum()
-            };
+            let product: f64 = (i..end).map(|j| self.at(j, j)).product();
+            half_log_det +=
+                if product.is_normal() { product.ln() } else { (i..end).map(|j| self.at(j, j).ln()).sum() };
             i = end;
         }
         -0.5 * quad - half_log_det - 0.5 * n as f64 * LN_2PI
@@ -184,9 +195,9 @@ impl Factorization {
     pub fn alpha_into(&mut self, out: &mut [f64]) {
         let n = self.n();
         for (b, slot) in self.rhs.col_as_slice_mut(0).iter_mut().enumerate() {
-            *slot = self.matrix[(n, b)];
+            *slot = self.storage[b * self.stride + n];
         }
-        let chol = self.matrix.as_ref().submatrix(0, 0, n, n);
+        let chol = MatRef::from_column_major_slice_with_stride(&self.storage, n, n, self.stride);
         solve_upper_triangular_in_place(chol.transpose(), self.rhs.as_mut(), Par::Seq);
         out.copy_from_slice(self.rhs.col_as_slice(0));
     }
@@ -195,7 +206,7 @@ impl Factorization {
     pub fn inverse_into(&mut self, out: &mut Mat<f64>) {
         let n = self.n();
         let stack = MemStack::new(&mut self.stack);
-        let chol = self.matrix.as_ref().submatrix(0, 0, n, n);
+        let chol = MatRef::from_column_major_slice_with_stride(&self.storage, n, n, self.stride);
         llt::inverse::inverse(out.as_mut(), chol, Par::Seq, stack);
     }
 
@@ -214,7 +225,7 @@ mod tests {
     use approx::assert_relative_eq;
 
     /// A = [[4, 2, 0.6], [2, 3, 0.4], [0.6, 0.4, 2]] (positive definite).
-    fn write_example(matrix: &mut Mat<f64>, diag_add: f64) {
+    fn write_example(mut matrix: MatMut<'_, f64>, diag_add: f64) {
         let a = [[4.0, 2.0, 0.6], [2.0, 3.0, 0.4], [0.6, 0.4, 2.0]];
         for b in 0..3 {
             for r in 0..3 {
@@ -272,7 +283,7 @@ mod tests {
     fn a_singular_matrix_is_factorized_with_jitter_and_an_indefinite_one_fails_cleanly() {
         let mut fact = Factorization::new(2);
         // [[1, 1], [1, 1]] is singular: needs jitter.
-        let jitter = fact.factor(0.0, &[0.3, 0.2], |m, add| {
+        let jitter = fact.factor(0.0, &[0.3, 0.2], |mut m, add| {
             m[(0, 0)] = 1.0 + add;
             m[(1, 0)] = 1.0;
             m[(1, 1)] = 1.0 + add;
@@ -280,8 +291,8 @@ mod tests {
         assert!(jitter.is_some_and(|j| j > 0.0 && j <= 1e-2), "jitter {jitter:?}");
         assert!(fact.log_marginal_likelihood().is_finite());
         // NaN never factorizes, and neither does an absurd residual.
-        assert_eq!(fact.factor(0.0, &[0.3, 0.2], |m, _| m.fill(f64::NAN)), None);
-        let identity = |m: &mut Mat<f64>, add: f64| {
+        assert_eq!(fact.factor(0.0, &[0.3, 0.2], |mut m, _| m.fill(f64::NAN)), None);
+        let identity = |mut m: MatMut<'_, f64>, add: f64| {
             m[(0, 0)] = 1.0 + add;
             m[(1, 0)] = 0.0;
             m[(1, 1)] = 1.0 + add;
@@ -312,11 +323,57 @@ mod tests {
             assert!(padding(&matrix).iter().all(|&v| v.to_bits() == 0), "{nrows}×{ncols}");
         }
         let mut fact = Factorization::new(5);
-        assert!(padding(&fact.matrix).iter().all(|&v| v.to_bits() == 0));
-        let identity = |m: &mut Mat<f64>, add: f64| (0..5).for_each(|i| m[(i, i)] = 1.0 + add);
+        let padding_of_storage = |fact: &Factorization| -> Vec<f64> {
+            fact.storage.chunks_exact(fact.stride).flat_map(|column| column[6..].iter().copied()).collect()
+        };
+        assert!(fact.stride >= 6 + 7);
+        let identity = |mut m: MatMut<'_, f64>, add: f64| (0..5).for_each(|i| m[(i, i)] = 1.0 + add);
         assert_eq!(fact.factor(0.0, &[0.1; 5], identity), Some(0.0));
         // Factorizing keeps the padding zero, and so does the copy a fitted GP keeps.
-        assert!(padding(&fact.matrix).iter().all(|&v| v.to_bits() == 0));
+        assert!(padding_of_storage(&fact).iter().all(|&v| v.to_bits() == 0));
         assert!(padding(&fact.chol_to_owned()).iter().all(|&v| v.to_bits() == 0));
+    }
+
+    #[test]
+    fn the_blocked_factorization_gives_faers_likelihood_and_alpha_at_kernel_sizes() {
+        use rand::{Rng, SeedableRng};
+        for n in [1, 5, 24, 100, 150] {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(n as u64);
+            let xs: Vec<[f64; 2]> = (0..n).map(|_| [rng.random(), rng.random()]).collect();
+            let residual: Vec<f64> = (0..n).map(|_| rng.random::<f64>() - 0.5).collect();
+            let kernel = |a: usize, b: usize| {
+                let r = ((xs[a][0] - xs[b][0]).powi(2) / 0.04 + (xs[a][1] - xs[b][1]).powi(2) / 0.09).sqrt();
+                crate::kernel::matern::matern52(r)
+            };
+            let noise = 1e-4;
+            let mut fact = Factorization::new(n);
+            let assemble = |mut m: MatMut<'_, f64>, add: f64| {
+                for b in 0..n {
+                    for a in b..n {
+                        m[(a, b)] = kernel(a, b) + if a == b { add } else { 0.0 };
+                    }
+                }
+            };
+            assert_eq!(fact.factor(noise, &residual, assemble), Some(0.0));
+            // The same quantities from faer's Cholesky and triangular solves.
+            let k = Mat::from_fn(n, n, |a, b| kernel(a, b) + if a == b { noise } else { 0.0 });
+            let llt = k.llt(faer::Side::Lower).expect("positive definite");
+            let alpha_faer =
+                faer::linalg::solvers::Solve::solve(&llt, Mat::from_fn(n, 1, |a, _| residual[a]));
+            let quad: f64 = (0..n).map(|a| residual[a] * alpha_faer[(a, 0)]).sum();
+            let log_det: f64 = (0..n).map(|a| llt.L()[(a, a)].ln()).sum::<f64>() * 2.0;
+            let lml_faer = -0.5 * quad - 0.5 * log_det - 0.5 * n as f64 * LN_2PI;
+            let lml = fact.log_marginal_likelihood();
+            assert!(
+                (lml - lml_faer).abs() <= 1e-10 * lml_faer.abs().max(1.0),
+                "n = {n}: {lml} vs {lml_faer}"
+            );
+            let mut alpha = vec![0.0; n];
+            fact.alpha_into(&mut alpha);
+            for a in 0..n {
+                let want = alpha_faer[(a, 0)];
+                assert!((alpha[a] - want).abs() <= 1e-8 * (1.0 + want.abs()), "n = {n}: α[{a}]");
+            }
+        }
     }
 }

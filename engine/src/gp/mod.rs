@@ -12,6 +12,7 @@
 //!   MAP), fitted by [`fit_ensemble`] under [`ModelSettings`]; it implements
 //!   [`crate::posterior::Posterior`].
 
+pub mod cholesky;
 #[cfg(test)]
 pub(crate) mod cpu_clock;
 mod ensemble;

@@ -400,7 +400,7 @@ mod timing {
         };
         time("stage a lengthscale (r² update + Matérn over 4950 pairs)", &mut || kernel.stage(5, 0.3));
         time("stage a centre coordinate (100 weights)", &mut || kernel.stage(1, 0.45));
-        time("assemble K (2 components)", &mut || kernel.assemble_staged(1e-4, &mut matrix));
+        time("assemble K (2 components)", &mut || kernel.assemble_staged(1e-4, matrix.as_mut()));
         let mut factorization = Factorization::new(n);
         time("assemble + Cholesky (augmented with the residual)", &mut || {
             factorization.factor(1e-4, &residual, |m, add| kernel.assemble(add, m));

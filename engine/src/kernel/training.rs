@@ -18,7 +18,7 @@
 
 use super::matern::multiversion;
 use super::{column_offset, matern, n_pairs, CoordinateRole, KernelSpec, PointSet};
-use faer::Mat;
+use faer::{Mat, MatMut};
 
 /// Off-diagonal kernel-matrix entries below this are stored as 0 (see the assembly).
 pub const NEGLIGIBLE_ENTRY: f64 = 1e-100;
@@ -248,13 +248,13 @@ impl TrainingKernel {
 
     /// Writes the lower triangle and diagonal of k(X, X) + `diag_add`·I at the committed θ
     /// into `out` (n × n). The strict upper triangle is left untouched.
-    pub fn assemble(&self, diag_add: f64, out: &mut Mat<f64>) {
+    pub fn assemble(&self, diag_add: f64, out: MatMut<'_, f64>) {
         self.assemble_with(&self.lambda, None, diag_add, out);
     }
 
     /// As [`assemble`](Self::assemble), at the staged candidate (the committed θ if nothing
     /// is staged).
-    pub fn assemble_staged(&self, diag_add: f64, out: &mut Mat<f64>) {
+    pub fn assemble_staged(&self, diag_add: f64, out: MatMut<'_, f64>) {
         match self.staged {
             Staged::Nothing => self.assemble(diag_add, out),
             Staged::Centre { .. } => self.assemble_with(&self.staged_lambda, None, diag_add, out),
@@ -271,7 +271,7 @@ impl TrainingKernel {
         lambda: &[f64],
         replaced: Option<(usize, &[f64])>,
         diag_add: f64,
-        out: &mut Mat<f64>,
+        mut out: MatMut<'_, f64>,
     ) {
         let n = self.n();
         let base_of = |component: usize| match replaced {
@@ -279,7 +279,9 @@ impl TrainingKernel {
             _ => self.components[component].base.as_slice(),
         };
         for b in 0..n {
-            let column = &mut out.col_as_slice_mut(b)[b..n];
+            let column =
+                &mut out.as_mut().col_mut(b).try_as_col_major_mut().expect("column-major").as_slice_mut()
+                    [b..n];
             let offset = column_offset(n, b);
             let pairs = offset..offset + (n - 1 - b);
             if lambda.is_empty() {
@@ -532,7 +534,7 @@ mod tests {
             let theta = theta_for(&spec, 3);
             let kernel = TrainingKernel::new(spec, points, &theta);
             let mut out = Mat::zeros(9, 9);
-            kernel.assemble(0.25, &mut out);
+            kernel.assemble(0.25, out.as_mut());
             assert_matches_definition(&kernel, &out, 0.25);
         }
     }
@@ -550,10 +552,10 @@ mod tests {
             for (round, coord) in (0..theta.len()).chain(0..theta.len()).enumerate() {
                 let value = current[coord] + 0.3 * if round % 2 == 0 { 1.0 } else { -0.7 };
                 kernel.stage(coord, value);
-                kernel.assemble_staged(0.0, &mut staged);
+                kernel.assemble_staged(0.0, staged.as_mut());
                 let mut candidate = current.clone();
                 candidate[coord] = value;
-                TrainingKernel::new(spec.clone(), points.clone(), &candidate).assemble(0.0, &mut fresh);
+                TrainingKernel::new(spec.clone(), points.clone(), &candidate).assemble(0.0, fresh.as_mut());
                 for b in 0..7 {
                     for a in b..7 {
                         assert_relative_eq!(
@@ -570,8 +572,8 @@ mod tests {
                     current = candidate;
                 }
                 assert_eq!(kernel.theta(), current.as_slice());
-                kernel.assemble(0.0, &mut staged);
-                TrainingKernel::new(spec.clone(), points.clone(), &current).assemble(0.0, &mut fresh);
+                kernel.assemble(0.0, staged.as_mut());
+                TrainingKernel::new(spec.clone(), points.clone(), &current).assemble(0.0, fresh.as_mut());
                 for b in 0..7 {
                     for a in b..7 {
                         assert_relative_eq!(
@@ -634,7 +636,7 @@ mod tests {
             let contraction = |theta: &[f64]| {
                 let kernel = TrainingKernel::new(spec.clone(), points.clone(), theta);
                 let mut k = Mat::zeros(n, n);
-                kernel.assemble(0.0, &mut k);
+                kernel.assemble(0.0, k.as_mut());
                 let mut total = 0.0;
                 for b in 0..n {
                     for a in b..n {

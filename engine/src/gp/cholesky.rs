@@ -1,0 +1,390 @@
+//! A Cholesky factorization for the small dense matrices of the hyperparameter samplers
+//! (n ≈ 25–200), 1.2–1.7× as fast there as faer's `cholesky_in_place` (n = 101: ≈ 15 µs
+//! against ≈ 21 µs, `cholesky_timings` below).
+//!
+//! Why our own: a slice-sampling refit evaluates the log marginal likelihood ~9 000 times,
+//! and at n = 100 faer's factorization of the (n + 1) × (n + 1) augmented matrix was
+//! 18–20 µs of each 27–33 µs evaluation. faer's scalar Cholesky kernels are compiled for
+//! AVX2 only (its AVX-512 paths need the `nightly` feature), and at this size its recursion
+//! and dispatch overheads weigh as much as the arithmetic. This one is the textbook
+//! right-looking blocked algorithm (Golub & Van Loan, Algorithm 4.2.4 in panel form):
+//!
+//! for each panel of [`PANEL`] columns k₀ … k₀ + b − 1:
+//! 1. factor the panel column by column: A[j:, j] −= Σ_{k₀ ≤ p < j} L[j:, p]·L[j, p], then
+//!    L[j, j] = √A[j, j] and L[j+1:, j] = A[j+1:, j] / L[j, j];
+//! 2. update every later column c: A[c:, c] −= Σ_p L[c:, p]·L[c, p] over the panel.
+//!
+//! Step 2 is almost all the work (n³/6 multiply-adds), done by [`rank_update4`]: four
+//! columns × 16 rows at a time in registers (eight independent accumulator vectors), every
+//! panel column applied before the result is stored, compiled for AVX-512 and AVX2 + FMA
+//! and picked at run time like the kernel loops.
+//!
+//! It reads only the lower triangle (with the diagonal) of the leading n × n block of a
+//! column-major slice and overwrites it with L. With at least 7 zero padding rows below
+//! every column it works in whole vectors (the padding stays zero) and four columns share
+//! one start row, which writes finite junk into a few strict-upper-triangle entries next
+//! to the diagonal; without padding it falls back to single columns with scalar tails and
+//! never writes the upper triangle. Results agree with faer's to rounding (tested); the
+//! order of the multiply-adds differs, so they are not bit-identical.
+
+use crate::kernel::matern::{fma, multiversion};
+
+/// Columns per panel: the trailing update applies this many columns per load and store of
+/// the destination.
+pub const PANEL: usize = 16;
+
+/// Factorizes the symmetric positive-definite matrix whose lower triangle is stored
+/// column-major in `a` (column j at `a[j * stride..j * stride + n]`, `stride ≥ n`) into
+/// L·Lᵀ, overwriting that lower triangle with L. On a pivot that is not positive and finite
+/// (the matrix is not numerically positive definite, or holds NaN) returns its index, as
+/// faer's `LltError::NonPositivePivot` does; the matrix is then partly overwritten.
+pub fn cholesky_lower_in_place(a: &mut [f64], stride: usize, n: usize) -> Result<(), usize> {
+    assert!(stride >= n && a.len() >= stride * n.saturating_sub(1) + n, "matrix storage too short");
+    // With 7 zero rows of padding below every column, each column segment is processed in
+    // whole vectors: the extra rows compute 0 − c·0 and stay 0.
+    let padded = stride >= n + 7 && a.len() >= stride * n;
+    let mut coefficients = [0.0; PANEL];
+    let mut panel_start = 0;
+    while panel_start < n {
+        let panel_len = PANEL.min(n - panel_start);
+        let panel_end = panel_start + panel_len;
+        for j in panel_start..panel_end {
+            let (left, right) = a.split_at_mut(j * stride);
+            let earlier = j - panel_start;
+            if earlier > 0 {
+                for (p, slot) in coefficients[..earlier].iter_mut().enumerate() {
+                    *slot = left[(panel_start + p) * stride + j];
+                }
+                let end = if padded { j + vectors(n - j) } else { n };
+                rank_update(
+                    &mut right[j..end],
+                    &left[panel_start * stride + j..],
+                    stride,
+                    &coefficients[..earlier],
+                );
+            }
+            let column = &mut right[..n];
+            let pivot = column[j];
+            if !(pivot > 0.0 && pivot.is_finite()) {
+                return Err(j);
+            }
+            let diagonal = pivot.sqrt();
+            column[j] = diagonal;
+            let inverse = 1.0 / diagonal;
+            column[j + 1..].iter_mut().for_each(|value| *value *= inverse);
+        }
+        // Four columns at a time, all from row c: their eight accumulators are independent
+        // chains, and each panel load serves four columns. Rows c..c + k of column c + k are
+        // strict upper triangle (scratch): they get finite junk, never read.
+        let mut c = panel_end;
+        while c < n {
+            let group = 4.min(n - c);
+            let end = if padded { c + vectors(n - c) } else { n };
+            let (left, right) = a.split_at_mut(c * stride);
+            let mut group_coefficients = [[0.0; PANEL]; 4];
+            for (k, row) in group_coefficients.iter_mut().enumerate().take(group) {
+                for (p, slot) in row[..panel_len].iter_mut().enumerate() {
+                    *slot = left[(panel_start + p) * stride + c + k];
+                }
+            }
+            let panel = &left[panel_start * stride + c..];
+            if group == 4 && padded {
+                let (first, rest) = right.split_at_mut(stride);
+                let (second, rest) = rest.split_at_mut(stride);
+                let (third, fourth) = rest.split_at_mut(stride);
+                let len = end - c;
+                rank_update4(
+                    [
+                        &mut first[c..end],
+                        &mut second[c..c + len],
+                        &mut third[c..c + len],
+                        &mut fourth[c..c + len],
+                    ],
+                    panel,
+                    stride,
+                    &group_coefficients,
+                    panel_len,
+                );
+            } else {
+                for (k, row) in group_coefficients.iter().enumerate().take(group) {
+                    let column = &mut right[k * stride..];
+                    let end = if padded { c + k + vectors(n - c - k) } else { n };
+                    rank_update(&mut column[c + k..end], &panel[k..], stride, &row[..panel_len]);
+                }
+            }
+            c += group;
+        }
+        panel_start = panel_end;
+    }
+    Ok(())
+}
+
+multiversion! {
+    /// `dst[i] −= Σ_p coefficients[p]·panel[p·stride + i]` for every i < dst.len(): a rank-b
+    /// update of one column segment by b panel columns (b = coefficients.len() ≤ [`PANEL`]),
+    /// each of which starts at `panel[p·stride]`.
+    fn rank_update / rank_update_portable(dst: &mut [f64], panel: &[f64], stride: usize, coefficients: &[f64]) {
+        let len = dst.len();
+        // Whole blocks of 64, 32, then 8 rows, so that a block's 8, 4 or 1 vector
+        // accumulators are independent chains of multiply-adds that overlap in the pipeline.
+        let mut start = update_rows::<64, FUSED>(dst, panel, stride, coefficients, 0);
+        start = update_rows::<32, FUSED>(dst, panel, stride, coefficients, start);
+        start = update_rows::<8, FUSED>(dst, panel, stride, coefficients, start);
+        for i in start..len {
+            let mut value = dst[i];
+            for (p, &coefficient) in coefficients.iter().enumerate() {
+                value = fma::<FUSED>(-coefficient, panel[p * stride + i], value);
+            }
+            dst[i] = value;
+        }
+    }
+}
+
+multiversion! {
+    /// [`rank_update`] of four column segments of equal length (a multiple of 8) at once:
+    /// `dst[k][i] −= Σ_{p < panel_len} coefficients[k][p]·panel[p·stride + i]`.
+    fn rank_update4 / rank_update4_portable(dst: [&mut [f64]; 4], panel: &[f64], stride: usize, coefficients: &[[f64; PANEL]; 4], panel_len: usize) {
+        let mut dst = dst;
+        let len = dst[0].len();
+        let start = update4_rows::<16, FUSED>(&mut dst, panel, stride, coefficients, panel_len, 0);
+        let start = update4_rows::<8, FUSED>(&mut dst, panel, stride, coefficients, panel_len, start);
+        debug_assert_eq!(start, len, "segments are whole vectors");
+    }
+}
+
+/// The rows of [`rank_update4`] from `start` in blocks of `ROWS` (as many whole blocks as
+/// fit); returns where it stopped.
+#[inline(always)]
+fn update4_rows<const ROWS: usize, const FUSED: bool>(
+    dst: &mut [&mut [f64]; 4],
+    panel: &[f64],
+    stride: usize,
+    coefficients: &[[f64; PANEL]; 4],
+    panel_len: usize,
+    mut start: usize,
+) -> usize {
+    while start + ROWS <= dst[0].len() {
+        let mut acc = [[0.0; ROWS]; 4];
+        for (column, segment) in acc.iter_mut().zip(dst.iter()) {
+            column.copy_from_slice(&segment[start..start + ROWS]);
+        }
+        for p in 0..panel_len {
+            let source = &panel[p * stride + start..p * stride + start + ROWS];
+            for (column, row) in acc.iter_mut().zip(coefficients) {
+                let coefficient = row[p];
+                for (slot, &value) in column.iter_mut().zip(source) {
+                    *slot = fma::<FUSED>(-coefficient, value, *slot);
+                }
+            }
+        }
+        for (column, segment) in acc.iter().zip(dst.iter_mut()) {
+            segment[start..start + ROWS].copy_from_slice(column);
+        }
+        start += ROWS;
+    }
+    start
+}
+
+/// The rows of [`rank_update`] from `start` in blocks of `ROWS` (as many whole blocks as
+/// fit); returns where it stopped.
+#[inline(always)]
+fn update_rows<const ROWS: usize, const FUSED: bool>(
+    dst: &mut [f64],
+    panel: &[f64],
+    stride: usize,
+    coefficients: &[f64],
+    mut start: usize,
+) -> usize {
+    while start + ROWS <= dst.len() {
+        let mut acc = [0.0; ROWS];
+        acc.copy_from_slice(&dst[start..start + ROWS]);
+        for (p, &coefficient) in coefficients.iter().enumerate() {
+            let source = &panel[p * stride + start..p * stride + start + ROWS];
+            for (slot, &value) in acc.iter_mut().zip(source) {
+                *slot = fma::<FUSED>(-coefficient, value, *slot);
+            }
+        }
+        dst[start..start + ROWS].copy_from_slice(&acc);
+        start += ROWS;
+    }
+    start
+}
+
+/// `len` rounded up to a whole number of 8-lane vectors.
+fn vectors(len: usize) -> usize {
+    len.next_multiple_of(8)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use faer::linalg::cholesky::llt;
+    use faer::{Mat, Par};
+    use rand::{Rng, SeedableRng};
+
+    fn faer_scratch(n: usize) -> faer::dyn_stack::MemBuffer {
+        faer::dyn_stack::MemBuffer::new(llt::factor::cholesky_in_place_scratch::<f64>(
+            n,
+            Par::Seq,
+            Default::default(),
+        ))
+    }
+
+    /// faer's in-place Cholesky of `matrix` (lower triangle), the reference.
+    fn faer_cholesky(matrix: &mut Mat<f64>, buffer: &mut faer::dyn_stack::MemBuffer) {
+        llt::factor::cholesky_in_place(
+            matrix.as_mut(),
+            Default::default(),
+            Par::Seq,
+            faer::dyn_stack::MemStack::new(buffer),
+            Default::default(),
+        )
+        .expect("positive definite");
+    }
+
+    /// A random SPD matrix (column-major, `stride` rows per column) like a kernel matrix:
+    /// unit diagonal plus noise, off-diagonal correlations of a 1-D squared exponential.
+    fn kernel_like(n: usize, stride: usize, seed: u64) -> Vec<f64> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let xs: Vec<f64> = (0..n).map(|_| rng.random::<f64>()).collect();
+        let mut a = vec![f64::NAN; stride * n];
+        for c in 0..n {
+            for r in 0..n {
+                let d = (xs[r] - xs[c]) / 0.3;
+                a[c * stride + r] = (-0.5 * d * d).exp() + if r == c { 1e-4 } else { 0.0 };
+            }
+        }
+        a
+    }
+
+    #[test]
+    fn matches_faer_to_rounding_at_every_size_around_the_panel_and_vector_widths() {
+        for n in [1_usize, 2, 3, 4, 5, 7, 8, 9, 15, 16, 17, 20, 31, 32, 33, 40, 64, 100, 101, 130] {
+            // Tight storage (scalar tails, the upper triangle untouched) and storage padded
+            // with ≥ 7 zero rows (whole vectors; the upper triangle is scratch).
+            for padded in [false, true] {
+                let stride = if padded { (n + 7).next_multiple_of(8) } else { n + 3 };
+                let mut a = kernel_like(n, stride, n as u64);
+                for c in 0..n {
+                    a[c * stride + n..(c + 1) * stride].fill(if padded { 0.0 } else { f64::NAN });
+                }
+                let mut ours = a.clone();
+                // Poison the strict upper triangle: it must never reach L.
+                for c in 0..n {
+                    for r in 0..c {
+                        ours[c * stride + r] = f64::NAN;
+                    }
+                }
+                cholesky_lower_in_place(&mut ours, stride, n).expect("positive definite");
+                let mut theirs = Mat::from_fn(n, n, |r, c| a[c * stride + r]);
+                let mut buffer = faer_scratch(n);
+                faer_cholesky(&mut theirs, &mut buffer);
+                for c in 0..n {
+                    if !padded {
+                        assert!((0..c).all(|r| ours[c * stride + r].is_nan()), "n = {n}: upper written");
+                    }
+                    for r in c..n {
+                        let (x, y) = (ours[c * stride + r], theirs[(r, c)]);
+                        assert!((x - y).abs() <= 1e-9 * (1.0 + y.abs()), "n = {n}, L[{r},{c}]: {x} vs {y}");
+                    }
+                    let pad = &ours[c * stride + n..(c + 1) * stride];
+                    if padded {
+                        assert!(pad.iter().all(|v| v.to_bits() == 0), "n = {n}: padding changed");
+                    } else {
+                        assert!(pad.iter().all(|v| v.is_nan()), "n = {n}: padding written");
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn reports_the_first_non_positive_pivot() {
+        // [[1, 1, 0], [1, 1, 0], [0, 0, 1]]: the second pivot is 0.
+        let mut a = vec![1.0, 1.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0];
+        assert_eq!(cholesky_lower_in_place(&mut a, 3, 3), Err(1));
+        let mut nan = vec![f64::NAN; 4];
+        assert_eq!(cholesky_lower_in_place(&mut nan, 2, 2), Err(0));
+        let mut indefinite = vec![1.0, 2.0, 0.0, 1.0];
+        assert_eq!(cholesky_lower_in_place(&mut indefinite, 2, 2), Err(1));
+    }
+
+    #[test]
+    fn every_simd_version_of_the_update_matches_the_baseline_version() {
+        let stride = 77;
+        let panel: Vec<f64> = (0..stride * PANEL).map(|i| ((i * 37) % 101) as f64 / 101.0 - 0.5).collect();
+        let coefficients: Vec<f64> = (0..PANEL).map(|p| 0.1 * p as f64 - 0.7).collect();
+        for len in [0, 1, 7, 8, 9, 16, 24, 31, 32, 33, 41, 64, 70] {
+            for b in [1, 5, PANEL] {
+                let start: Vec<f64> = (0..len).map(|i| i as f64 * 0.01).collect();
+                let (mut fast, mut portable) = (start.clone(), start.clone());
+                rank_update(&mut fast, &panel, stride, &coefficients[..b]);
+                rank_update_portable(&mut portable, &panel, stride, &coefficients[..b]);
+                for (i, (x, y)) in fast.iter().zip(&portable).enumerate() {
+                    let want: f64 =
+                        start[i] - (0..b).map(|p| coefficients[p] * panel[p * stride + i]).sum::<f64>();
+                    assert!((x - y).abs() < 1e-13 && (x - want).abs() < 1e-13, "len {len}, b {b}, i {i}");
+                }
+                if len % 8 == 0 {
+                    let mut grouped = [[0.0; PANEL]; 4];
+                    for (k, row) in grouped.iter_mut().enumerate() {
+                        row[..b].iter_mut().enumerate().for_each(|(p, v)| *v = coefficients[p] + k as f64);
+                    }
+                    let mut fast: Vec<Vec<f64>> = vec![start.clone(); 4];
+                    let mut portable = fast.clone();
+                    let [f0, f1, f2, f3] = &mut fast[..] else { unreachable!() };
+                    rank_update4([f0, f1, f2, f3], &panel, stride, &grouped, b);
+                    let [p0, p1, p2, p3] = &mut portable[..] else { unreachable!() };
+                    rank_update4_portable([p0, p1, p2, p3], &panel, stride, &grouped, b);
+                    for (k, (x, y)) in fast.iter().zip(&portable).enumerate() {
+                        let mut single = start.clone();
+                        rank_update_portable(&mut single, &panel, stride, &grouped[k][..b]);
+                        for i in 0..len {
+                            assert!(
+                                (x[i] - y[i]).abs() < 1e-12 && (x[i] - single[i]).abs() < 1e-12,
+                                "4-column update"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Time per factorization of a 101 × 101 kernel-like matrix, ours and faer's. Run in
+    /// release: `cargo test -p robopt-engine --release --lib -- --ignored --nocapture cholesky_timings`.
+    #[test]
+    #[ignore = "prints timings; run in release"]
+    fn cholesky_timings() {
+        use crate::gp::cpu_clock::best_of;
+        let reps = 2000;
+        for n in [26_usize, 51, 101, 201] {
+            let stride = (n + 7).next_multiple_of(8);
+            let mut a = kernel_like(n, stride, 1);
+            for c in 0..n {
+                a[c * stride + n..(c + 1) * stride].fill(0.0);
+            }
+            let mut work = a.clone();
+            let (ours, _) = best_of(5, || {
+                for _ in 0..reps {
+                    work.copy_from_slice(&a);
+                    cholesky_lower_in_place(&mut work, stride, n).expect("spd");
+                }
+            });
+            let source = Mat::from_fn(n, n, |r, c| a[c * stride + r]);
+            let mut theirs = source.clone();
+            let mut buffer = faer_scratch(n);
+            let (faer_time, _) = best_of(5, || {
+                for _ in 0..reps {
+                    theirs.copy_from(&source);
+                    faer_cholesky(&mut theirs, &mut buffer);
+                }
+            });
+            println!(
+                "n = {n}: ours {:.2} µs, faer {:.2} µs (copy included in both)",
+                ours * 1e6 / reps as f64,
+                faer_time * 1e6 / reps as f64
+            );
+        }
+    }
+}
