@@ -43,35 +43,26 @@ pub fn cholesky_lower_in_place(a: &mut [f64], stride: usize, n: usize) -> Result
     // With 7 zero rows of padding below every column, each column segment is processed in
     // whole vectors: the extra rows compute 0 − c·0 and stay 0.
     let padded = stride >= n + 7 && a.len() >= stride * n;
-    let mut coefficients = [0.0; PANEL];
+    // Where a column segment starting at row `row` ends.
+    let end_of = |row: usize| if padded { row + vectors(n - row) } else { n };
     let mut panel_start = 0;
     while panel_start < n {
         let panel_len = PANEL.min(n - panel_start);
         let panel_end = panel_start + panel_len;
         for j in panel_start..panel_end {
             let (left, right) = a.split_at_mut(j * stride);
-            let earlier = j - panel_start;
-            if earlier > 0 {
-                for (p, slot) in coefficients[..earlier].iter_mut().enumerate() {
-                    *slot = left[(panel_start + p) * stride + j];
-                }
-                let end = if padded { j + vectors(n - j) } else { n };
-                rank_update(
-                    &mut right[j..end],
-                    &left[panel_start * stride + j..],
-                    stride,
-                    &coefficients[..earlier],
-                );
+            if j > panel_start {
+                // The panel's earlier columns, from row j: their row j holds the coefficients.
+                let panel = &left[panel_start * stride + j..];
+                rank_update(&mut right[j..end_of(j)], panel, stride, j - panel_start);
             }
-            let column = &mut right[..n];
-            let pivot = column[j];
+            let pivot = right[j];
             if !(pivot > 0.0 && pivot.is_finite()) {
                 return Err(j);
             }
             let diagonal = pivot.sqrt();
-            column[j] = diagonal;
-            let inverse = 1.0 / diagonal;
-            column[j + 1..].iter_mut().for_each(|value| *value *= inverse);
+            right[j] = diagonal;
+            scale(&mut right[j + 1..n], 1.0 / diagonal);
         }
         // Four columns at a time, all from row c: their eight accumulators are independent
         // chains, and each panel load serves four columns. Rows c..c + k of column c + k are
@@ -79,37 +70,26 @@ pub fn cholesky_lower_in_place(a: &mut [f64], stride: usize, n: usize) -> Result
         let mut c = panel_end;
         while c < n {
             let group = 4.min(n - c);
-            let end = if padded { c + vectors(n - c) } else { n };
             let (left, right) = a.split_at_mut(c * stride);
-            let mut group_coefficients = [[0.0; PANEL]; 4];
-            for (k, row) in group_coefficients.iter_mut().enumerate().take(group) {
-                for (p, slot) in row[..panel_len].iter_mut().enumerate() {
-                    *slot = left[(panel_start + p) * stride + c + k];
-                }
-            }
+            // The panel from row c: rows c..c + 4 hold the four columns' coefficients.
             let panel = &left[panel_start * stride + c..];
             if group == 4 && padded {
+                let end = end_of(c);
+                let len = end - c;
                 let (first, rest) = right.split_at_mut(stride);
                 let (second, rest) = rest.split_at_mut(stride);
                 let (third, fourth) = rest.split_at_mut(stride);
-                let len = end - c;
-                rank_update4(
-                    [
-                        &mut first[c..end],
-                        &mut second[c..c + len],
-                        &mut third[c..c + len],
-                        &mut fourth[c..c + len],
-                    ],
-                    panel,
-                    stride,
-                    &group_coefficients,
-                    panel_len,
-                );
+                let dst = [
+                    &mut first[c..end],
+                    &mut second[c..c + len],
+                    &mut third[c..c + len],
+                    &mut fourth[c..c + len],
+                ];
+                rank_update4(dst, panel, stride, panel_len);
             } else {
-                for (k, row) in group_coefficients.iter().enumerate().take(group) {
+                for k in 0..group {
                     let column = &mut right[k * stride..];
-                    let end = if padded { c + k + vectors(n - c - k) } else { n };
-                    rank_update(&mut column[c + k..end], &panel[k..], stride, &row[..panel_len]);
+                    rank_update(&mut column[c + k..end_of(c + k)], &panel[k..], stride, panel_len);
                 }
             }
             c += group;
@@ -120,20 +100,30 @@ pub fn cholesky_lower_in_place(a: &mut [f64], stride: usize, n: usize) -> Result
 }
 
 multiversion! {
-    /// `dst[i] −= Σ_p coefficients[p]·panel[p·stride + i]` for every i < dst.len(): a rank-b
-    /// update of one column segment by b panel columns (b = coefficients.len() ≤ [`PANEL`]),
-    /// each of which starts at `panel[p·stride]`.
-    fn rank_update / rank_update_portable(dst: &mut [f64], panel: &[f64], stride: usize, coefficients: &[f64]) {
+    /// `values[i] *= factor` for every i.
+    fn scale / scale_portable(values: &mut [f64], factor: f64) {
+        for value in values.iter_mut() {
+            *value *= factor;
+        }
+    }
+}
+
+multiversion! {
+    /// `dst[i] −= Σ_{p < panel_len} panel[p·stride]·panel[p·stride + i]` for every
+    /// i < dst.len(): a rank-`panel_len` update of one column segment by the panel columns
+    /// that start at `panel[p·stride]`, whose first entries are the coefficients (L[c, p] for
+    /// the segment of column c from row c).
+    fn rank_update / rank_update_portable(dst: &mut [f64], panel: &[f64], stride: usize, panel_len: usize) {
         let len = dst.len();
         // Whole blocks of 64, 32, then 8 rows, so that a block's 8, 4 or 1 vector
         // accumulators are independent chains of multiply-adds that overlap in the pipeline.
-        let mut start = update_rows::<64, FUSED>(dst, panel, stride, coefficients, 0);
-        start = update_rows::<32, FUSED>(dst, panel, stride, coefficients, start);
-        start = update_rows::<8, FUSED>(dst, panel, stride, coefficients, start);
+        let mut start = update_rows::<64, FUSED>(dst, panel, stride, panel_len, 0);
+        start = update_rows::<32, FUSED>(dst, panel, stride, panel_len, start);
+        start = update_rows::<8, FUSED>(dst, panel, stride, panel_len, start);
         for i in start..len {
             let mut value = dst[i];
-            for (p, &coefficient) in coefficients.iter().enumerate() {
-                value = fma::<FUSED>(-coefficient, panel[p * stride + i], value);
+            for p in 0..panel_len {
+                value = fma::<FUSED>(-panel[p * stride], panel[p * stride + i], value);
             }
             dst[i] = value;
         }
@@ -141,13 +131,13 @@ multiversion! {
 }
 
 multiversion! {
-    /// [`rank_update`] of four column segments of equal length (a multiple of 8) at once:
-    /// `dst[k][i] −= Σ_{p < panel_len} coefficients[k][p]·panel[p·stride + i]`.
-    fn rank_update4 / rank_update4_portable(dst: [&mut [f64]; 4], panel: &[f64], stride: usize, coefficients: &[[f64; PANEL]; 4], panel_len: usize) {
+    /// [`rank_update`] of four column segments of equal length (a multiple of 8) that start
+    /// on the same row: `dst[k][i] −= Σ_{p < panel_len} panel[p·stride + k]·panel[p·stride + i]`.
+    fn rank_update4 / rank_update4_portable(dst: [&mut [f64]; 4], panel: &[f64], stride: usize, panel_len: usize) {
         let mut dst = dst;
         let len = dst[0].len();
-        let start = update4_rows::<16, FUSED>(&mut dst, panel, stride, coefficients, panel_len, 0);
-        let start = update4_rows::<8, FUSED>(&mut dst, panel, stride, coefficients, panel_len, start);
+        let start = update4_rows::<16, FUSED>(&mut dst, panel, stride, panel_len, 0);
+        let start = update4_rows::<8, FUSED>(&mut dst, panel, stride, panel_len, start);
         debug_assert_eq!(start, len, "segments are whole vectors");
     }
 }
@@ -159,7 +149,6 @@ fn update4_rows<const ROWS: usize, const FUSED: bool>(
     dst: &mut [&mut [f64]; 4],
     panel: &[f64],
     stride: usize,
-    coefficients: &[[f64; PANEL]; 4],
     panel_len: usize,
     mut start: usize,
 ) -> usize {
@@ -170,8 +159,8 @@ fn update4_rows<const ROWS: usize, const FUSED: bool>(
         }
         for p in 0..panel_len {
             let source = &panel[p * stride + start..p * stride + start + ROWS];
-            for (column, row) in acc.iter_mut().zip(coefficients) {
-                let coefficient = row[p];
+            for (k, column) in acc.iter_mut().enumerate() {
+                let coefficient = panel[p * stride + k];
                 for (slot, &value) in column.iter_mut().zip(source) {
                     *slot = fma::<FUSED>(-coefficient, value, *slot);
                 }
@@ -192,13 +181,14 @@ fn update_rows<const ROWS: usize, const FUSED: bool>(
     dst: &mut [f64],
     panel: &[f64],
     stride: usize,
-    coefficients: &[f64],
+    panel_len: usize,
     mut start: usize,
 ) -> usize {
     while start + ROWS <= dst.len() {
         let mut acc = [0.0; ROWS];
         acc.copy_from_slice(&dst[start..start + ROWS]);
-        for (p, &coefficient) in coefficients.iter().enumerate() {
+        for p in 0..panel_len {
+            let coefficient = panel[p * stride];
             let source = &panel[p * stride + start..p * stride + start + ROWS];
             for (slot, &value) in acc.iter_mut().zip(source) {
                 *slot = fma::<FUSED>(-coefficient, value, *slot);
@@ -310,44 +300,48 @@ mod tests {
     }
 
     #[test]
-    fn every_simd_version_of_the_update_matches_the_baseline_version() {
+    fn every_simd_version_of_the_updates_matches_the_baseline_version() {
         let stride = 77;
         let panel: Vec<f64> = (0..stride * PANEL).map(|i| ((i * 37) % 101) as f64 / 101.0 - 0.5).collect();
-        let coefficients: Vec<f64> = (0..PANEL).map(|p| 0.1 * p as f64 - 0.7).collect();
+        // What the updates compute: dst[i] − Σ_p panel[p·stride + k]·panel[p·stride + i].
+        let reference = |start: &[f64], k: usize, b: usize| -> Vec<f64> {
+            (0..start.len())
+                .map(|i| {
+                    start[i] - (0..b).map(|p| panel[p * stride + k] * panel[p * stride + i]).sum::<f64>()
+                })
+                .collect()
+        };
+        let close = |x: &[f64], y: &[f64]| x.iter().zip(y).all(|(a, b)| (a - b).abs() < 1e-13);
         for len in [0, 1, 7, 8, 9, 16, 24, 31, 32, 33, 41, 64, 70] {
+            let start: Vec<f64> = (0..len).map(|i| i as f64 * 0.01).collect();
             for b in [1, 5, PANEL] {
-                let start: Vec<f64> = (0..len).map(|i| i as f64 * 0.01).collect();
                 let (mut fast, mut portable) = (start.clone(), start.clone());
-                rank_update(&mut fast, &panel, stride, &coefficients[..b]);
-                rank_update_portable(&mut portable, &panel, stride, &coefficients[..b]);
-                for (i, (x, y)) in fast.iter().zip(&portable).enumerate() {
-                    let want: f64 =
-                        start[i] - (0..b).map(|p| coefficients[p] * panel[p * stride + i]).sum::<f64>();
-                    assert!((x - y).abs() < 1e-13 && (x - want).abs() < 1e-13, "len {len}, b {b}, i {i}");
-                }
+                rank_update(&mut fast, &panel, stride, b);
+                rank_update_portable(&mut portable, &panel, stride, b);
+                assert!(
+                    close(&fast, &portable) && close(&fast, &reference(&start, 0, b)),
+                    "len {len}, b {b}"
+                );
                 if len % 8 == 0 {
-                    let mut grouped = [[0.0; PANEL]; 4];
-                    for (k, row) in grouped.iter_mut().enumerate() {
-                        row[..b].iter_mut().enumerate().for_each(|(p, v)| *v = coefficients[p] + k as f64);
-                    }
-                    let mut fast: Vec<Vec<f64>> = vec![start.clone(); 4];
+                    let mut fast = vec![start.clone(); 4];
                     let mut portable = fast.clone();
                     let [f0, f1, f2, f3] = &mut fast[..] else { unreachable!() };
-                    rank_update4([f0, f1, f2, f3], &panel, stride, &grouped, b);
+                    rank_update4([f0, f1, f2, f3], &panel, stride, b);
                     let [p0, p1, p2, p3] = &mut portable[..] else { unreachable!() };
-                    rank_update4_portable([p0, p1, p2, p3], &panel, stride, &grouped, b);
-                    for (k, (x, y)) in fast.iter().zip(&portable).enumerate() {
-                        let mut single = start.clone();
-                        rank_update_portable(&mut single, &panel, stride, &grouped[k][..b]);
-                        for i in 0..len {
-                            assert!(
-                                (x[i] - y[i]).abs() < 1e-12 && (x[i] - single[i]).abs() < 1e-12,
-                                "4-column update"
-                            );
-                        }
+                    rank_update4_portable([p0, p1, p2, p3], &panel, stride, b);
+                    for k in 0..4 {
+                        let want = reference(&start, k, b);
+                        assert!(
+                            close(&fast[k], &portable[k]) && close(&fast[k], &want),
+                            "len {len}, b {b}, k {k}"
+                        );
                     }
                 }
             }
+            let (mut fast, mut portable) = (start.clone(), start.clone());
+            scale(&mut fast, -1.5);
+            scale_portable(&mut portable, -1.5);
+            assert_eq!(fast, portable);
         }
     }
 
