@@ -81,31 +81,48 @@ impl CrossKernel {
             distances.iter_mut().for_each(|value| *value = 0.0);
             for (i, &x_i) in x.iter().enumerate().take(dim) {
                 let inv = self.inv_sq_len[component * dim + i];
-                for (value, &coord) in distances.iter_mut().zip(self.points.dimension(i)) {
-                    let diff = x_i - coord;
-                    *value += inv * diff * diff;
-                }
+                add_scaled_sq_diff(distances, self.points.dimension(i), x_i, inv);
             }
             matern::matern52_batch_in_place(distances);
             if spartan {
                 let weight_x = scratch.weights[component];
                 self_covariance += weight_x * weight_x;
                 let train = &self.train_lambda[component * n..(component + 1) * n];
-                if component == 0 {
-                    for ((slot, &k), &weight_b) in out.iter_mut().zip(distances.iter()).zip(train) {
-                        *slot = weight_x * weight_b * k;
-                    }
-                } else {
-                    for ((slot, &k), &weight_b) in out.iter_mut().zip(distances.iter()).zip(train) {
-                        *slot += weight_x * weight_b * k;
-                    }
-                }
+                weigh_into(out, distances, train, weight_x, component > 0);
             } else {
                 out.copy_from_slice(distances);
                 self_covariance = 1.0;
             }
         }
         self_covariance
+    }
+}
+
+matern::multiversion! {
+    /// `distances[b] += inv·(x_i − coords[b])²` for every b: one dimension's share of the
+    /// scaled squared distances (the same operations, in the same order, as the scalar loop,
+    /// so every version gives identical results).
+    fn add_scaled_sq_diff / add_scaled_sq_diff_portable(distances: &mut [f64], coords: &[f64], x_i: f64, inv: f64) {
+        for (value, &coord) in distances.iter_mut().zip(coords) {
+            let diff = x_i - coord;
+            *value += inv * diff * diff;
+        }
+    }
+}
+
+matern::multiversion! {
+    /// `out[b] (+)= weight_x·train[b]·k[b]`: one Spartan component's weighted contribution,
+    /// written (`accumulate = false`) or added.
+    fn weigh_into / weigh_into_portable(out: &mut [f64], k: &[f64], train: &[f64], weight_x: f64, accumulate: bool) {
+        if accumulate {
+            for ((slot, &k), &weight_b) in out.iter_mut().zip(k).zip(train) {
+                *slot += weight_x * weight_b * k;
+            }
+        } else {
+            for ((slot, &k), &weight_b) in out.iter_mut().zip(k).zip(train) {
+                *slot = weight_x * weight_b * k;
+            }
+        }
     }
 }
 
@@ -147,6 +164,23 @@ mod tests {
                     );
                 }
             }
+        }
+    }
+
+    #[test]
+    fn every_simd_version_of_the_column_loops_matches_the_baseline_version_bit_for_bit() {
+        let coords: Vec<f64> = (0..37).map(|i| ((i * 53) % 37) as f64 / 37.0).collect();
+        let k: Vec<f64> = (0..37).map(|i| 1.0 / (1.0 + i as f64)).collect();
+        let start: Vec<f64> = (0..37).map(|i| 0.1 * i as f64).collect();
+        let (mut fast, mut portable) = (start.clone(), start.clone());
+        add_scaled_sq_diff(&mut fast, &coords, 0.37, 12.5);
+        add_scaled_sq_diff_portable(&mut portable, &coords, 0.37, 12.5);
+        assert_eq!(fast, portable);
+        for accumulate in [false, true] {
+            let (mut fast, mut portable) = (start.clone(), start.clone());
+            weigh_into(&mut fast, &k, &coords, 0.3, accumulate);
+            weigh_into_portable(&mut portable, &k, &coords, 0.3, accumulate);
+            assert_eq!(fast, portable);
         }
     }
 }
