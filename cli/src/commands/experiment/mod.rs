@@ -292,8 +292,15 @@ fn write_reports(
         reps,
         if reps == 1 { "" } else { "s" }
     );
-    let better = if settings.goal == Goal::Maximize.as_str() { "higher" } else { "lower" };
-    plot::draw(&png, &title, &format!("integrated outcome g(x̃) ({better} is better)"), &curves)?;
+    let higher_is_better = settings.goal == Goal::Maximize.as_str();
+    let better = if higher_is_better { "higher" } else { "lower" };
+    plot::draw(
+        &png,
+        &title,
+        &format!("integrated outcome g(x̃) ({better} is better)"),
+        higher_is_better,
+        &curves,
+    )?;
     files.push(png);
     Ok(files)
 }

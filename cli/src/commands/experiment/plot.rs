@@ -51,8 +51,15 @@ fn y_range(curves: &[Curve]) -> (f64, f64) {
     (low - margin, high + margin)
 }
 
-/// Draws `curves` to `path` (PNG, 1000 × 640). `title` names the problem and settings.
-pub fn draw(path: &Path, title: &str, y_label: &str, curves: &[Curve]) -> anyhow::Result<()> {
+/// Draws `curves` to `path` (PNG, 1000 × 640). `title` names the problem and settings; the
+/// legend goes where curves that improve leave room: bottom right when higher is better.
+pub fn draw(
+    path: &Path,
+    title: &str,
+    y_label: &str,
+    higher_is_better: bool,
+    curves: &[Curve],
+) -> anyhow::Result<()> {
     register_font()?;
     let plot_error = |error: &dyn std::fmt::Display| anyhow!("drawing {}: {error}", path.display());
     let x_max = curves.iter().flat_map(|c| c.points.last()).map(|(e, _)| *e).max().unwrap_or(1).max(1) as f64;
@@ -102,7 +109,11 @@ pub fn draw(path: &Path, title: &str, y_label: &str, curves: &[Curve]) -> anyhow
         .label_font(("sans-serif", 16))
         .background_style(WHITE.mix(0.85))
         .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperRight)
+        .position(if higher_is_better {
+            SeriesLabelPosition::LowerRight
+        } else {
+            SeriesLabelPosition::UpperRight
+        })
         .draw()
         .map_err(|e| plot_error(&e))?;
     root.present().map_err(|e| plot_error(&e))?;
@@ -125,7 +136,7 @@ mod tests {
         };
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("plot.png");
-        draw(&path, "test — σ = 0.02", "g", &[curve("bo", 10.0), curve("ubo", 12.0)]).unwrap();
+        draw(&path, "test — σ = 0.02", "g", false, &[curve("bo", 10.0), curve("ubo", 12.0)]).unwrap();
         let bytes = std::fs::read(&path).unwrap();
         assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
         // IHDR: width and height, big-endian, at bytes 16..24.

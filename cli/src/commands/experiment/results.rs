@@ -187,9 +187,10 @@ impl OutputDir {
         }
     }
 
-    /// Saves a finished run.
+    /// Saves a finished run (compact JSON: a full protocol is 80 runs per problem, and the
+    /// results are committed).
     pub fn save_run(&self, method: &Method, record: &RunRecord) -> anyhow::Result<()> {
-        write_atomically(&self.run_path(method, record.rep), &serde_json::to_vec_pretty(record)?)
+        write_atomically(&self.run_path(method, record.rep), &serde_json::to_vec(record)?)
     }
 
     /// Writes a report file (CSV, markdown, PNG) under the root.
@@ -208,6 +209,14 @@ fn write_atomically(path: &Path, contents: &[u8]) -> anyhow::Result<()> {
     let mut file =
         tempfile::NamedTempFile::new_in(dir).with_context(|| format!("writing {}", path.display()))?;
     file.write_all(contents).with_context(|| format!("writing {}", path.display()))?;
+    // Temporary files are private (0600); results are ordinary files for everyone to read.
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        file.as_file()
+            .set_permissions(std::fs::Permissions::from_mode(0o644))
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
     file.as_file().sync_all().with_context(|| format!("writing {}", path.display()))?;
     file.persist(path)
         .map_err(|error| anyhow::Error::new(error.error).context(format!("writing {}", path.display())))?;
