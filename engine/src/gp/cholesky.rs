@@ -10,8 +10,9 @@
 //! right-looking blocked algorithm (Golub & Van Loan, Algorithm 4.2.4 in panel form):
 //!
 //! for each panel of [`PANEL`] columns k₀ … k₀ + b − 1:
-//! 1. factor the panel column by column: A[j:, j] −= Σ_{k₀ ≤ p < j} L[j:, p]·L[j, p], then
-//!    L[j, j] = √A[j, j] and L[j+1:, j] = A[j+1:, j] / L[j, j];
+//! 1. factor the panel, in blocks of four columns: each block column by column
+//!    (A[j:, j] −= Σ_{p in block, p < j} L[j:, p]·L[j, p], then L[j, j] = √A[j, j] and
+//!    L[j+1:, j] = A[j+1:, j] / L[j, j]), then the panel's later columns from that block;
 //! 2. update every later column c: A[c:, c] −= Σ_p L[c:, p]·L[c, p] over the panel.
 //!
 //! Step 2 is almost all the work (n³/6 multiply-adds), done by [`rank_update4`]: four
@@ -42,61 +43,98 @@ pub fn cholesky_lower_in_place(a: &mut [f64], stride: usize, n: usize) -> Result
     assert!(stride >= n && a.len() >= stride * n.saturating_sub(1) + n, "matrix storage too short");
     // With 7 zero rows of padding below every column, each column segment is processed in
     // whole vectors: the extra rows compute 0 − c·0 and stay 0.
-    let padded = stride >= n + 7 && a.len() >= stride * n;
-    // Where a column segment starting at row `row` ends.
-    let end_of = |row: usize| if padded { row + vectors(n - row) } else { n };
+    let layout = Layout { stride, n, padded: stride >= n + 7 && a.len() >= stride * n };
     let mut panel_start = 0;
     while panel_start < n {
-        let panel_len = PANEL.min(n - panel_start);
-        let panel_end = panel_start + panel_len;
-        for j in panel_start..panel_end {
-            let (left, right) = a.split_at_mut(j * stride);
-            if j > panel_start {
-                // The panel's earlier columns, from row j: their row j holds the coefficients.
-                let panel = &left[panel_start * stride + j..];
-                rank_update(&mut right[j..end_of(j)], panel, stride, j - panel_start);
-            }
-            let pivot = right[j];
-            if !(pivot > 0.0 && pivot.is_finite()) {
-                return Err(j);
-            }
-            let diagonal = pivot.sqrt();
-            right[j] = diagonal;
-            scale(&mut right[j + 1..n], 1.0 / diagonal);
-        }
-        // Four columns at a time, all from row c: their eight accumulators are independent
-        // chains, and each panel load serves four columns. Rows c..c + k of column c + k are
-        // strict upper triangle (scratch): they get finite junk, never read.
-        let mut c = panel_end;
-        while c < n {
-            let group = 4.min(n - c);
-            let (left, right) = a.split_at_mut(c * stride);
-            // The panel from row c: rows c..c + 4 hold the four columns' coefficients.
-            let panel = &left[panel_start * stride + c..];
-            if group == 4 && padded {
-                let end = end_of(c);
-                let len = end - c;
-                let (first, rest) = right.split_at_mut(stride);
-                let (second, rest) = rest.split_at_mut(stride);
-                let (third, fourth) = rest.split_at_mut(stride);
-                let dst = [
-                    &mut first[c..end],
-                    &mut second[c..c + len],
-                    &mut third[c..c + len],
-                    &mut fourth[c..c + len],
-                ];
-                rank_update4(dst, panel, stride, panel_len);
-            } else {
-                for k in 0..group {
-                    let column = &mut right[k * stride..];
-                    rank_update(&mut column[c + k..end_of(c + k)], &panel[k..], stride, panel_len);
+        let panel_end = (panel_start + PANEL).min(n);
+        // The panel itself in blocks of four columns: each block column by column, then the
+        // rest of the panel from the block (so single-column updates span ≤ 3 columns).
+        let mut block_start = panel_start;
+        while block_start < panel_end {
+            let block_end = (block_start + 4).min(panel_end);
+            for j in block_start..block_end {
+                let (left, right) = a.split_at_mut(j * stride);
+                if j > block_start {
+                    // The block's earlier columns, from row j: their row j holds the
+                    // coefficients.
+                    let panel = &left[block_start * stride + j..];
+                    rank_update(&mut right[j..layout.end_of(j)], panel, stride, j - block_start);
                 }
+                let pivot = right[j];
+                if !(pivot > 0.0 && pivot.is_finite()) {
+                    return Err(j);
+                }
+                let diagonal = pivot.sqrt();
+                right[j] = diagonal;
+                scale(&mut right[j + 1..n], 1.0 / diagonal);
             }
-            c += group;
+            update_columns(a, &layout, block_start..block_end, block_end..panel_end);
+            block_start = block_end;
         }
+        update_columns(a, &layout, panel_start..panel_end, panel_end..n);
         panel_start = panel_end;
     }
     Ok(())
+}
+
+/// The shape of the matrix being factorized.
+struct Layout {
+    stride: usize,
+    n: usize,
+    /// Whether ≥ 7 zero rows pad every column (segments may then run to whole vectors).
+    padded: bool,
+}
+
+impl Layout {
+    /// Where a column segment starting at row `row` ends.
+    fn end_of(&self, row: usize) -> usize {
+        if self.padded {
+            row + vectors(self.n - row)
+        } else {
+            self.n
+        }
+    }
+}
+
+/// A[c:, c] −= Σ_{p ∈ sources} L[c:, p]·L[c, p] for every column c in `targets` (all after
+/// `sources`, whose columns are final). Four columns at a time, all from the group's first
+/// row: their eight accumulators are independent chains, and each source load serves four
+/// columns. Rows c..c + k of column c + k are strict upper triangle (scratch): they get
+/// finite junk, never read.
+fn update_columns(
+    a: &mut [f64],
+    layout: &Layout,
+    sources: std::ops::Range<usize>,
+    targets: std::ops::Range<usize>,
+) {
+    let stride = layout.stride;
+    let mut c = targets.start;
+    while c < targets.end {
+        let group = 4.min(targets.end - c);
+        let (left, right) = a.split_at_mut(c * stride);
+        // The sources from row c: rows c..c + 4 hold the four columns' coefficients.
+        let panel = &left[sources.start * stride + c..];
+        if group == 4 && layout.padded {
+            let end = layout.end_of(c);
+            let len = end - c;
+            let (first, rest) = right.split_at_mut(stride);
+            let (second, rest) = rest.split_at_mut(stride);
+            let (third, fourth) = rest.split_at_mut(stride);
+            let dst = [
+                &mut first[c..end],
+                &mut second[c..c + len],
+                &mut third[c..c + len],
+                &mut fourth[c..c + len],
+            ];
+            rank_update4(dst, panel, stride, sources.len());
+        } else {
+            for k in 0..group {
+                let column = &mut right[k * stride..];
+                rank_update(&mut column[c + k..layout.end_of(c + k)], &panel[k..], stride, sources.len());
+            }
+        }
+        c += group;
+    }
 }
 
 multiversion! {
