@@ -142,6 +142,7 @@ mod tests {
                 g_std_dev: 0.5,
             }],
             values: vec![],
+            build: String::new(),
         };
         let text = comparison(&settings, &[run]);
         let row = text.lines().find(|line| line.starts_with("ubo-boltz-x4")).unwrap();

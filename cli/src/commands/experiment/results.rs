@@ -102,6 +102,15 @@ pub struct RunRecord {
     pub checkpoints: Vec<Checkpoint>,
     /// Every reported value in trial-id order (the objective's units), for other analyses.
     pub values: Vec<f64>,
+    /// Which build ran it: version and git commit (`-dirty` if built with uncommitted
+    /// changes); empty in records written before this was kept.
+    #[serde(default)]
+    pub build: String,
+}
+
+/// The build stamp of this binary, for [`RunRecord::build`].
+pub fn build_stamp() -> String {
+    format!("robopt {} ({})", env!("CARGO_PKG_VERSION"), env!("ROBOPT_BUILD_COMMIT"))
 }
 
 /// The output directory's layout.
@@ -280,6 +289,7 @@ mod tests {
                 g_std_dev: 0.1,
             }],
             values: vec![1.0, 2.0],
+            build: build_stamp(),
         };
         out.save_run(&method, &record).unwrap();
         assert_eq!(out.load_run(&method, 1).unwrap(), Some(record));

@@ -125,6 +125,7 @@ impl Runner {
             metric_seconds: scoring.elapsed().as_secs_f64(),
             checkpoints,
             values,
+            build: super::results::build_stamp(),
         })
     }
 

@@ -316,6 +316,7 @@ mod tests {
                 })
                 .collect(),
             values: vec![],
+            build: String::new(),
         }
     }
 
