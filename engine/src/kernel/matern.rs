@@ -120,13 +120,12 @@ multiversion! {
 }
 
 multiversion! {
-    /// One lengthscale changed: `scaled_out[p] = scaled[p] + delta·sq_diff[p]` (the new r²)
-    /// and `k_out[p]` its Matérn value, in one pass.
-    fn matern52_update_batch / matern52_update_batch_portable(scaled: &[f64], sq_diff: &[f64], delta: f64, scaled_out: &mut [f64], k_out: &mut [f64]) {
-        for (((out_sq, out_k), &committed), &diff) in scaled_out.iter_mut().zip(k_out.iter_mut()).zip(scaled).zip(sq_diff) {
-            let r_sq = fma::<FUSED>(delta, diff, committed);
-            *out_sq = r_sq;
-            *out_k = matern52_scalar_inline::<FUSED>(r_sq);
+    /// One lengthscale changed: `k_out[p]` is the Matérn value at the new r² =
+    /// `scaled[p] + delta·sq_diff[p]`, in one pass (the new r² itself is not kept: a commit
+    /// recomputes it from scratch).
+    fn matern52_update_batch / matern52_update_batch_portable(scaled: &[f64], sq_diff: &[f64], delta: f64, k_out: &mut [f64]) {
+        for ((out_k, &committed), &diff) in k_out.iter_mut().zip(scaled).zip(sq_diff) {
+            *out_k = matern52_scalar_inline::<FUSED>(fma::<FUSED>(delta, diff, committed));
         }
     }
 }
@@ -263,11 +262,10 @@ mod tests {
         let (mut fast, mut slow) = (vec![0.0; r_sq.len()], vec![0.0; r_sq.len()]);
         matern52_batch(&r_sq, &mut fast);
         matern52_batch_portable(&r_sq, &mut slow);
-        let (mut fast_sq, mut slow_sq) = (vec![0.0; r_sq.len()], vec![0.0; r_sq.len()]);
         let (mut fast_k, mut slow_k) = (vec![0.0; r_sq.len()], vec![0.0; r_sq.len()]);
-        matern52_update_batch(&r_sq, &diffs, 0.3, &mut fast_sq, &mut fast_k);
-        matern52_update_batch_portable(&r_sq, &diffs, 0.3, &mut slow_sq, &mut slow_k);
-        for pairs in [(&fast, &slow), (&fast_sq, &slow_sq), (&fast_k, &slow_k)] {
+        matern52_update_batch(&r_sq, &diffs, 0.3, &mut fast_k);
+        matern52_update_batch_portable(&r_sq, &diffs, 0.3, &mut slow_k);
+        for pairs in [(&fast, &slow), (&fast_k, &slow_k)] {
             for (&a, &b) in pairs.0.iter().zip(pairs.1) {
                 assert!(a.is_nan() && b.is_nan() || (a - b).abs() <= 1e-14 * b.abs() + 1e-300, "{a} vs {b}");
             }

@@ -39,7 +39,6 @@ pub struct TrainingKernel {
     staged: Staged,
     /// Changes whenever the global kernel's matrix does (see [`TrainingKernel::global_version`]).
     global_version: u64,
-    staged_scaled: Vec<f64>,
     staged_base: Vec<f64>,
     staged_lambda: Vec<f64>,
     /// Per-point scratch: one point, and its weights.
@@ -111,7 +110,6 @@ impl TrainingKernel {
             lambda: if spartan { vec![0.0; n_components * n] } else { Vec::new() },
             staged: Staged::Nothing,
             global_version: 0,
-            staged_scaled: vec![0.0; n_pairs],
             staged_base: vec![0.0; n_pairs],
             staged_lambda: if spartan { vec![0.0; n_components * n] } else { Vec::new() },
             point_buf: vec![0.0; dim],
@@ -189,13 +187,7 @@ impl TrainingKernel {
                 let cache = &self.components[component];
                 let delta = (-2.0 * value).exp() - cache.inv_sq_len[length_dim];
                 let diffs = &self.sq_diff[length_dim * self.n_pairs..(length_dim + 1) * self.n_pairs];
-                matern::matern52_update_batch(
-                    &cache.scaled,
-                    diffs,
-                    delta,
-                    &mut self.staged_scaled,
-                    &mut self.staged_base,
-                );
+                matern::matern52_update_batch(&cache.scaled, diffs, delta, &mut self.staged_base);
                 self.staged = Staged::Lengthscale { component, dim: length_dim, value };
             }
         }
@@ -289,8 +281,21 @@ impl TrainingKernel {
                 column[1..].copy_from_slice(&base_of(0)[pairs]);
                 continue;
             }
-            let mut diag = 0.0;
             let n_components = self.components.len();
+            if n_components == 2 {
+                // The default Spartan kernel (one local, one global): both components in one
+                // pass, with the same operations in the same order as the loop below.
+                let (local, global) = (&lambda[..n], &lambda[n..2 * n]);
+                weighted_pair(
+                    &mut column[1..],
+                    [&local[b + 1..], &global[b + 1..]],
+                    [&base_of(0)[pairs.clone()], &base_of(1)[pairs]],
+                    [local[b], global[b]],
+                );
+                column[0] = (0.0 + local[b] * local[b]) + global[b] * global[b] + diag_add;
+                continue;
+            }
+            let mut diag = 0.0;
             for component in 0..n_components {
                 let weights = &lambda[component * n..(component + 1) * n];
                 let weight_b = weights[b];
@@ -487,6 +492,19 @@ multiversion! {
     }
 }
 
+multiversion! {
+    /// [`weighted_product`] of two components at once: `out[p] = flush(f₀·w₀[p]·k₀[p] +
+    /// f₁·w₁[p]·k₁[p])`, evaluated exactly as the write-then-accumulate pair of calls would.
+    fn weighted_pair / weighted_pair_portable(out: &mut [f64], weights: [&[f64]; 2], base: [&[f64]; 2], factor: [f64; 2]) {
+        let inputs = weights[0].iter().zip(base[0]).zip(weights[1]).zip(base[1]);
+        for (slot, (((&w0, &k0), &w1), &k1)) in out.iter_mut().zip(inputs) {
+            let first = factor[0] * w0 * k0;
+            let value = first + factor[1] * w1 * k1;
+            *slot = if value < NEGLIGIBLE_ENTRY { 0.0 } else { value };
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -659,5 +677,24 @@ mod tests {
                 assert_relative_eq!(grad[coord], numeric, max_relative = 1e-6, epsilon = 1e-8);
             }
         }
+    }
+
+    #[test]
+    fn the_fused_two_component_assembly_equals_the_two_passes_bit_for_bit() {
+        let len = 45;
+        let w0: Vec<f64> = (0..len).map(|i| if i % 9 == 0 { 0.0 } else { 1e-30 * i as f64 }).collect();
+        let w1: Vec<f64> = (0..len).map(|i| 1.0 - 0.01 * i as f64).collect();
+        let k0: Vec<f64> = (0..len).map(|i| 1.0 / (1.0 + i as f64)).collect();
+        let k1: Vec<f64> =
+            (0..len).map(|i| if i == 7 { f64::NAN } else { (-0.3 * i as f64).exp() }).collect();
+        let mut two_passes = vec![0.0; len];
+        weighted_product(&mut two_passes, &w0, &k0, 0.7, false, false);
+        weighted_product(&mut two_passes, &w1, &k1, 0.9, true, true);
+        let (mut fused, mut portable) = (vec![0.0; len], vec![0.0; len]);
+        weighted_pair(&mut fused, [&w0, &w1], [&k0, &k1], [0.7, 0.9]);
+        weighted_pair_portable(&mut portable, [&w0, &w1], [&k0, &k1], [0.7, 0.9]);
+        let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&fused), bits(&two_passes));
+        assert_eq!(bits(&portable), bits(&two_passes));
     }
 }
