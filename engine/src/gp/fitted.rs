@@ -173,7 +173,9 @@ impl FactorizedGp {
                 }
                 let column = ws.cross.col_as_slice_mut(q);
                 ws.self_covariance[q] = self.cross.column_into(&ws.point, column, &mut ws.scratch);
-                let dot: f64 = column.iter().zip(&self.alpha).map(|(k, a)| k * a).sum();
+                // Eight accumulators (vectorized), not one sequential sum: the sum's rounding
+                // order differs from the textbook loop's, by an ulp or so.
+                let dot = crate::kernel::training::dot(column, &self.alpha);
                 mean[start + q] = transform.mean_to_data(transform.prior_mean + dot);
             }
             if let Some(variance) = variance.as_deref_mut() {
