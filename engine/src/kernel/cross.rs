@@ -78,10 +78,12 @@ impl CrossKernel {
         let mut self_covariance = 0.0;
         for component in 0..self.spec.n_components() {
             let distances = &mut scratch.distances[..n];
-            distances.iter_mut().for_each(|value| *value = 0.0);
+            if dim == 0 {
+                distances.fill(0.0);
+            }
             for (i, &x_i) in x.iter().enumerate().take(dim) {
                 let inv = self.inv_sq_len[component * dim + i];
-                add_scaled_sq_diff(distances, self.points.dimension(i), x_i, inv);
+                add_scaled_sq_diff(distances, self.points.dimension(i), x_i, inv, i == 0);
             }
             matern::matern52_batch_in_place(distances);
             if spartan {
@@ -99,13 +101,21 @@ impl CrossKernel {
 }
 
 matern::multiversion! {
-    /// `distances[b] += inv·(x_i − coords[b])²` for every b: one dimension's share of the
-    /// scaled squared distances (the same operations, in the same order, as the scalar loop,
-    /// so every version gives identical results).
-    fn add_scaled_sq_diff / add_scaled_sq_diff_portable(distances: &mut [f64], coords: &[f64], x_i: f64, inv: f64) {
-        for (value, &coord) in distances.iter_mut().zip(coords) {
-            let diff = x_i - coord;
-            *value += inv * diff * diff;
+    /// `distances[b] += inv·(x_i − coords[b])²` for every b (`=` for the `first` dimension,
+    /// which is the same as adding to 0 and saves clearing the buffer): one dimension's
+    /// share of the scaled squared distances. Every version performs the same operations in
+    /// the same order, so all give identical results.
+    fn add_scaled_sq_diff / add_scaled_sq_diff_portable(distances: &mut [f64], coords: &[f64], x_i: f64, inv: f64, first: bool) {
+        if first {
+            for (value, &coord) in distances.iter_mut().zip(coords) {
+                let diff = x_i - coord;
+                *value = inv * diff * diff;
+            }
+        } else {
+            for (value, &coord) in distances.iter_mut().zip(coords) {
+                let diff = x_i - coord;
+                *value += inv * diff * diff;
+            }
         }
     }
 }
@@ -172,10 +182,18 @@ mod tests {
         let coords: Vec<f64> = (0..37).map(|i| ((i * 53) % 37) as f64 / 37.0).collect();
         let k: Vec<f64> = (0..37).map(|i| 1.0 / (1.0 + i as f64)).collect();
         let start: Vec<f64> = (0..37).map(|i| 0.1 * i as f64).collect();
-        let (mut fast, mut portable) = (start.clone(), start.clone());
-        add_scaled_sq_diff(&mut fast, &coords, 0.37, 12.5);
-        add_scaled_sq_diff_portable(&mut portable, &coords, 0.37, 12.5);
-        assert_eq!(fast, portable);
+        for first in [false, true] {
+            let (mut fast, mut portable) = (start.clone(), start.clone());
+            add_scaled_sq_diff(&mut fast, &coords, 0.37, 12.5, first);
+            add_scaled_sq_diff_portable(&mut portable, &coords, 0.37, 12.5, first);
+            assert_eq!(fast, portable);
+            // Writing the first dimension is adding it to zeros.
+            let mut from_zero = vec![0.0; coords.len()];
+            add_scaled_sq_diff_portable(&mut from_zero, &coords, 0.37, 12.5, false);
+            let mut written = start.clone();
+            add_scaled_sq_diff(&mut written, &coords, 0.37, 12.5, true);
+            assert_eq!(from_zero, written);
+        }
         for accumulate in [false, true] {
             let (mut fast, mut portable) = (start.clone(), start.clone());
             weigh_into(&mut fast, &k, &coords, 0.3, accumulate);
