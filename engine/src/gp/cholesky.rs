@@ -23,8 +23,8 @@
 //! It reads only the lower triangle (with the diagonal) of the leading n × n block of a
 //! column-major slice and overwrites it with L. With at least 7 zero padding rows below
 //! every column it works in whole vectors (the padding stays zero) and four columns share
-//! one start row, which writes finite junk into a few strict-upper-triangle entries next
-//! to the diagonal; without padding it falls back to single columns with scalar tails and
+//! one start row, which writes into a few strict-upper-triangle entries next to the
+//! diagonal (reset to zero afterwards, so reused buffers stay bounded); without padding it falls back to single columns with scalar tails and
 //! never writes the upper triangle. Results agree with faer's to rounding (tested); the
 //! order of the multiply-adds differs, so they are not bit-identical.
 
@@ -99,8 +99,8 @@ impl Layout {
 /// A[c:, c] −= Σ_{p ∈ sources} L[c:, p]·L[c, p] for every column c in `targets` (all after
 /// `sources`, whose columns are final). Four columns at a time, all from the group's first
 /// row: their eight accumulators are independent chains, and each source load serves four
-/// columns. Rows c..c + k of column c + k are strict upper triangle (scratch): they get
-/// finite junk, never read.
+/// columns. Rows c..c + k of column c + k are strict upper triangle: written by the shared
+/// start row, then reset to zero.
 fn update_columns(
     a: &mut [f64],
     layout: &Layout,
@@ -127,6 +127,12 @@ fn update_columns(
                 &mut fourth[c..c + len],
             ];
             rank_update4(dst, panel, stride, sources.len());
+            // The group's shared start row left results in the strict upper triangle
+            // (rows c..c + k of column c + k). Nothing reads them, but a buffer reused for
+            // thousands of factorizations would accumulate them without bound: zero them.
+            for k in 1..4 {
+                right[k * stride + c..k * stride + c + k].fill(0.0);
+            }
         } else {
             for k in 0..group {
                 let column = &mut right[k * stride..];
@@ -308,7 +314,14 @@ mod tests {
                 let mut buffer = faer_scratch(n);
                 faer_cholesky(&mut theirs, &mut buffer);
                 for c in 0..n {
-                    if !padded {
+                    if padded {
+                        // Written entries are reset to zero, so a reused buffer stays bounded.
+                        let untouched_or_zero = |v: f64| v.is_nan() || v == 0.0;
+                        assert!(
+                            (0..c).all(|r| untouched_or_zero(ours[c * stride + r])),
+                            "n = {n}: upper left dirty"
+                        );
+                    } else {
                         assert!((0..c).all(|r| ours[c * stride + r].is_nan()), "n = {n}: upper written");
                     }
                     for r in c..n {
