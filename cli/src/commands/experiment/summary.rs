@@ -216,26 +216,37 @@ pub struct Comparison {
     pub wall_ratio: Estimate,
 }
 
+/// A run's last checkpoint: where it ended, its g and the run's wall time.
+struct Final {
+    evaluations: u64,
+    g: f64,
+    wall: f64,
+}
+
 /// Paired comparisons for every claim whose two methods were both run.
 pub fn comparisons(settings: &Settings, runs: &[RunRecord]) -> Vec<Comparison> {
     let sign = if settings.goal == "maximize" { 1.0 } else { -1.0 };
     CLAIMS
         .iter()
         .filter_map(|&(first, second)| {
-            let final_g = |method: &str, rep: u32| {
-                runs.iter()
-                    .find(|run| run.method == method && run.rep == rep)
-                    .and_then(|run| run.checkpoints.last().map(|c| (c.evaluations, c.g, run.wall_seconds)))
+            let last = |method: &str, rep: u32| {
+                runs.iter().find(|run| run.method == method && run.rep == rep).and_then(|run| {
+                    run.checkpoints.last().map(|c| Final {
+                        evaluations: c.evaluations,
+                        g: c.g,
+                        wall: run.wall_seconds,
+                    })
+                })
             };
-            let pairs: Vec<((u64, f64, f64), (u64, f64, f64))> = runs
+            let pairs: Vec<(Final, Final)> = runs
                 .iter()
                 .filter(|run| run.method == first)
-                .filter_map(|run| Some((final_g(first, run.rep)?, final_g(second, run.rep)?)))
-                .filter(|(a, b)| a.0 == b.0)
+                .filter_map(|run| Some((last(first, run.rep)?, last(second, run.rep)?)))
+                .filter(|(a, b)| a.evaluations == b.evaluations)
                 .collect();
-            let evaluations = pairs.first()?.0 .0;
-            let improvements: Vec<f64> = pairs.iter().map(|(a, b)| sign * (a.1 - b.1)).collect();
-            let ratios: Vec<f64> = pairs.iter().map(|(a, b)| a.2 / b.2).collect();
+            let evaluations = pairs.first()?.0.evaluations;
+            let improvements: Vec<f64> = pairs.iter().map(|(a, b)| sign * (a.g - b.g)).collect();
+            let ratios: Vec<f64> = pairs.iter().map(|(a, b)| a.wall / b.wall).collect();
             Some(Comparison {
                 first: first.to_string(),
                 second: second.to_string(),
