@@ -23,6 +23,6 @@ def body(match):
     return f"<!-- summary {directory} -->\n{table}\n<!-- /summary -->"
 
 
-updated = re.sub(r"<!-- summary (\S+) -->.*?<!-- /summary -->", body, text, flags=re.S)
+updated = re.sub(r"<!-- summary ([\w.-]+) -->.*?<!-- /summary -->", body, text, flags=re.S)
 results.write_text(updated)
 print(f"refreshed {len(re.findall(r'<!-- summary ', updated))} tables in {results.relative_to(root)}")
