@@ -103,7 +103,7 @@ fn without_timings(mut run: Value) -> Value {
 }
 
 #[test]
-fn an_interrupted_experiment_resumes_to_the_same_results() {
+fn an_interrupted_experiment_resumes_in_shards_to_the_same_results() {
     let tmp = tempfile::tempdir().unwrap();
     let args =
         ["--problem", "rkhs", "--methods", "bo,ubo-boltz", "--reps", "4", "--budget", "25", "--mc", "50"];
@@ -117,7 +117,15 @@ fn an_interrupted_experiment_resumes_to_the_same_results() {
     let resumed = tmp.path().join("resumed");
     let mut child =
         experiment(&args, &resumed, tmp.path()).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
-    let count = || std::fs::read_dir(resumed.join("runs")).map(|d| d.count()).unwrap_or(0);
+    // Finished runs; a write cut off by the kill may leave a temporary file beside them.
+    let count = || {
+        std::fs::read_dir(resumed.join("runs"))
+            .map(|dir| {
+                dir.filter(|e| e.as_ref().is_ok_and(|e| e.path().extension() == Some("json".as_ref())))
+                    .count()
+            })
+            .unwrap_or(0)
+    };
     let deadline = Instant::now() + Duration::from_secs(120);
     while count() < 2 {
         assert!(Instant::now() < deadline, "no runs finished within 2 minutes");
@@ -129,8 +137,28 @@ fn an_interrupted_experiment_resumes_to_the_same_results() {
     let done_at_kill = count();
     assert!(done_at_kill < runs, "killed after {done_at_kill} of {runs} runs: not an interruption");
 
+    // Resume as two concurrent shards of the repetitions sharing the directory, then once
+    // unsharded, which finds every run done and only summarizes.
+    let shards: Vec<_> = ["1/2", "2/2"]
+        .iter()
+        .map(|shard| {
+            let sharded: Vec<&str> = args.iter().copied().chain(["--shard", shard]).collect();
+            experiment(&sharded, &resumed, tmp.path())
+                .stdout(Stdio::null())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    for shard in shards {
+        let output = shard.wait_with_output().unwrap();
+        assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    }
+    assert_eq!(count(), runs, "the two shards together did not finish every run");
     let output = experiment(&args, &resumed, tmp.path()).output().unwrap();
     assert!(output.status.success(), "{}", String::from_utf8_lossy(&output.stderr));
+    let summary = std::fs::read_to_string(resumed.join("summary.md")).unwrap();
+    assert!(summary.contains("| bo | 4 |") && summary.contains("| ubo-boltz | 4 |"), "{summary}");
     for method in ["bo", "ubo-boltz"] {
         for rep in 1..=4 {
             let name = format!("runs/{method}-rep00{rep}.json");

@@ -10,10 +10,8 @@ use std::path::PathBuf;
 
 use clap::Args;
 
-use crate::commands::experiment::plan::{parse_methods, problem_defaults};
 use crate::commands::experiment::results::{RunRecord, Settings};
-use crate::commands::experiment::{execute, ExecuteMode};
-use crate::failure::usage;
+use crate::commands::experiment::{execute, ExecuteMode, ExperimentArgs, Plan};
 use crate::Cli;
 
 /// The demo's objective.
@@ -38,26 +36,23 @@ pub struct DemoArgs {
 
 /// Runs the demo and returns the side-by-side comparison to print.
 pub async fn run(cli: &Cli, args: &DemoArgs) -> anyhow::Result<String> {
-    if !(args.sigma.is_finite() && (0.0..=0.5).contains(&args.sigma)) {
-        return Err(usage(format!("--sigma {} must be in [0, 0.5] (unit-cube units)", args.sigma)));
-    }
-    if args.budget == 0 {
-        return Err(usage("--budget must be at least 1"));
-    }
-    let evaluator = robopt_evaluators::get(PROBLEM)?;
-    let methods = parse_methods("ubo-boltz-x4,bo-x4").map_err(usage)?;
-    let settings = Settings {
+    let experiment = ExperimentArgs {
         problem: PROBLEM.to_string(),
-        goal: evaluator.goal().as_str().to_string(),
-        parameters: evaluator.parameters().iter().map(|p| p.name.clone()).collect(),
-        sigma: args.sigma,
-        initial: problem_defaults(PROBLEM).initial,
+        methods: "ubo-boltz-x4,bo-x4".to_string(),
+        reps: 1,
+        shard: None,
         budget: args.budget,
+        initial: None,
+        sigma: Some(args.sigma),
         mc: 1000,
         metric_every: 5,
+        out: Some(args.out.clone()),
         seed: args.seed,
+        socket: None,
+        socket_timeout: 60.0,
     };
-    let outcome = execute(cli, evaluator, settings, &methods, 1, &args.out, ExecuteMode::Fresh).await?;
+    let Plan { evaluator, methods, settings, reps, out } = Plan::from_args(&experiment)?;
+    let outcome = execute(cli, evaluator, settings, &methods, reps, &out, ExecuteMode::Fresh).await?;
     let mut text = comparison(&outcome.settings, &outcome.runs);
     text.push('\n');
     for file in &outcome.files {

@@ -34,7 +34,7 @@ use robopt_evaluators::{Evaluator, Goal};
 use crate::commands::embedded::EmbeddedServer;
 use crate::failure::usage;
 use crate::Cli;
-use plan::{parse_methods, problem_defaults, Method};
+use plan::{parse_methods, problem_defaults, Method, Repetitions};
 use results::{OutputDir, RunRecord, Settings};
 use runner::Runner;
 
@@ -51,6 +51,10 @@ pub struct ExperimentArgs {
     /// Repetitions per method.
     #[arg(long, default_value_t = 20, value_name = "R")]
     pub reps: u32,
+    /// Run only shard I of N of the repetitions (r with (r − 1) mod N = I − 1), so several
+    /// processes or machines can share one experiment (the reports cover every finished run).
+    #[arg(long, value_name = "I/N")]
+    pub shard: Option<String>,
     /// Evaluations after the initial design.
     #[arg(long, default_value_t = 100, value_name = "B")]
     pub budget: u64,
@@ -94,7 +98,7 @@ pub enum ExecuteMode {
 pub struct Outcome {
     /// Its settings.
     pub settings: Settings,
-    /// Every finished run, repetition-major.
+    /// Every finished run in the directory (also other shards'), repetition-major.
     pub runs: Vec<RunRecord>,
     /// The curves, in method order.
     pub curves: Vec<summary::Curve>,
@@ -102,16 +106,51 @@ pub struct Outcome {
     pub files: Vec<PathBuf>,
 }
 
+/// An experiment resolved from its flags and checked: what `execute` needs. The demo builds
+/// its flags and goes through here too, so both check and default the same way.
+pub struct Plan {
+    /// The objective.
+    pub evaluator: Arc<dyn Evaluator>,
+    /// The methods, in the order given.
+    pub methods: Vec<Method>,
+    /// The settings that fix the numbers.
+    pub settings: Settings,
+    /// The repetitions this process runs.
+    pub reps: Repetitions,
+    /// The output directory.
+    pub out: PathBuf,
+}
+
+impl Plan {
+    /// Resolves the evaluator, parses the methods and checks the settings; a bad flag is a
+    /// usage error naming it.
+    pub fn from_args(args: &ExperimentArgs) -> anyhow::Result<Plan> {
+        let evaluator = resolve_evaluator(args)?;
+        let methods = parse_methods(&args.methods).map_err(usage)?;
+        let settings = settings_for(args, evaluator.as_ref())?;
+        let reps = match &args.shard {
+            Some(text) => Repetitions::shard(args.reps, text).map_err(usage)?,
+            None => Repetitions::all(args.reps),
+        };
+        if reps.is_empty() && args.reps > 0 {
+            return Err(usage(format!(
+                "--shard {} of --reps {} selects no repetitions; use fewer shards",
+                args.shard.as_deref().unwrap_or_default(),
+                args.reps
+            )));
+        }
+        let out = args
+            .out
+            .clone()
+            .unwrap_or_else(|| PathBuf::from(format!("experiment-{}-sigma{}", args.problem, settings.sigma)));
+        Ok(Plan { evaluator, methods, settings, reps, out })
+    }
+}
+
 /// Runs `robopt experiment` and returns the summary to print.
 pub async fn run(cli: &Cli, args: &ExperimentArgs) -> anyhow::Result<String> {
-    let evaluator = resolve_evaluator(args)?;
-    let methods = parse_methods(&args.methods).map_err(usage)?;
-    let settings = settings_for(args, evaluator.as_ref())?;
-    let out = args
-        .out
-        .clone()
-        .unwrap_or_else(|| PathBuf::from(format!("experiment-{}-sigma{}", args.problem, settings.sigma)));
-    let outcome = execute(cli, evaluator, settings, &methods, args.reps, &out, ExecuteMode::Resume).await?;
+    let Plan { evaluator, methods, settings, reps, out } = Plan::from_args(args)?;
+    let outcome = execute(cli, evaluator, settings, &methods, reps, &out, ExecuteMode::Resume).await?;
     let mut text = summary::markdown(&outcome.settings, &outcome.curves);
     text.push_str(&summary::comparisons_markdown(&summary::comparisons(&outcome.settings, &outcome.runs)));
     text.push('\n');
@@ -189,14 +228,14 @@ fn settings_tag(settings: &Settings) -> String {
     format!("{:08x}", hash >> 32)
 }
 
-/// Runs every missing run of `methods` × `reps` into `out`, against `--server` or an embedded
+/// Runs every missing run of `methods` × this process's `reps` into `out`, against `--server` or an embedded
 /// server, rewriting the reports after each run; returns what is on disk at the end.
 pub async fn execute(
     cli: &Cli,
     evaluator: Arc<dyn Evaluator>,
     settings: Settings,
     methods: &[Method],
-    reps: u32,
+    reps: Repetitions,
     out: &std::path::Path,
     mode: ExecuteMode,
 ) -> anyhow::Result<Outcome> {
@@ -214,7 +253,7 @@ pub async fn execute(
         }
     };
     let runner = Runner { client, evaluator, tag: settings_tag(&settings), settings: settings.clone() };
-    let progress = Progress::new(methods.len() as u64 * u64::from(reps));
+    let progress = Progress::new((methods.len() * reps.len()) as u64);
     if let Some(server) = &embedded {
         progress.line(&format!(
             "embedded robopt server on {} (data in {})",
@@ -223,24 +262,23 @@ pub async fn execute(
         ));
     }
     let method_names: Vec<String> = methods.iter().map(ToString::to_string).collect();
-    let mut runs = Vec::new();
     let mut files = Vec::new();
     let work = async {
-        for rep in 1..=reps {
+        for rep in reps.iter() {
             for method in methods {
-                if let Some(record) = out.load_run(method, rep)? {
-                    runs.push(record);
+                if out.load_run(method, rep)?.is_some() {
                     progress.overall.inc(1);
                     continue;
                 }
-                progress.start_run(&settings.problem, method, rep, reps);
+                progress.start_run(&settings.problem, method, rep, reps.count);
                 let record = runner
                     .run(method, rep, &progress.run)
                     .await
                     .with_context(|| format!("{} {method} rep {rep}", settings.problem))?;
                 out.save_run(method, &record)?;
                 progress.finish_run(&settings, &record);
-                runs.push(record);
+                // Reports cover every finished run on disk, also those of other shards.
+                let runs = finished_runs(&out, methods, reps.count)?;
                 files = write_reports(&out, &settings, &method_names, &runs)?;
             }
         }
@@ -258,11 +296,23 @@ pub async fn execute(
         server.stop().await?;
     }
     result?;
+    let runs = finished_runs(&out, methods, reps.count)?;
     if files.is_empty() {
         files = write_reports(&out, &settings, &method_names, &runs)?;
     }
     let curves = summary::curves(&method_names, &runs);
     Ok(Outcome { settings, runs, curves, files })
+}
+
+/// Every finished run of `methods` × repetitions 1..=`count` in `out`, repetition-major.
+fn finished_runs(out: &OutputDir, methods: &[Method], count: u32) -> anyhow::Result<Vec<RunRecord>> {
+    let mut runs = Vec::new();
+    for rep in 1..=count {
+        for method in methods {
+            runs.extend(out.load_run(method, rep)?);
+        }
+    }
+    Ok(runs)
 }
 
 /// Writes the CSVs, the markdown table and the plot for the runs so far.

@@ -184,9 +184,73 @@ impl RepSeeds {
     }
 }
 
+/// The repetitions one process runs: all of them, or a shard `I/N` — the repetitions r with
+/// (r − 1) mod N = I − 1. Shards let several processes (or machines) share one experiment:
+/// a repetition's seeds depend only on r, so the runs are the same whoever does them, and
+/// processes on different shards of one output directory never run the same run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Repetitions {
+    /// Repetitions of the whole experiment (1..=count).
+    pub count: u32,
+    /// This process's shard, 1-based.
+    pub shard: u32,
+    /// Number of shards.
+    pub shards: u32,
+}
+
+impl Repetitions {
+    /// All `count` repetitions in one process.
+    pub fn all(count: u32) -> Repetitions {
+        Repetitions { count, shard: 1, shards: 1 }
+    }
+
+    /// Shard `text` (`I/N`, 1 ≤ I ≤ N) of `count` repetitions.
+    pub fn shard(count: u32, text: &str) -> Result<Repetitions, String> {
+        let parsed = text
+            .split_once('/')
+            .and_then(|(i, n)| Some((i.trim().parse::<u32>().ok()?, n.trim().parse::<u32>().ok()?)));
+        match parsed {
+            Some((shard, shards)) if shard >= 1 && shard <= shards => {
+                Ok(Repetitions { count, shard, shards })
+            }
+            _ => Err(format!("--shard {text:?} must be I/N with 1 ≤ I ≤ N, e.g. 1/2")),
+        }
+    }
+
+    /// This process's repetitions, in increasing order.
+    pub fn iter(&self) -> impl Iterator<Item = u32> + '_ {
+        (1..=self.count).filter(|rep| (rep - 1) % self.shards == self.shard - 1)
+    }
+
+    /// How many repetitions this process runs.
+    pub fn len(&self) -> usize {
+        self.iter().count()
+    }
+
+    /// Whether this process runs none (a shard beyond the repetitions).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn shards_split_the_repetitions_without_overlap_or_gaps() {
+        let all: Vec<u32> = Repetitions::all(5).iter().collect();
+        assert_eq!(all, [1, 2, 3, 4, 5]);
+        let first: Vec<u32> = Repetitions::shard(5, "1/2").unwrap().iter().collect();
+        let second: Vec<u32> = Repetitions::shard(5, " 2 / 2 ").unwrap().iter().collect();
+        assert_eq!(first, [1, 3, 5]);
+        assert_eq!(second, [2, 4]);
+        assert!(Repetitions::shard(2, "3/3").unwrap().is_empty());
+        for bad in ["0/2", "3/2", "1", "a/b", "1/0", ""] {
+            let error = Repetitions::shard(5, bad).unwrap_err();
+            assert!(error.contains("I/N"), "{bad}: {error}");
+        }
+    }
 
     #[test]
     fn methods_parse_with_and_without_worker_counts_and_print_back() {

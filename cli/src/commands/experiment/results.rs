@@ -120,10 +120,14 @@ pub struct OutputDir {
 }
 
 impl OutputDir {
-    /// Creates `root` (and `runs/`) if needed.
+    /// Creates `root` (and `runs/`) if needed, and removes the temporary files of writes
+    /// that a killed process left behind.
     pub fn create(root: &Path) -> anyhow::Result<OutputDir> {
         std::fs::create_dir_all(root.join("runs"))
             .map_err(|error| usage(format!("cannot create output directory {}: {error}", root.display())))?;
+        for dir in [root.to_path_buf(), root.join("runs")] {
+            remove_stale_temporaries(&dir)?;
+        }
         Ok(OutputDir { root: root.to_path_buf() })
     }
 
@@ -210,13 +214,47 @@ impl OutputDir {
     }
 }
 
+/// Names of temporary files start with this and end in [`TEMPORARY_SUFFIX`].
+const TEMPORARY_PREFIX: &str = ".robopt-";
+/// See [`TEMPORARY_PREFIX`].
+const TEMPORARY_SUFFIX: &str = ".tmp";
+/// A temporary file older than this belongs to a dead process: a write takes milliseconds.
+/// (Younger ones may be another process's write in progress, when processes share a directory.)
+const STALE_AFTER: std::time::Duration = std::time::Duration::from_secs(600);
+
+/// Removes the temporary files in `dir` older than [`STALE_AFTER`].
+fn remove_stale_temporaries(dir: &Path) -> anyhow::Result<()> {
+    for entry in std::fs::read_dir(dir).with_context(|| format!("listing {}", dir.display()))? {
+        let entry = entry?;
+        let name = entry.file_name();
+        let name = name.to_string_lossy();
+        if !(name.starts_with(TEMPORARY_PREFIX) && name.ends_with(TEMPORARY_SUFFIX)) {
+            continue;
+        }
+        let age = entry.metadata().and_then(|meta| meta.modified()).ok().and_then(|time| time.elapsed().ok());
+        if age.is_some_and(|age| age > STALE_AFTER) {
+            let path = entry.path();
+            match std::fs::remove_file(&path) {
+                Err(error) if error.kind() != std::io::ErrorKind::NotFound => {
+                    return Err(anyhow::Error::new(error).context(format!("removing {}", path.display())));
+                }
+                _ => {}
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Writes `contents` to a temporary file beside `path`, syncs it and renames it over `path`, so
 /// readers (and a resumed experiment) see the old file or the whole new one, never a part.
 fn write_atomically(path: &Path, contents: &[u8]) -> anyhow::Result<()> {
     use std::io::Write;
     let dir = path.parent().unwrap_or(Path::new("."));
-    let mut file =
-        tempfile::NamedTempFile::new_in(dir).with_context(|| format!("writing {}", path.display()))?;
+    let mut file = tempfile::Builder::new()
+        .prefix(TEMPORARY_PREFIX)
+        .suffix(TEMPORARY_SUFFIX)
+        .tempfile_in(dir)
+        .with_context(|| format!("writing {}", path.display()))?;
     file.write_all(contents).with_context(|| format!("writing {}", path.display()))?;
     // Temporary files are private (0600); results are ordinary files for everyone to read.
     #[cfg(unix)]
@@ -294,5 +332,28 @@ mod tests {
         out.save_run(&method, &record).unwrap();
         assert_eq!(out.load_run(&method, 1).unwrap(), Some(record));
         assert!(out.run_path(&method, 1).ends_with("runs/ubo-boltz-x4-rep001.json"));
+    }
+
+    #[test]
+    fn only_stale_temporary_files_are_removed_on_opening() {
+        let dir = tempfile::tempdir().unwrap();
+        let runs = dir.path().join("runs");
+        std::fs::create_dir_all(&runs).unwrap();
+        let old = std::time::SystemTime::now() - STALE_AFTER - std::time::Duration::from_secs(60);
+        let touch = |name: &str, modified: Option<std::time::SystemTime>| {
+            let path = runs.join(name);
+            let file = std::fs::File::create(&path).unwrap();
+            if let Some(time) = modified {
+                file.set_modified(time).unwrap();
+            }
+            path
+        };
+        let stale = touch(".robopt-abc123.tmp", Some(old));
+        let in_progress = touch(".robopt-def456.tmp", None);
+        let old_record = touch("bo-rep001.json", Some(old));
+        OutputDir::create(dir.path()).unwrap();
+        assert!(!stale.exists(), "a dead process's temporary file was kept");
+        assert!(in_progress.exists(), "another process's write in progress was removed");
+        assert!(old_record.exists(), "a run record was removed");
     }
 }
