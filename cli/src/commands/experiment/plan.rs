@@ -24,6 +24,9 @@ pub enum StrategyName {
     Ubo,
     /// Unscented BO with Boltzmann selection (the paper's method).
     UboBoltz,
+    /// UBO-Boltz with the GLIE schedule (β grows as log(t + 1), greedy in the limit): not in
+    /// the paper's figures, but the variant to try where the sampler explores too long.
+    UboBoltzGlie,
     /// The Sobol sequence (a model-free baseline).
     Sobol,
     /// Uniform random (a model-free baseline).
@@ -31,10 +34,11 @@ pub enum StrategyName {
 }
 
 impl StrategyName {
-    const ALL: [(StrategyName, &'static str); 5] = [
+    const ALL: [(StrategyName, &'static str); 6] = [
         (StrategyName::Bo, "bo"),
         (StrategyName::Ubo, "ubo"),
         (StrategyName::UboBoltz, "ubo-boltz"),
+        (StrategyName::UboBoltzGlie, "ubo-boltz-glie"),
         (StrategyName::Sobol, "sobol"),
         (StrategyName::Random, "random"),
     ];
@@ -44,12 +48,17 @@ impl StrategyName {
         Self::ALL.iter().find(|(strategy, _)| *strategy == self).map_or("?", |(_, word)| word)
     }
 
+    /// Whether the study asks for the GLIE schedule of the Boltzmann policy.
+    pub fn glie(self) -> bool {
+        self == StrategyName::UboBoltzGlie
+    }
+
     /// The wire enum.
     pub fn proto(self) -> pb::Strategy {
         match self {
             StrategyName::Bo => pb::Strategy::Bo,
             StrategyName::Ubo => pb::Strategy::Ubo,
-            StrategyName::UboBoltz => pb::Strategy::UboBoltz,
+            StrategyName::UboBoltz | StrategyName::UboBoltzGlie => pb::Strategy::UboBoltz,
             StrategyName::Sobol => pb::Strategy::Sobol,
             StrategyName::Random => pb::Strategy::Random,
         }
@@ -259,6 +268,11 @@ mod tests {
         assert_eq!(words, ["bo", "ubo", "ubo-boltz", "ubo-boltz-x4"]);
         assert_eq!(methods[3], Method { strategy: StrategyName::UboBoltz, workers: 4 });
         assert_eq!("bo-x1".parse::<Method>().unwrap().to_string(), "bo");
+        let glie: Method = "ubo-boltz-glie-x4".parse().unwrap();
+        assert_eq!(glie, Method { strategy: StrategyName::UboBoltzGlie, workers: 4 });
+        assert_eq!(glie.to_string(), "ubo-boltz-glie-x4");
+        assert!(glie.strategy.glie() && !StrategyName::UboBoltz.glie());
+        assert_eq!(glie.strategy.proto(), pb::Strategy::UboBoltz);
     }
 
     #[test]

@@ -139,6 +139,7 @@ impl Runner {
             input_noise: vec![self.settings.sigma],
             initial_trials: self.settings.initial,
             seed: Some(seeds.study),
+            glie_schedule: method.strategy.glie(),
             ..Default::default()
         });
         spec
