@@ -7,11 +7,17 @@
 #   scripts/paper-experiments.sh                      # every problem, one after the other
 #   scripts/paper-experiments.sh rkhs:0.02 gm:0.02    # some of them
 #
-# ROBOPT (default target/release/robopt) picks the binary; REPS overrides the repetitions.
+# ROBOPT (default target/release/robopt) picks the binary; REPS overrides the repetitions;
+# SHARD=I/N runs only that shard of the repetitions (start one process per shard, e.g. 1/2
+# and 2/2 on two cores or machines sharing the directory; the reports cover all of them).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROBOPT=${ROBOPT:-target/release/robopt}
 REPS=${REPS:-20}
+shard=()
+if [ -n "${SHARD:-}" ]; then
+  shard=(--shard "$SHARD")
+fi
 problems=("$@")
 if [ ${#problems[@]} -eq 0 ]; then
   problems=(rkhs:0.02 gm:0.02 michalewicz4:0.02 push3:0.02 push4:0.01 rover4:0.015 rover4:0.02)
@@ -21,5 +27,5 @@ for entry in "${problems[@]}"; do
   sigma=${entry#*:}
   echo "== $problem σ = $sigma ($(date -u +%FT%TZ))" >&2
   "$ROBOPT" experiment --problem "$problem" --sigma "$sigma" --reps "$REPS" --budget 100 \
-    --metric-every 5 --mc 1000 --seed 1 --out "docs/results/$problem-sigma$sigma"
+    --metric-every 5 --mc 1000 --seed 1 --out "docs/results/$problem-sigma$sigma" "${shard[@]}"
 done
