@@ -1,6 +1,7 @@
 //! `robopt experiment` end to end: the binary with its embedded server and in-process
 //! workers, small enough for CI (issue 5's tests): every output file with the expected shape,
-//! and an experiment killed mid-way resuming to exactly the results of an uninterrupted one.
+//! an experiment killed mid-way resuming (in two shards) to exactly the results of an
+//! uninterrupted one, and `robopt demo`, the README's first command, on a small budget.
 
 use crate::support::bin;
 use serde_json::Value;
@@ -174,4 +175,45 @@ fn an_interrupted_experiment_resumes_in_shards_to_the_same_results() {
     assert_eq!(output.status.code(), Some(2));
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(stderr.contains("budget: 25 there, 30 now") && stderr.contains("another --out"), "{stderr}");
+}
+
+#[test]
+fn the_demo_compares_ubo_boltz_and_bo_and_writes_its_plot() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("demo");
+    let output = Command::new(bin("robopt"))
+        .args(["demo", "--budget", "5", "--out"])
+        .arg(&out)
+        .env_remove("ROBOPT_SERVER")
+        .env("TMPDIR", tmp.path())
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&output.stdout);
+    assert!(output.status.success(), "{}\n{stdout}", String::from_utf8_lossy(&output.stderr));
+    let rows: Vec<&str> = stdout
+        .lines()
+        .filter(|line| line.starts_with("ubo-boltz-x4 ") || line.starts_with("bo-x4 "))
+        .collect();
+    assert_eq!(rows.len(), 2, "one row per method:\n{stdout}");
+    for row in rows {
+        // 30 initial + 5 trials; a recommendation with four coordinates and g ± sd.
+        assert!(row.split_whitespace().nth(1) == Some("35"), "{row}");
+        assert!(row.matches(',').count() == 3 && row.contains(" ± "), "{row}");
+    }
+    let png = std::fs::read(out.join("rover4.png")).unwrap();
+    assert!(png.starts_with(b"\x89PNG"), "rover4.png is not a PNG");
+    for method in ["ubo-boltz-x4", "bo-x4"] {
+        let run = read_json(&out.join(format!("runs/{method}-rep001.json")));
+        assert_eq!(run["values"].as_array().unwrap().len(), 35, "{method}");
+    }
+    // The demo checks its flags like the experiment does.
+    let output = Command::new(bin("robopt"))
+        .args(["demo", "--sigma", "0.9", "--out"])
+        .arg(&out)
+        .env_remove("ROBOPT_SERVER")
+        .output()
+        .unwrap();
+    assert_eq!(output.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&output.stderr).contains("--sigma 0.9 must be in [0, 0.5]"));
 }
