@@ -15,9 +15,13 @@ fn main() {
         git(&["status", "--porcelain", "--untracked-files=no"]).is_some_and(|status| !status.is_empty());
     let suffix = if dirty { "-dirty" } else { "" };
     println!("cargo:rustc-env=ROBOPT_BUILD_COMMIT={commit}{suffix}");
-    // Rebuild when HEAD moves or the index changes (a commit, a checkout).
+    // Rebuild when HEAD moves or the index changes (a commit, a checkout), and when the code
+    // of any crate the binary is built from changes (so `-dirty` appears with the first edit).
     if let Some(git_dir) = git(&["rev-parse", "--git-dir"]) {
         println!("cargo:rerun-if-changed={git_dir}/HEAD");
         println!("cargo:rerun-if-changed={git_dir}/index");
+    }
+    for dir in ["src", "../engine/src", "../server/src", "../client/src", "../evaluators/src", "../proto"] {
+        println!("cargo:rerun-if-changed={dir}");
     }
 }
