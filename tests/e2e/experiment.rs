@@ -92,6 +92,8 @@ fn small_experiments_on_rkhs_and_rover4_write_every_output() {
         let png = std::fs::read(out.join(format!("{problem}.png"))).unwrap();
         assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
         assert!(png.len() > 10_000, "a plot with curves is more than a blank image");
+        let finals = std::fs::read(out.join(format!("{problem}-final.png"))).unwrap();
+        assert!(finals.starts_with(b"\x89PNG") && finals.len() > 10_000, "{problem}-final.png");
     }
 }
 

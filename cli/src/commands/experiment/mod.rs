@@ -352,6 +352,28 @@ fn write_reports(
         &curves,
     )?;
     files.push(png);
+    let finals: Vec<plot::Finals> = methods
+        .iter()
+        .map(|method| plot::Finals {
+            method: method.clone(),
+            values: runs
+                .iter()
+                .filter(|run| &run.method == method)
+                .filter_map(|run| run.checkpoints.last().map(|c| c.g))
+                .collect(),
+        })
+        .collect();
+    let finals_png = out.root().join(format!("{}-final.png", settings.problem));
+    plot::draw_finals(
+        &finals_png,
+        &format!(
+            "{} — σ = {}, g after the last evaluation, every repetition",
+            settings.problem, settings.sigma
+        ),
+        &format!("final integrated outcome g(x̃) ({better} is better)"),
+        &finals,
+    )?;
+    files.push(finals_png);
     Ok(files)
 }
 

@@ -1,5 +1,7 @@
 //! The figure of an experiment, like the paper's: mean integrated outcome g of each method's
 //! recommendation against evaluations, with its 95% confidence band, one colour per method.
+//! A second figure shows what a mean hides: every repetition's final g, per method, with the
+//! median — the tails of push4 and rover4 are the story there.
 //! Drawn with plotters into a PNG; the font is compiled in, so no system fonts are needed.
 
 use std::path::Path;
@@ -120,6 +122,88 @@ pub fn draw(
     Ok(())
 }
 
+/// One method's final g, one value per repetition (for [`draw_finals`]).
+pub struct Finals {
+    /// The method.
+    pub method: String,
+    /// Final g of each repetition.
+    pub values: Vec<f64>,
+}
+
+/// The median of `values` (NaN when empty).
+fn median(values: &[f64]) -> f64 {
+    let mut sorted: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
+    sorted.sort_by(f64::total_cmp);
+    match sorted.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => sorted[n / 2],
+        n => 0.5 * (sorted[n / 2 - 1] + sorted[n / 2]),
+    }
+}
+
+/// Draws every repetition's final g as a dot in its method's column (spread sideways by a
+/// fixed golden-ratio sequence so equal values stay visible), with a black bar at the
+/// median, to `path` (PNG, 1000 × 640).
+pub fn draw_finals(path: &Path, title: &str, y_label: &str, finals: &[Finals]) -> anyhow::Result<()> {
+    register_font()?;
+    let plot_error = |error: &dyn std::fmt::Display| anyhow!("drawing {}: {error}", path.display());
+    let values = finals.iter().flat_map(|f| &f.values).copied().filter(|v| v.is_finite());
+    let (low, high) = values.fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), v| (l.min(v), h.max(v)));
+    let (low, high) = if low.is_finite() { (low, high) } else { (0.0, 1.0) };
+    let margin = ((high - low) * 0.05).max(1e-9 * high.abs().max(1.0));
+    let root = BitMapBackend::new(path, (1000, 640)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| plot_error(&e))?;
+    let columns = finals.len().max(1) as f64;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 24))
+        .margin(20)
+        .x_label_area_size(50)
+        .y_label_area_size(80)
+        .build_cartesian_2d(-0.5..columns - 0.5, (low - margin)..(high + margin))
+        .map_err(|e| plot_error(&e))?;
+    let names: Vec<String> = finals.iter().map(|f| f.method.clone()).collect();
+    let label = move |x: &f64| {
+        let index = x.round();
+        if (x - index).abs() < 1e-6 && index >= 0.0 {
+            names.get(index as usize).cloned().unwrap_or_default()
+        } else {
+            String::new()
+        }
+    };
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_labels(finals.len().max(1) * 2 + 1)
+        .x_label_formatter(&label)
+        .x_desc("method (one dot per repetition; bar = median)")
+        .light_line_style(RGBColor(235, 235, 235))
+        .y_desc(y_label)
+        .label_style(("sans-serif", 16))
+        .axis_desc_style(("sans-serif", 18))
+        .draw()
+        .map_err(|e| plot_error(&e))?;
+    for (index, method) in finals.iter().enumerate() {
+        let colour = COLOURS[index % COLOURS.len()];
+        let centre = index as f64;
+        let dots = method.values.iter().enumerate().filter(|(_, v)| v.is_finite()).map(|(rep, value)| {
+            let spread = ((rep as f64 + 1.0) * 0.618_033_988_75).fract() - 0.5;
+            Circle::new((centre + 0.5 * spread, *value), 5, colour.mix(0.75).filled())
+        });
+        chart.draw_series(dots).map_err(|e| plot_error(&e))?;
+        let middle = median(&method.values);
+        if middle.is_finite() {
+            chart
+                .draw_series(std::iter::once(PathElement::new(
+                    vec![(centre - 0.32, middle), (centre + 0.32, middle)],
+                    BLACK.stroke_width(3),
+                )))
+                .map_err(|e| plot_error(&e))?;
+        }
+    }
+    root.present().map_err(|e| plot_error(&e))?;
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -142,6 +226,24 @@ mod tests {
         // IHDR: width and height, big-endian, at bytes 16..24.
         assert_eq!(u32::from_be_bytes(bytes[16..20].try_into().unwrap()), 1000);
         assert_eq!(u32::from_be_bytes(bytes[20..24].try_into().unwrap()), 640);
+    }
+
+    #[test]
+    fn the_finals_plot_is_a_png_and_the_median_is_the_middle_value() {
+        assert_eq!(median(&[3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&[4.0, 1.0, 2.0, 3.0]), 2.5);
+        assert!(median(&[]).is_nan());
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("finals.png");
+        let finals = [
+            Finals { method: "bo".into(), values: vec![0.3, 0.25, 4.5] },
+            Finals { method: "ubo-boltz".into(), values: vec![0.28, f64::NAN] },
+            Finals { method: "empty".into(), values: vec![] },
+        ];
+        draw_finals(&path, "test — final g", "g", &finals).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
+        assert_eq!(u32::from_be_bytes(bytes[16..20].try_into().unwrap()), 1000);
     }
 
     #[test]
