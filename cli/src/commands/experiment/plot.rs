@@ -8,6 +8,8 @@ use std::path::Path;
 use std::sync::OnceLock;
 
 use anyhow::anyhow;
+use plotters::coord::types::RangedCoordf64;
+use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use super::summary::Curve;
@@ -53,6 +55,48 @@ fn y_range(curves: &[Curve]) -> (f64, f64) {
     (low - margin, high + margin)
 }
 
+/// What both figures set on their axes.
+struct Axes<'a> {
+    title: &'a str,
+    x: std::ops::Range<f64>,
+    y: std::ops::Range<f64>,
+    x_desc: &'a str,
+    y_desc: &'a str,
+    x_label: &'a dyn Fn(&f64) -> String,
+    /// Fixed x tick count and no vertical grid (category columns); `None` = plotters' choice.
+    x_ticks: Option<usize>,
+}
+
+/// A chart with linear f64 axes on a PNG.
+type Chart<'a, 'b> = ChartContext<'a, BitMapBackend<'b>, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+/// What drawing on a PNG can fail with.
+type DrawError<'b> = DrawingAreaErrorKind<<BitMapBackend<'b> as DrawingBackend>::ErrorType>;
+
+/// A chart on `root` in the house style (caption, margins, light grid, DejaVu labels).
+fn chart_with_axes<'a, 'b>(
+    root: &'a DrawingArea<BitMapBackend<'b>, Shift>,
+    axes: &Axes<'_>,
+) -> Result<Chart<'a, 'b>, DrawError<'b>> {
+    let mut chart = ChartBuilder::on(root)
+        .caption(axes.title, ("sans-serif", 24))
+        .margin(20)
+        .x_label_area_size(50)
+        .y_label_area_size(80)
+        .build_cartesian_2d(axes.x.clone(), axes.y.clone())?;
+    let mut mesh = chart.configure_mesh();
+    if let Some(ticks) = axes.x_ticks {
+        mesh.disable_x_mesh().x_labels(ticks);
+    }
+    mesh.x_label_formatter(axes.x_label)
+        .x_desc(axes.x_desc)
+        .light_line_style(RGBColor(235, 235, 235))
+        .y_desc(axes.y_desc)
+        .label_style(("sans-serif", 16))
+        .axis_desc_style(("sans-serif", 18))
+        .draw()?;
+    Ok(chart)
+}
+
 /// Draws `curves` to `path` (PNG, 1000 × 640). `title` names the problem and settings; the
 /// legend goes where curves that improve leave room: bottom right when higher is better.
 pub fn draw(
@@ -68,23 +112,16 @@ pub fn draw(
     let (y_low, y_high) = y_range(curves);
     let root = BitMapBackend::new(path, (1000, 640)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| plot_error(&e))?;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 24))
-        .margin(20)
-        .x_label_area_size(50)
-        .y_label_area_size(80)
-        .build_cartesian_2d(0.0..x_max, y_low..y_high)
-        .map_err(|e| plot_error(&e))?;
-    chart
-        .configure_mesh()
-        .x_desc("evaluations after the initial design")
-        .x_label_formatter(&|x| format!("{x:.0}"))
-        .light_line_style(RGBColor(235, 235, 235))
-        .y_desc(y_label)
-        .label_style(("sans-serif", 16))
-        .axis_desc_style(("sans-serif", 18))
-        .draw()
-        .map_err(|e| plot_error(&e))?;
+    let axes = Axes {
+        title,
+        x: 0.0..x_max,
+        y: y_low..y_high,
+        x_desc: "evaluations after the initial design",
+        y_desc: y_label,
+        x_label: &|x| format!("{x:.0}"),
+        x_ticks: None,
+    };
+    let mut chart = chart_with_axes(&root, &axes).map_err(|e| plot_error(&e))?;
     for (index, curve) in curves.iter().enumerate() {
         let colour = COLOURS[index % COLOURS.len()];
         let band: Vec<(f64, f64)> = curve
@@ -154,13 +191,6 @@ pub fn draw_finals(path: &Path, title: &str, y_label: &str, finals: &[Finals]) -
     let root = BitMapBackend::new(path, (1000, 640)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| plot_error(&e))?;
     let columns = finals.len().max(1) as f64;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 24))
-        .margin(20)
-        .x_label_area_size(50)
-        .y_label_area_size(80)
-        .build_cartesian_2d(-0.5..columns - 0.5, (low - margin)..(high + margin))
-        .map_err(|e| plot_error(&e))?;
     let names: Vec<String> = finals.iter().map(|f| f.method.clone()).collect();
     let label = move |x: &f64| {
         let index = x.round();
@@ -170,18 +200,16 @@ pub fn draw_finals(path: &Path, title: &str, y_label: &str, finals: &[Finals]) -
             String::new()
         }
     };
-    chart
-        .configure_mesh()
-        .disable_x_mesh()
-        .x_labels(finals.len().max(1) * 2 + 1)
-        .x_label_formatter(&label)
-        .x_desc("method (one dot per repetition; bar = median)")
-        .light_line_style(RGBColor(235, 235, 235))
-        .y_desc(y_label)
-        .label_style(("sans-serif", 16))
-        .axis_desc_style(("sans-serif", 18))
-        .draw()
-        .map_err(|e| plot_error(&e))?;
+    let axes = Axes {
+        title,
+        x: -0.5..columns - 0.5,
+        y: (low - margin)..(high + margin),
+        x_desc: "method (one dot per repetition; bar = median)",
+        y_desc: y_label,
+        x_label: &label,
+        x_ticks: Some(finals.len().max(1) * 2 + 1),
+    };
+    let mut chart = chart_with_axes(&root, &axes).map_err(|e| plot_error(&e))?;
     for (index, method) in finals.iter().enumerate() {
         let colour = COLOURS[index % COLOURS.len()];
         let centre = index as f64;
