@@ -25,4 +25,4 @@ pub mod synthetic;
 pub mod worker;
 
 pub use evaluator::{EvalError, Evaluator, Goal, Parameter};
-pub use registry::{get, registry};
+pub use registry::{get, registry, resolve, EvaluatorChoice};

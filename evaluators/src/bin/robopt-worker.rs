@@ -6,14 +6,14 @@
 //! Exit codes: 0 success; 1 `eval` met bad lines (the good ones still printed); 2 an error
 //! (bad flags, unreachable server, a pull loop stopped on an error).
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
 use rand::SeedableRng;
 use robopt_client::{Client, ConnectOptions};
-use robopt_evaluators::socket::{SocketEvaluator, SocketOptions, SocketSpace};
+use robopt_evaluators::socket::SocketSpace;
 use robopt_evaluators::worker::{self, identity, Observer, TracingObserver, WorkerConfig, WorkerEvent};
-use robopt_evaluators::{Evaluator, Goal};
+use robopt_evaluators::{Evaluator, EvaluatorChoice, Goal};
 use std::io::{self, BufRead, IsTerminal, Write};
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -247,31 +247,21 @@ fn short(value: f64) -> String {
 
 /// The evaluator named on the command line: a native one, or a socket client.
 fn resolve_evaluator(args: &EvaluatorArgs) -> Result<Arc<dyn Evaluator>> {
-    if args.evaluator != "socket" {
-        if args.socket.is_some() {
-            bail!("--socket is only for --evaluator socket (got --evaluator {})", args.evaluator);
-        }
-        return Ok(robopt_evaluators::get(&args.evaluator)?);
-    }
-    let Some(address) = &args.socket else {
-        bail!("--evaluator socket needs --socket HOST:PORT");
-    };
-    if !(args.socket_timeout.is_finite() && args.socket_timeout > 0.0) {
-        bail!("--socket-timeout must be a positive number of seconds");
-    }
-    let options =
-        SocketOptions { timeout: Duration::from_secs_f64(args.socket_timeout), ..SocketOptions::default() };
-    let evaluator = match &args.socket_spec {
-        Some(path) => {
+    let socket_space = match (&args.socket_spec, args.evaluator.as_str()) {
+        (Some(path), "socket") => {
             let text =
                 std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-            let space = SocketSpace::from_json(&text).with_context(|| format!("in {}", path.display()))?;
-            SocketEvaluator::with_space(address, space, options)
+            Some(SocketSpace::from_json(&text).with_context(|| format!("in {}", path.display()))?)
         }
-        None => SocketEvaluator::connect(address, options)?,
+        _ => None,
     };
-    tracing::info!(address = address.as_str(), objective = evaluator.remote_name(), dim = evaluator.dimension(), goal = %evaluator.goal(), "socket evaluator ready");
-    Ok(Arc::new(evaluator))
+    Ok(robopt_evaluators::resolve(EvaluatorChoice {
+        flag: "--evaluator",
+        name: &args.evaluator,
+        socket: args.socket.as_deref(),
+        socket_timeout: args.socket_timeout,
+        socket_space,
+    })?)
 }
 
 /// `eval`: one JSON array per stdin line → one JSON value per stdout line.

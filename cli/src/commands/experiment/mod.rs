@@ -22,14 +22,12 @@ pub mod summary;
 use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::time::Duration;
 
 use anyhow::Context;
 use clap::Args;
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 use robopt_client::{Client, ConnectOptions};
-use robopt_evaluators::socket::{SocketEvaluator, SocketOptions};
-use robopt_evaluators::{Evaluator, Goal};
+use robopt_evaluators::{EvalError, Evaluator, EvaluatorChoice, Goal};
 
 use crate::commands::embedded::EmbeddedServer;
 use crate::failure::usage;
@@ -160,25 +158,20 @@ pub async fn run(cli: &Cli, args: &ExperimentArgs) -> anyhow::Result<String> {
     Ok(text)
 }
 
-/// The problem's evaluator: a native one, or a client of a socket evaluator.
+/// The problem's evaluator: a native one, or a client of a socket evaluator. Wrong flags
+/// are usage errors; a socket evaluator that does not answer is not.
 fn resolve_evaluator(args: &ExperimentArgs) -> anyhow::Result<Arc<dyn Evaluator>> {
-    match (args.problem.as_str(), &args.socket) {
-        ("socket", Some(address)) => {
-            if !(args.socket_timeout.is_finite() && args.socket_timeout > 0.0) {
-                return Err(usage("--socket-timeout must be a positive number of seconds"));
-            }
-            let options = SocketOptions {
-                timeout: Duration::from_secs_f64(args.socket_timeout),
-                ..SocketOptions::default()
-            };
-            Ok(Arc::new(SocketEvaluator::connect(address, options)?))
-        }
-        ("socket", None) => Err(usage("--problem socket needs --socket HOST:PORT")),
-        (name, Some(_)) => {
-            Err(usage(format!("--socket is only for --problem socket (got --problem {name})")))
-        }
-        (name, None) => robopt_evaluators::get(name).map_err(|error| usage(error.to_string())),
-    }
+    robopt_evaluators::resolve(EvaluatorChoice {
+        flag: "--problem",
+        name: &args.problem,
+        socket: args.socket.as_deref(),
+        socket_timeout: args.socket_timeout,
+        socket_space: None,
+    })
+    .map_err(|error| match error {
+        EvalError::Config(_) | EvalError::UnknownEvaluator { .. } => usage(error.to_string()),
+        other => other.into(),
+    })
 }
 
 /// The settings from the flags and the problem's defaults, checked.
