@@ -56,6 +56,38 @@ pub enum UnscentedVariant {
     VanDerMerwe,
 }
 
+/// Which family of defaults a study starts from. Explicit settings override either.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Preset {
+    /// robopt's robust defaults (the product default): learned observation noise, the
+    /// recommendation ĝ + κ·s_g, Boltzmann selection with an ESS-set temperature and draws
+    /// kept out of each other's noise ball. Chosen by measurement (docs/quality.md).
+    Robust,
+    /// The RA-L 2021 paper exactly: fixed nugget 1e-4, p ∝ UEI (β = 1) drawn by the
+    /// Metropolis–Hastings chain, mean-only unscented incumbent.
+    Paper,
+}
+
+impl Preset {
+    /// The name users see (matches the proto enum).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Robust => "ROBUST",
+            Self::Paper => "PAPER",
+        }
+    }
+}
+
+/// Which sampler draws the Boltzmann proposals of UBO_BOLTZ.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BoltzmannSampler {
+    /// The paper's Metropolis–Hastings chain, 1000·d steps per draw from the greedy maximizer.
+    MetropolisHastings,
+    /// Importance resampling over a per-fit candidate set plus a few kernel steps per draw;
+    /// shown to sample the same density in `selection::boltzmann`'s tests, ~10× cheaper.
+    ImportanceResampling,
+}
+
 /// The Boltzmann policy's density.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum BoltzmannForm {
@@ -63,6 +95,16 @@ pub enum BoltzmannForm {
     Power {
         /// Inverse temperature β.
         beta: f64,
+    },
+    /// p ∝ A^β with β set per fit: the smallest β ≥ `min_beta` at which the effective sample
+    /// size of p over a uniform candidate set is at most `ess_share` of the set. A fixed β
+    /// grows more exploratory with d (A is large over most of an unexplored 4-D cube); this
+    /// keeps the share of the cube the policy samples from fixed instead.
+    Adaptive {
+        /// Floor of β (1: never more exploratory than the paper's p ∝ A).
+        min_beta: f64,
+        /// Target effective sample size as a share of the candidates, in (0, 1].
+        ess_share: f64,
     },
     /// p ∝ exp(A / (T·(y_max − y_min))).
     Tempered {
@@ -111,7 +153,25 @@ pub struct AlgorithmSettings {
     pub learn_observation_noise: bool,
     /// Fixed observation-noise variance relative to the signal.
     pub observation_noise: f64,
+    /// The preset the defaults came from (reported with each recommendation).
+    pub preset: Preset,
+    /// The Boltzmann sampler.
+    pub boltzmann_sampler: BoltzmannSampler,
+    /// κ of the recommendation argmin ĝ + κ·s_g over observed points (0 = mean only).
+    pub recommendation_kappa: f64,
+    /// Whether Boltzmann draws of one call, and draws near pending trials, are redrawn when
+    /// they land within the input-noise ball of each other.
+    pub separate_draws: bool,
 }
+
+/// ESS share of the robust preset's adaptive Boltzmann density: the policy samples from
+/// about 5% of a uniform candidate set (6 of 128 at d = 4). Set once a priori, not tuned
+/// per problem.
+pub const ROBUST_ESS_SHARE: f64 = 0.05;
+
+/// κ of the robust preset's recommendation ĝ + κ·s_g: one posterior standard deviation of
+/// pessimism, so a point the model has seen once, and luckily, does not win on its mean.
+pub const ROBUST_RECOMMENDATION_KAPPA: f64 = 1.0;
 
 impl AlgorithmSettings {
     /// The paper's settings for a `dim`-dimensional study with the given strategy.
@@ -131,6 +191,34 @@ impl AlgorithmSettings {
             output_scaling: OutputScaling::Standardize,
             learn_observation_noise: false,
             observation_noise: 1e-4,
+            preset: Preset::Paper,
+            boltzmann_sampler: BoltzmannSampler::MetropolisHastings,
+            recommendation_kappa: 0.0,
+            separate_draws: false,
+        }
+    }
+
+    /// robopt's robust defaults ([`Preset::Robust`]): the paper's model and transform with
+    /// learned observation noise (y at x is a noisy sample of g(x), not a value to
+    /// interpolate), the recommendation ĝ + κ·s_g, the adaptive Boltzmann density drawn by
+    /// importance resampling, and draws kept apart.
+    pub fn robust_defaults(strategy: StrategyKind, dim: usize) -> Self {
+        Self {
+            boltzmann: BoltzmannForm::Adaptive { min_beta: 1.0, ess_share: ROBUST_ESS_SHARE },
+            learn_observation_noise: true,
+            preset: Preset::Robust,
+            boltzmann_sampler: BoltzmannSampler::ImportanceResampling,
+            recommendation_kappa: ROBUST_RECOMMENDATION_KAPPA,
+            separate_draws: true,
+            ..Self::paper_defaults(strategy, dim)
+        }
+    }
+
+    /// The defaults of `preset`.
+    pub fn defaults(preset: Preset, strategy: StrategyKind, dim: usize) -> Self {
+        match preset {
+            Preset::Robust => Self::robust_defaults(strategy, dim),
+            Preset::Paper => Self::paper_defaults(strategy, dim),
         }
     }
 

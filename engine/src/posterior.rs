@@ -21,4 +21,17 @@ pub trait Posterior: Send + Sync {
     /// unit-cube point per row; points outside the cube are allowed). Writes `mean[..n]` and
     /// `variance[..n]`; variances are ≥ 0.
     fn predict_sample(&self, sample: usize, xs: MatRef<'_, f64>, mean: &mut [f64], variance: &mut [f64]);
+
+    /// Joint latent mean and covariance of sample `sample` at the rows of `xs` (`m × d`,
+    /// m ≤ 256): `mean[..m]`, `covariance[..m·m]` row-major. The default knows only the
+    /// marginals and leaves the off-diagonal at 0; GPs override it.
+    fn predict_sample_joint(&self, sample: usize, xs: MatRef<'_, f64>, mean: &mut [f64], covariance: &mut [f64]) {
+        let m = xs.nrows();
+        let mut variance = vec![0.0; m];
+        self.predict_sample(sample, xs, mean, &mut variance);
+        covariance[..m * m].fill(0.0);
+        for (i, v) in variance.iter().enumerate() {
+            covariance[i * m + i] = *v;
+        }
+    }
 }

@@ -11,7 +11,8 @@
 
 mod model_based;
 
-pub use model_based::{BoltzmannSampler, ModelStrategy, SelectionSettings};
+pub use crate::config::BoltzmannSampler;
+pub use model_based::{ModelStrategy, SelectionSettings, MAX_REDRAWS};
 
 use crate::config::{AlgorithmSettings, StrategyKind};
 use crate::rng::EngineRng;
@@ -58,7 +59,9 @@ pub struct ProposalContext<'a> {
 /// How the recommendation was chosen.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum RecommendationMethod {
-    /// The observed point with the best unscented outcome ĝ (UBO strategies).
+    /// The observed point with the best ĝ + κ·s_g, κ > 0 (UBO strategies, robust preset).
+    RobustIncumbent,
+    /// The observed point with the best unscented outcome ĝ (UBO strategies, paper).
     UnscentedIncumbent,
     /// The observed point with the best value.
     BestObserved,
@@ -68,6 +71,7 @@ impl RecommendationMethod {
     /// The name on the wire.
     pub fn name(self) -> &'static str {
         match self {
+            Self::RobustIncumbent => "robust_incumbent",
             Self::UnscentedIncumbent => "unscented_incumbent",
             Self::BestObserved => "best_observed",
         }
@@ -82,6 +86,8 @@ pub struct Recommendation {
     /// The model's robust estimate ĝ at that point (minimization-oriented, in the units
     /// of the dataset's values), if a model backs the answer.
     pub robust_value: Option<f64>,
+    /// The posterior standard deviation s_g of that estimate, if a model backs the answer.
+    pub robust_std_dev: Option<f64>,
     /// How the point was chosen.
     pub method: RecommendationMethod,
 }
@@ -234,6 +240,7 @@ impl FittedModel for ModelFree {
         self.best.map(|index| Recommendation {
             index,
             robust_value: None,
+            robust_std_dev: None,
             method: RecommendationMethod::BestObserved,
         })
     }

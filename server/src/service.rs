@@ -737,6 +737,7 @@ impl OptimizerService {
             robust_value: recommendation.robust_value.map(orient),
             observed_value: trial.value.unwrap_or(f64::NAN),
             method: recommendation.method.name().to_string(),
+            robust_std_dev: recommendation.robust_std_dev,
         })
     }
 }

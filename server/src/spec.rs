@@ -3,8 +3,8 @@
 //! violation. Stored specs convert back to the engine's types; the engine never re-checks.
 
 use robopt_engine::config::{
-    default_initial_trials, AlgorithmSettings, BoltzmannForm, HyperparameterMethod, KernelKind,
-    OutputScaling, StrategyKind, UnscentedVariant,
+    default_initial_trials, AlgorithmSettings, BoltzmannForm, BoltzmannSampler, HyperparameterMethod,
+    KernelKind, OutputScaling, Preset, StrategyKind, UnscentedVariant, ROBUST_ESS_SHARE,
 };
 use robopt_engine::space::{Parameter, ParameterKind, Scale, SearchSpace};
 use robopt_proto::v1 as pb;
@@ -149,6 +149,23 @@ pub fn resolve(raw: &pb::StudySpec) -> Result<pb::StudySpec, String> {
         "STANDARDIZE, NONE",
         &mut violations,
     );
+    check_enum::<pb::Preset>(algorithm.preset, "algorithm.preset", "PRESET_ROBUST, PRESET_PAPER", &mut violations);
+    check_enum::<pb::BoltzmannSampler>(
+        algorithm.boltzmann_sampler,
+        "algorithm.boltzmann_sampler",
+        "IMPORTANCE_RESAMPLING, METROPOLIS_HASTINGS",
+        &mut violations,
+    );
+    if let Some(kappa) = algorithm.recommendation_kappa {
+        if !(kappa.is_finite() && kappa >= 0.0) {
+            violations.add("algorithm.recommendation_kappa", format!("must be finite and ≥ 0, got {kappa}"));
+        }
+    }
+    if let Some(share) = algorithm.boltzmann_ess_share {
+        if !(share.is_finite() && share > 0.0 && share <= 1.0) {
+            violations.add("algorithm.boltzmann_ess_share", format!("must be in (0, 1], got {share}"));
+        }
+    }
     match algorithm.input_noise.len() {
         0 => algorithm.input_noise = vec![0.0; dim],
         1 => algorithm.input_noise = vec![algorithm.input_noise[0]; dim],
@@ -186,10 +203,34 @@ pub fn resolve(raw: &pb::StudySpec) -> Result<pb::StudySpec, String> {
     violations.into_result()?;
     let space = space.ok_or("invalid search space")?;
 
-    // Fill every default, so that the stored spec says exactly what runs.
+    // Fill every default, so that the stored spec says exactly what runs: first the preset,
+    // whose defaults (engine `AlgorithmSettings::defaults`, the one definition) fill the
+    // options it governs.
     if algorithm.strategy == pb::Strategy::Unspecified as i32 {
         algorithm.strategy = pb::Strategy::UboBoltz as i32;
     }
+    if algorithm.preset == pb::Preset::Unspecified as i32 {
+        algorithm.preset = pb::Preset::Robust as i32;
+    }
+    let preset = if algorithm.preset == pb::Preset::Paper as i32 { Preset::Paper } else { Preset::Robust };
+    let defaults = AlgorithmSettings::defaults(preset, strategy_kind(algorithm.strategy), space.dim());
+    if algorithm.boltzmann_form == pb::BoltzmannForm::Unspecified as i32 {
+        algorithm.boltzmann_form = match defaults.boltzmann {
+            BoltzmannForm::Adaptive { .. } => pb::BoltzmannForm::Adaptive,
+            BoltzmannForm::Tempered { .. } => pb::BoltzmannForm::Tempered,
+            BoltzmannForm::Power { .. } => pb::BoltzmannForm::Power,
+        } as i32;
+    }
+    if algorithm.boltzmann_sampler == pb::BoltzmannSampler::Unspecified as i32 {
+        algorithm.boltzmann_sampler = proto_sampler(defaults.boltzmann_sampler) as i32;
+    }
+    // The robust preset learns the observation noise unless a fixed level is given.
+    if preset == Preset::Robust && algorithm.observation_noise.is_none() {
+        algorithm.learn_observation_noise = defaults.learn_observation_noise;
+    }
+    algorithm.recommendation_kappa.get_or_insert(defaults.recommendation_kappa);
+    algorithm.boltzmann_ess_share.get_or_insert(ROBUST_ESS_SHARE);
+    algorithm.separate_draws.get_or_insert(defaults.separate_draws);
     if algorithm.kernel == pb::Kernel::Unspecified as i32 {
         algorithm.kernel = pb::Kernel::Spartan as i32;
     }
@@ -198,9 +239,6 @@ pub fn resolve(raw: &pb::StudySpec) -> Result<pb::StudySpec, String> {
     }
     if algorithm.unscented_variant == pb::UnscentedVariant::Unspecified as i32 {
         algorithm.unscented_variant = pb::UnscentedVariant::Paper as i32;
-    }
-    if algorithm.boltzmann_form == pb::BoltzmannForm::Unspecified as i32 {
-        algorithm.boltzmann_form = pb::BoltzmannForm::Power as i32;
     }
     if algorithm.output_scaling == pb::OutputScaling::Unspecified as i32 {
         algorithm.output_scaling = pb::OutputScaling::Standardize as i32;
@@ -237,14 +275,10 @@ pub fn engine_view(spec: &pb::StudySpec) -> Result<(SearchSpace, AlgorithmSettin
     violations.into_result()?;
     let space = space.ok_or("invalid search space")?;
     let algorithm = spec.algorithm.clone().unwrap_or_default();
-    let strategy = match pb::Strategy::try_from(algorithm.strategy) {
-        Ok(pb::Strategy::Ubo) => StrategyKind::Ubo,
-        Ok(pb::Strategy::Bo) => StrategyKind::Bo,
-        Ok(pb::Strategy::Sobol) => StrategyKind::Sobol,
-        Ok(pb::Strategy::Random) => StrategyKind::Random,
-        _ => StrategyKind::UboBoltz,
-    };
-    let mut settings = AlgorithmSettings::paper_defaults(strategy, space.dim());
+    // A spec stored before presets existed has none: it was created with the paper's
+    // settings and keeps them.
+    let preset = if algorithm.preset == pb::Preset::Robust as i32 { Preset::Robust } else { Preset::Paper };
+    let mut settings = AlgorithmSettings::defaults(preset, strategy_kind(algorithm.strategy), space.dim());
     if algorithm.input_noise.len() == space.dim() {
         settings.input_noise = algorithm.input_noise.clone();
     }
@@ -270,8 +304,26 @@ pub fn engine_view(spec: &pb::StudySpec) -> Result<(SearchSpace, AlgorithmSettin
         Ok(pb::BoltzmannForm::Tempered) => {
             BoltzmannForm::Tempered { temperature: algorithm.temperature.unwrap_or(0.4) }
         }
-        _ => BoltzmannForm::Power { beta: algorithm.boltzmann_beta.unwrap_or(1.0) },
+        Ok(pb::BoltzmannForm::Power) => BoltzmannForm::Power { beta: algorithm.boltzmann_beta.unwrap_or(1.0) },
+        Ok(pb::BoltzmannForm::Adaptive) => BoltzmannForm::Adaptive {
+            min_beta: algorithm.boltzmann_beta.unwrap_or(1.0),
+            ess_share: algorithm.boltzmann_ess_share.unwrap_or(ROBUST_ESS_SHARE),
+        },
+        _ => settings.boltzmann,
     };
+    settings.boltzmann_sampler = match pb::BoltzmannSampler::try_from(algorithm.boltzmann_sampler) {
+        Ok(pb::BoltzmannSampler::ImportanceResampling) => BoltzmannSampler::ImportanceResampling,
+        Ok(pb::BoltzmannSampler::MetropolisHastings) => BoltzmannSampler::MetropolisHastings,
+        // Pre-preset specs ran the importance-resampling sampler, the default of their day.
+        _ if algorithm.preset == pb::Preset::Unspecified as i32 => BoltzmannSampler::ImportanceResampling,
+        _ => settings.boltzmann_sampler,
+    };
+    if let Some(kappa) = algorithm.recommendation_kappa {
+        settings.recommendation_kappa = kappa;
+    }
+    if let Some(separate) = algorithm.separate_draws {
+        settings.separate_draws = separate;
+    }
     settings.glie_schedule = algorithm.glie_schedule;
     settings.output_scaling = match pb::OutputScaling::try_from(algorithm.output_scaling) {
         Ok(pb::OutputScaling::None) => OutputScaling::None,
@@ -280,6 +332,24 @@ pub fn engine_view(spec: &pb::StudySpec) -> Result<(SearchSpace, AlgorithmSettin
     settings.learn_observation_noise = algorithm.learn_observation_noise;
     settings.observation_noise = algorithm.observation_noise.unwrap_or(1e-4);
     Ok((space, settings))
+}
+
+/// The engine's strategy for a proto strategy value (unset or unknown: UBO_BOLTZ).
+fn strategy_kind(value: i32) -> StrategyKind {
+    match pb::Strategy::try_from(value) {
+        Ok(pb::Strategy::Ubo) => StrategyKind::Ubo,
+        Ok(pb::Strategy::Bo) => StrategyKind::Bo,
+        Ok(pb::Strategy::Sobol) => StrategyKind::Sobol,
+        Ok(pb::Strategy::Random) => StrategyKind::Random,
+        _ => StrategyKind::UboBoltz,
+    }
+}
+
+fn proto_sampler(sampler: BoltzmannSampler) -> pb::BoltzmannSampler {
+    match sampler {
+        BoltzmannSampler::ImportanceResampling => pb::BoltzmannSampler::ImportanceResampling,
+        BoltzmannSampler::MetropolisHastings => pb::BoltzmannSampler::MetropolisHastings,
+    }
 }
 
 #[cfg(test)]

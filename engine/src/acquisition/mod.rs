@@ -227,6 +227,90 @@ pub fn unscented_outcome(
     Ok(())
 }
 
+/// The posterior standard deviation s_g of the integrated outcome G(x) = Σ_k w_k f(X_k) at
+/// each row of `xs` (`m × d`), under the hyperparameter mixture: per sample the variance
+/// wᵀ C_s w of the sigma points' joint posterior C_s, then the mixture's
+/// E_s[Var_s] + Var_s[E_s]. With the identity transform it is the latent posterior std.
+pub fn unscented_spread(
+    posterior: &dyn Posterior,
+    transform: &UnscentedTransform,
+    xs: &[f64],
+    out: &mut [f64],
+) -> Result<(), EngineError> {
+    let dim = transform.dim();
+    if posterior.dim() != dim {
+        return Err(EngineError::DimensionMismatch { expected: posterior.dim(), got: dim });
+    }
+    let n_samples = posterior.n_samples();
+    if n_samples == 0 {
+        return Err(EngineError::Numerical("the posterior has no hyperparameter samples".into()));
+    }
+    let k = transform.n_points();
+    let weights = transform.point_weights();
+    let mut points = vec![0.0; k * dim];
+    let mut mean = vec![0.0; k];
+    let mut covariance = vec![0.0; k * k];
+    for (centre, slot) in xs.chunks_exact(dim).zip(out.iter_mut()) {
+        transform.write_points(centre, &mut points);
+        let view = MatRef::from_row_major_slice(&points, k, dim);
+        let (mut sum_mean, mut sum_mean_sq, mut sum_variance) = (0.0, 0.0, 0.0);
+        for sample in 0..n_samples {
+            posterior.predict_sample_joint(sample, view, &mut mean, &mut covariance);
+            let g: f64 = weights.iter().zip(&mean).map(|(w, m)| w * m).sum();
+            let mut variance = 0.0;
+            for a in 0..k {
+                for b in 0..k {
+                    variance += weights[a] * weights[b] * covariance[a * k + b];
+                }
+            }
+            sum_mean += g;
+            sum_mean_sq += g * g;
+            sum_variance += variance.max(0.0);
+        }
+        let s = n_samples as f64;
+        let between = (sum_mean_sq / s - (sum_mean / s).powi(2)).max(0.0);
+        *slot = (sum_variance / s + between).sqrt();
+    }
+    Ok(())
+}
+
+/// The robust recommendation among observed points: argmin of ĝ + κ·s_g.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobustChoice {
+    /// Index into the observed points.
+    pub index: usize,
+    /// ĝ there.
+    pub value: f64,
+    /// s_g there.
+    pub std_dev: f64,
+    /// min over the observed points of ĝ alone: the EI incumbent ρ̃.
+    pub min_value: f64,
+}
+
+/// argmin over `observed` of ĝ + κ·s_g (κ ≥ 0; κ = 0 is the paper's mean-only incumbent).
+/// Points where ĝ or s_g is not finite never win. `None` if none is finite.
+pub fn robust_choice(
+    posterior: &dyn Posterior,
+    transform: &UnscentedTransform,
+    observed: &[UnitPoint],
+    kappa: f64,
+) -> Result<Option<RobustChoice>, EngineError> {
+    let dim = transform.dim();
+    if let Some(bad) = observed.iter().find(|x| x.0.len() != dim) {
+        return Err(EngineError::DimensionMismatch { expected: dim, got: bad.0.len() });
+    }
+    let flat: Vec<f64> = observed.iter().flat_map(|x| x.0.iter().copied()).collect();
+    let mut outcome = vec![0.0; observed.len()];
+    unscented_outcome(posterior, transform, &flat, &mut outcome, &mut AcquisitionWorkspace::default())?;
+    let mut spread = vec![0.0; observed.len()];
+    unscented_spread(posterior, transform, &flat, &mut spread)?;
+    let min_value = outcome.iter().copied().filter(|v| v.is_finite()).fold(f64::INFINITY, f64::min);
+    Ok((0..observed.len())
+        .filter(|&i| outcome[i].is_finite() && spread[i].is_finite())
+        .min_by(|&a, &b| (outcome[a] + kappa * spread[a]).total_cmp(&(outcome[b] + kappa * spread[b])))
+        .map(|index| RobustChoice { index, value: outcome[index], std_dev: spread[index], min_value }))
+}
+
 /// The unscented optimal incumbent: which observed point minimizes ĝ, and ĝ there.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Incumbent {
@@ -280,6 +364,23 @@ pub(crate) mod testing {
             self.offsets[sample]
                 + x.iter().zip(&self.slope).map(|(v, s)| v * s).sum::<f64>()
                 + self.curvature * x.iter().map(|v| v * v).sum::<f64>()
+        }
+    }
+
+    /// A posterior seen through its marginals only (the trait's default joint).
+    pub struct Diagonal<'a>(pub &'a dyn Posterior);
+
+    impl Posterior for Diagonal<'_> {
+        fn dim(&self) -> usize {
+            self.0.dim()
+        }
+
+        fn n_samples(&self) -> usize {
+            self.0.n_samples()
+        }
+
+        fn predict_sample(&self, sample: usize, xs: MatRef<'_, f64>, mean: &mut [f64], variance: &mut [f64]) {
+            self.0.predict_sample(sample, xs, mean, variance);
         }
     }
 
@@ -417,6 +518,137 @@ mod tests {
         assert_relative_eq!(incumbent.value, *best.1, max_relative = 1e-12);
         assert!(unscented_incumbent(&posterior, &transform, &[]).unwrap().is_none());
         assert!(unscented_incumbent(&posterior, &transform, &[UnitPoint(vec![0.1])]).is_err());
+    }
+
+    #[test]
+    fn the_spread_of_g_adds_the_mixture_variance_to_the_weighted_sigma_point_variance() {
+        // Independent sigma points (the fake's covariance is diagonal): per sample
+        // Var_s = Σ w_k² v_s, and ĝ_s is exact for the quadratic mean.
+        let posterior = posterior();
+        let sigma = [0.05, 0.02];
+        let transform = UnscentedTransform::new(&sigma, 1.0, 0.0, UnscentedVariant::Paper).unwrap();
+        let x = [0.3, 0.6];
+        let mut got = [0.0];
+        unscented_spread(&posterior, &transform, &x, &mut got).unwrap();
+        let w_sq: f64 = transform.point_weights().iter().map(|w| w * w).sum();
+        let g: Vec<f64> = (0..3).map(|s| posterior.mean(s, &x) + 2.0 * (0.05f64.powi(2) + 0.02f64.powi(2))).collect();
+        let g_mean = g.iter().sum::<f64>() / 3.0;
+        let between = g.iter().map(|v| (v - g_mean).powi(2)).sum::<f64>() / 3.0;
+        let within = posterior.variances.iter().map(|v| v * w_sq).sum::<f64>() / 3.0;
+        assert_relative_eq!(got[0], (within + between).sqrt(), max_relative = 1e-12);
+    }
+
+    #[test]
+    fn the_spread_of_g_matches_monte_carlo_over_gp_posterior_draws() {
+        use crate::config::{AlgorithmSettings, KernelKind, StrategyKind};
+        use crate::gp::{GpEnsemble, ModelSettings};
+        use crate::rng::EngineRng;
+        use crate::strategy::{Dataset, Observation};
+        use rand::{Rng, SeedableRng};
+        use rand_distr::{Distribution, StandardNormal};
+
+        let mut algorithm = AlgorithmSettings::paper_defaults(StrategyKind::Ubo, 2);
+        algorithm.kernel = KernelKind::Matern52Ard;
+        let model = ModelSettings::from_algorithm(&algorithm);
+        let observations = crate::sobol::points(2, 0, 12)
+            .into_iter()
+            .map(|x| Observation { y: (4.0 * x.0[0]).sin() + x.0[1] * x.0[1], x })
+            .collect();
+        let data = Dataset { observations };
+        // Two hyperparameter samples, so the mixture term matters too.
+        let samples = vec![vec![-1.0, -0.5], vec![-1.6, -1.2]];
+        let ensemble = GpEnsemble::from_samples(&data, 2, &model, samples).unwrap();
+        let transform = UnscentedTransform::new(&[0.08, 0.08], 1.0, 0.0, UnscentedVariant::Paper).unwrap();
+        let x = [0.37, 0.81];
+        let mut spread = [0.0];
+        unscented_spread(&ensemble, &transform, &x, &mut spread).unwrap();
+
+        // Monte Carlo: pick a sample, draw f at the sigma points from its joint posterior
+        // (dense Cholesky here), integrate with the weights.
+        let k = transform.n_points();
+        let mut points = vec![0.0; k * 2];
+        transform.write_points(&x, &mut points);
+        let view = MatRef::from_row_major_slice(&points, k, 2);
+        let factors: Vec<(Vec<f64>, Vec<f64>)> = (0..2)
+            .map(|s| {
+                let (mut mean, mut cov) = (vec![0.0; k], vec![0.0; k * k]);
+                ensemble.predict_sample_joint(s, view, &mut mean, &mut cov);
+                let mut l = vec![0.0; k * k];
+                for i in 0..k {
+                    for j in 0..=i {
+                        let sum: f64 = (0..j).map(|p| l[i * k + p] * l[j * k + p]).sum();
+                        l[i * k + j] = if i == j {
+                            (cov[i * k + i] + 1e-14 - sum).max(0.0).sqrt()
+                        } else if l[j * k + j] > 0.0 {
+                            (cov[i * k + j] - sum) / l[j * k + j]
+                        } else {
+                            0.0
+                        };
+                    }
+                }
+                (mean, l)
+            })
+            .collect();
+        let mut rng = EngineRng::seed_from_u64(5);
+        let draws = 40_000;
+        let (mut sum, mut sum_sq) = (0.0, 0.0);
+        let mut z = vec![0.0; k];
+        for _ in 0..draws {
+            let (mean, l) = &factors[rng.random_range(0..2)];
+            z.iter_mut().for_each(|v| *v = StandardNormal.sample(&mut rng));
+            let g: f64 = (0..k)
+                .map(|i| transform.point_weights()[i] * (mean[i] + (0..=i).map(|j| l[i * k + j] * z[j]).sum::<f64>()))
+                .sum();
+            sum += g;
+            sum_sq += g * g;
+        }
+        let mc = (sum_sq / draws as f64 - (sum / draws as f64).powi(2)).sqrt();
+        // The standard error of a sample std is about σ/√(2N) ≈ 0.4% here.
+        assert_relative_eq!(spread[0], mc, max_relative = 0.02);
+        // And it is not the naive sum of marginal variances (the sigma points correlate).
+        let naive = {
+            let mut s = [0.0];
+            unscented_spread(&super::testing::Diagonal(&ensemble), &transform, &x, &mut s).unwrap();
+            s[0]
+        };
+        assert!((naive - spread[0]).abs() > 0.05 * spread[0], "{naive} vs {}", spread[0]);
+    }
+
+    /// ĝ = −1 with sd 0.5 left of 0.5, ĝ = −0.8 with sd 0.01 right of it (one sample).
+    struct TwoRegions;
+
+    impl Posterior for TwoRegions {
+        fn dim(&self) -> usize {
+            1
+        }
+
+        fn n_samples(&self) -> usize {
+            1
+        }
+
+        fn predict_sample(&self, _: usize, xs: MatRef<'_, f64>, mean: &mut [f64], variance: &mut [f64]) {
+            for row in 0..xs.nrows() {
+                let left = xs[(row, 0)] < 0.5;
+                mean[row] = if left { -1.0 } else { -0.8 };
+                variance[row] = if left { 0.25 } else { 1e-4 };
+            }
+        }
+    }
+
+    #[test]
+    fn the_robust_choice_trades_the_mean_for_certainty_by_kappa() {
+        let transform = UnscentedTransform::identity(1);
+        let observed = vec![UnitPoint(vec![0.1]), UnitPoint(vec![0.9])];
+        let mean_only = robust_choice(&TwoRegions, &transform, &observed, 0.0).unwrap().unwrap();
+        assert_eq!(mean_only.index, 0);
+        assert_relative_eq!(mean_only.std_dev, 0.5, max_relative = 1e-12);
+        // κ = 1: −1 + 0.5 > −0.8 + 0.01, so the well-supported point wins; ρ̃ stays min ĝ.
+        let robust = robust_choice(&TwoRegions, &transform, &observed, 1.0).unwrap().unwrap();
+        assert_eq!(robust.index, 1);
+        assert_relative_eq!(robust.value, -0.8);
+        assert_relative_eq!(robust.min_value, -1.0);
+        // Between the two: κ = 0.3 gives −0.85 < −0.797.
+        assert_eq!(robust_choice(&TwoRegions, &transform, &observed, 0.3).unwrap().unwrap().index, 0);
     }
 
     #[test]

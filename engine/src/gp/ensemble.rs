@@ -344,6 +344,15 @@ impl Posterior for GpEnsemble {
         let mut ws = self.workspace();
         self.predict_sample_with(sample, xs, mean, variance, &mut ws);
     }
+
+    fn predict_sample_joint(&self, sample: usize, xs: MatRef<'_, f64>, mean: &mut [f64], covariance: &mut [f64]) {
+        match self.members.get(sample) {
+            Some(member) if xs.ncols() == self.dim() => {
+                member.predict_joint_into(xs, mean, covariance, &mut self.workspace());
+            }
+            _ => mean.iter_mut().chain(covariance.iter_mut()).for_each(|value| *value = f64::NAN),
+        }
+    }
 }
 
 #[cfg(test)]
@@ -463,6 +472,57 @@ mod tests {
             }
         }
         (inv, det)
+    }
+
+    #[test]
+    fn the_joint_posterior_covariance_matches_a_dense_computation() {
+        // Spartan (λ-weighted, so k(x, x′) between queries exercises `CrossKernel::between`).
+        let model = settings(KernelKind::Spartan, HyperparameterMethod::Mcmc);
+        let data = known_function_data(9, 2, 12);
+        let hyper = vec![0.35, 0.6, -1.2, -0.8, -0.3, 0.2];
+        let ensemble = GpEnsemble::from_samples(&data, 2, &model, vec![hyper.clone()]).expect("fit");
+        let t = ensemble.transform();
+        let xs: Vec<Vec<f64>> = data.observations.iter().map(|o| o.x.0.clone()).collect();
+        let n = xs.len();
+        let k: Vec<Vec<f64>> = (0..n)
+            .map(|a| {
+                (0..n)
+                    .map(|b| model.kernel.eval(&hyper, &xs[a], &xs[b]) + if a == b { 1e-4 } else { 0.0 })
+                    .collect()
+            })
+            .collect();
+        let (inv, _) = dense_inverse_and_det(&k);
+        let queries = [[0.5, 0.5], [0.52, 0.49], [0.05, 0.93], [xs[3][0], xs[3][1]]];
+        let m = queries.len();
+        let mut mean = vec![0.0; m];
+        let mut covariance = vec![0.0; m * m];
+        let q = rows(&[&queries[0], &queries[1], &queries[2], &queries[3]]);
+        ensemble.predict_sample_joint(0, q.as_ref(), &mut mean, &mut covariance);
+        let (marginal_mean, marginal_variance) = predict(&ensemble, 0, &q);
+        for a in 0..m {
+            assert_relative_eq!(mean[a], marginal_mean[a], max_relative = 1e-12);
+            assert_relative_eq!(covariance[a * m + a], marginal_variance[a], max_relative = 1e-9, epsilon = 1e-12);
+            let ka: Vec<f64> = xs.iter().map(|xb| model.kernel.eval(&hyper, &queries[a], xb)).collect();
+            for b in 0..m {
+                let kb: Vec<f64> = xs.iter().map(|xb| model.kernel.eval(&hyper, &queries[b], xb)).collect();
+                let reduction: f64 =
+                    (0..n).flat_map(|i| (0..n).map(move |j| (i, j))).map(|(i, j)| ka[i] * inv[i][j] * kb[j]).sum();
+                let mut expected = model.kernel.eval(&hyper, &queries[a], &queries[b]) - reduction;
+                if a == b {
+                    expected = expected.max(0.0);
+                }
+                assert_relative_eq!(
+                    covariance[a * m + b],
+                    t.variance_to_data(expected),
+                    max_relative = 1e-8,
+                    epsilon = 1e-10
+                );
+                assert_eq!(covariance[a * m + b], covariance[b * m + a]);
+            }
+        }
+        // Nearby queries are strongly correlated: the off-diagonal term is not negligible.
+        let rho = covariance[1] / (covariance[0] * covariance[m + 1]).sqrt();
+        assert!(rho > 0.9, "correlation of neighbouring queries {rho}");
     }
 
     #[test]

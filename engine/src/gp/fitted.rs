@@ -153,6 +153,50 @@ impl FactorizedGp {
         self.predict_impl(xs, mean, None, ws);
     }
 
+    /// Joint latent posterior of the rows of `xs` (`m × d`, m ≤ 256): means into `mean[..m]`
+    /// and the covariance into `covariance[..m·m]` (row-major), both in dataset units. The
+    /// variance of a weighted sum Σ w_k f(X_k), such as the integrated outcome over sigma
+    /// points, needs the off-diagonal terms that [`Self::predict_into`] drops.
+    pub fn predict_joint_into(
+        &self,
+        xs: MatRef<'_, f64>,
+        mean: &mut [f64],
+        covariance: &mut [f64],
+        ws: &mut PredictWorkspace,
+    ) {
+        let n = self.n_observations();
+        let m = xs.nrows().min(mean.len()).min(BLOCK);
+        let dim = self.dim();
+        let transform = self.transform;
+        let mut rows: Vec<Vec<f64>> = Vec::with_capacity(m);
+        for q in 0..m {
+            for (i, slot) in ws.point.iter_mut().enumerate().take(dim) {
+                *slot = xs[(q, i)];
+            }
+            rows.push(ws.point.clone());
+            let column = ws.cross.col_as_slice_mut(q);
+            ws.self_covariance[q] = self.cross.column_into(&ws.point, column, &mut ws.scratch);
+            let dot = crate::kernel::training::dot(column, &self.alpha);
+            mean[q] = transform.mean_to_data(transform.prior_mean + dot);
+        }
+        let block_view = ws.cross.submatrix_mut(0, 0, n, m);
+        solve_lower_triangular_in_place(self.chol.as_ref(), block_view, Par::Seq);
+        for a in 0..m {
+            for b in a..m {
+                let prior = if a == b { ws.self_covariance[a] } else { self.cross.between(&rows[a], &rows[b]) };
+                let reduction: f64 =
+                    ws.cross.col_as_slice(a).iter().zip(ws.cross.col_as_slice(b)).map(|(u, v)| u * v).sum();
+                let mut latent = prior - reduction;
+                if a == b {
+                    latent = latent.max(0.0);
+                }
+                let value = transform.variance_to_data(latent);
+                covariance[a * m + b] = value;
+                covariance[b * m + a] = value;
+            }
+        }
+    }
+
     fn predict_impl(
         &self,
         xs: MatRef<'_, f64>,

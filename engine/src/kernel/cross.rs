@@ -64,6 +64,12 @@ impl CrossKernel {
         &self.points
     }
 
+    /// k(x, x′) between two query points at this θ: the off-diagonal of a joint posterior
+    /// covariance (a few per point, so the definition's speed is enough).
+    pub fn between(&self, x: &[f64], x_prime: &[f64]) -> f64 {
+        self.spec.eval(&self.theta, x, x_prime)
+    }
+
     /// Writes k(x, x_b) for every training point b into `out[..n]` and returns k(x, x)
     /// (1 up to rounding: Σ_j λ_j(x)² for Spartan). `x` has d coordinates and may lie outside
     /// the cube. Does not allocate.

@@ -325,6 +325,46 @@ fn log_mixture_density(point: &[f64], delta: f64, centres: &[Vec<f64>], componen
     max + terms.iter().map(|t| (t - max).exp()).sum::<f64>().ln()
 }
 
+/// Effective sample size (Σw)²/Σw² of weights w_i = exp(β·ℓ_i) (−∞ and NaN count as 0).
+pub fn tempered_effective_size(log_values: &[f64], beta: f64) -> f64 {
+    let max = log_values.iter().copied().filter(|v| !v.is_nan()).fold(f64::NEG_INFINITY, f64::max);
+    if !max.is_finite() {
+        return 0.0;
+    }
+    let (sum, sum_sq) = log_values
+        .iter()
+        .filter(|v| !v.is_nan())
+        .map(|l| (beta * (l - max)).exp())
+        .fold((0.0, 0.0), |(s, s2), w| (s + w, s2 + w * w));
+    sum * sum / sum_sq
+}
+
+/// The smallest β ≥ `min_beta` at which the weights exp(β·ℓ_i) over the candidates, whose
+/// log acquisitions are `log_values`, have an effective sample size of at most
+/// `share`·m (m = `log_values.len()`). The ESS of a tempered distribution falls
+/// monotonically with β (it is exp of its Rényi-2 entropy, 2F(β) − F(2β) with F the convex
+/// log partition function), so bisection on ln β finds it. Capped at `min_beta`·10⁶ (ties at
+/// the top can keep the ESS above any target); `min_beta` if no value is finite.
+pub fn adaptive_beta(log_values: &[f64], share: f64, min_beta: f64) -> f64 {
+    let target = (share * log_values.len() as f64).max(1.0);
+    if tempered_effective_size(log_values, min_beta) <= target {
+        return min_beta;
+    }
+    let (mut lo, mut hi) = (min_beta.ln(), min_beta.ln() + 6.0 * std::f64::consts::LN_10);
+    if tempered_effective_size(log_values, hi.exp()) > target {
+        return hi.exp();
+    }
+    for _ in 0..60 {
+        let mid = 0.5 * (lo + hi);
+        if tempered_effective_size(log_values, mid.exp()) > target {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    hi.exp()
+}
+
 /// Normalized cumulative weights from log weights, or `None` if every weight is zero.
 fn cumulative_weights(log_weights: &[f64]) -> Option<Vec<f64>> {
     let max = log_weights.iter().copied().fold(f64::NEG_INFINITY, f64::max);

@@ -96,6 +96,21 @@ impl BoltzmannDensity {
                 }
                 Ok(Self::Power { beta: beta * schedule })
             }
+            // The adaptive form starts from its floor; the strategy raises β per fit
+            // (`boltzmann::adaptive_beta`). The schedule, if asked for, scales the floor.
+            BoltzmannForm::Adaptive { min_beta, ess_share } => {
+                if !(min_beta.is_finite() && min_beta > 0.0) {
+                    return Err(EngineError::InvalidSetting(format!(
+                        "Boltzmann beta must be > 0, got {min_beta}"
+                    )));
+                }
+                if !(ess_share.is_finite() && ess_share > 0.0 && ess_share <= 1.0) {
+                    return Err(EngineError::InvalidSetting(format!(
+                        "the Boltzmann ESS share must be in (0, 1], got {ess_share}"
+                    )));
+                }
+                Ok(Self::Power { beta: min_beta * schedule })
+            }
             BoltzmannForm::Tempered { temperature } => {
                 if !(temperature.is_finite() && temperature > 0.0) {
                     return Err(EngineError::InvalidSetting(format!(

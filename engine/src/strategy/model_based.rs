@@ -31,14 +31,15 @@ use super::{
     WarmStart,
 };
 use crate::acquisition::{
-    unscented_incumbent, unscented_outcome, AcquisitionWorkspace, EiAcquisition, UnscentedTransform,
+    robust_choice, unscented_outcome, unscented_spread, AcquisitionWorkspace, EiAcquisition,
+    UnscentedTransform,
 };
-use crate::config::{AlgorithmSettings, StrategyKind};
+use crate::config::{AlgorithmSettings, BoltzmannForm, BoltzmannSampler, StrategyKind};
 use crate::gp::{fit_ensemble, GpEnsemble, ModelSettings};
 use crate::rng::EngineRng;
 use crate::selection::boltzmann::{self, ImportanceResampler, ResamplerSettings, PAPER_STEPS_PER_DIM};
 use crate::selection::greedy::{self, GreedySettings};
-use crate::selection::{AcquisitionTarget, BoltzmannDensity, Excluding, TargetScale};
+use crate::selection::{AcquisitionTarget, BoltzmannDensity, Excluding, LogTarget, TargetScale};
 use crate::space::UnitPoint;
 use crate::{sobol, EngineError};
 use faer::MatRef;
@@ -51,15 +52,11 @@ use std::sync::{Arc, OnceLock};
 /// model is confident and the only EI left is a sliver next to its predicted minimum.
 pub const MIN_SEPARATION: f64 = 0.005;
 
-/// Which sampler draws the Boltzmann proposals of UBO_BOLTZ.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum BoltzmannSampler {
-    /// The paper's Metropolis–Hastings chain, 1000·d steps per draw from the greedy maximizer.
-    Paper,
-    /// Importance resampling over a per-fit candidate set plus a few kernel steps per draw;
-    /// the default, shown to sample the same density in `selection::boltzmann`'s tests.
-    ImportanceResampling,
-}
+/// A Boltzmann draw that lands within the noise ball of a pending trial or of an earlier
+/// draw of the same call is redrawn up to this many times (then kept): concurrent workers
+/// evaluating one point twice learn nothing about g that one evaluation and its noise
+/// model do not.
+pub const MAX_REDRAWS: usize = 32;
 
 /// How the model-based strategies search and sample; defaults follow the paper where it
 /// gives a number.
@@ -68,8 +65,6 @@ pub struct SelectionSettings {
     /// Greedy maximization of BO and UBO (1200·d evaluations), also the start of the paper
     /// Boltzmann chain.
     pub greedy: GreedySettings,
-    /// The Boltzmann sampler of UBO_BOLTZ.
-    pub sampler: BoltzmannSampler,
     /// Steps per dimension of the paper sampler (1000).
     pub paper_steps_per_dim: usize,
     /// Sizes of the importance-resampling sampler.
@@ -90,7 +85,6 @@ impl Default for SelectionSettings {
     fn default() -> Self {
         Self {
             greedy: GreedySettings::default(),
-            sampler: BoltzmannSampler::ImportanceResampling,
             paper_steps_per_dim: PAPER_STEPS_PER_DIM,
             resampler: ResamplerSettings::default(),
             anchors: 5,
@@ -210,10 +204,12 @@ struct ModelFit {
 #[derive(Debug, Clone, Copy)]
 struct Incumbent {
     index: usize,
-    /// ρ: min observed y (BO) or ρ̃ = ĝ(x̃) (UBO strategies).
+    /// ρ: min observed y (BO) or ρ̃ = min ĝ over observed points (UBO strategies).
     value: f64,
     /// The model's value at the recommended point: μ̄ (BO) or ĝ (UBO).
     robust_value: f64,
+    /// Its posterior standard deviation s_g (σ of the latent for BO).
+    robust_std_dev: f64,
 }
 
 /// Shared Boltzmann-sampler state of one fit.
@@ -221,6 +217,9 @@ struct BoltzmannState {
     density: BoltzmannDensity,
     /// The greedy maximizer of the density (the paper chain's start).
     start: Vec<f64>,
+    /// Half-widths of the box around a pending point or earlier draw in which a draw is
+    /// redrawn (empty: draws are independent, as in the paper).
+    separation: Vec<f64>,
     /// The weighted candidate set (importance resampling only).
     resampler: Option<ImportanceResampler>,
 }
@@ -231,6 +230,7 @@ struct BoltzmannState {
 enum LazyStream {
     BoltzmannStart = 1,
     Resampler = 2,
+    Temperature = 3,
 }
 
 impl ModelFit {
@@ -258,13 +258,25 @@ impl ModelFit {
                     let x = &self.data.observations[index].x.0;
                     let mut mean = [0.0];
                     ensemble.mean_all(MatRef::from_row_major_slice(x, 1, x.len()), &mut mean);
-                    Some(Incumbent { index, value: self.data.observations[index].y, robust_value: mean[0] })
+                    let mut spread = [f64::NAN];
+                    unscented_spread(ensemble, &UnscentedTransform::identity(x.len()), x, &mut spread).ok()?;
+                    Some(Incumbent {
+                        index,
+                        value: self.data.observations[index].y,
+                        robust_value: mean[0],
+                        robust_std_dev: spread[0],
+                    })
                 }
                 _ => {
                     let points: Vec<UnitPoint> = self.data.observations.iter().map(|o| o.x.clone()).collect();
-                    let found =
-                        unscented_incumbent(ensemble, &self.config.transform, &points).ok().flatten()?;
-                    Some(Incumbent { index: found.index, value: found.value, robust_value: found.value })
+                    let kappa = self.config.settings.recommendation_kappa;
+                    let found = robust_choice(ensemble, &self.config.transform, &points, kappa).ok().flatten()?;
+                    Some(Incumbent {
+                        index: found.index,
+                        value: found.min_value,
+                        robust_value: found.value,
+                        robust_std_dev: found.std_dev,
+                    })
                 }
             }
         })
@@ -400,12 +412,26 @@ impl ModelFit {
                     hi - lo,
                 )
                 .map_err(|e| e.to_string())?;
+                let selection = &self.config.selection;
+                let density = match settings.boltzmann {
+                    BoltzmannForm::Adaptive { ess_share, .. } => {
+                        let BoltzmannDensity::Power { beta: min_beta } = density else {
+                            return Err("the adaptive Boltzmann form is a power density".to_string());
+                        };
+                        BoltzmannDensity::Power { beta: self.adaptive_beta(acquisition, ess_share, min_beta) }
+                    }
+                    _ => density,
+                };
                 let mut target = AcquisitionTarget::new(acquisition, TargetScale::Boltzmann(density));
                 let anchors = self.anchor_points(self.incumbent().as_ref());
-                let selection = &self.config.selection;
-                let (start, resampler) = match selection.sampler {
+                let separation = if settings.separate_draws {
+                    settings.input_noise.iter().map(|&sigma| sigma.max(MIN_SEPARATION)).collect()
+                } else {
+                    Vec::new()
+                };
+                let (start, resampler) = match settings.boltzmann_sampler {
                     // The paper starts its chain at the full greedy maximizer.
-                    BoltzmannSampler::Paper => {
+                    BoltzmannSampler::MetropolisHastings => {
                         let start = greedy::maximize(
                             &mut target,
                             &anchors,
@@ -429,16 +455,32 @@ impl ModelFit {
                         (resampler.mode().to_vec(), Some(resampler))
                     }
                 };
-                Ok(BoltzmannState { density, start, resampler })
+                Ok(BoltzmannState { density, start, separation, resampler })
             })
             .as_ref()
             .map_err(|message| EngineError::Numerical(message.clone()))
     }
 
-    /// `count` independent Boltzmann draws from p ∝ exp(β ln UEI) (or the tempered form).
+    /// β of the adaptive density: ln A on a randomly shifted Sobol set of the resampler's
+    /// stage-1 size, then [`boltzmann::adaptive_beta`]. Its own stream, so it does not move
+    /// the sampler's draws.
+    fn adaptive_beta(&self, acquisition: &EiAcquisition<'_>, ess_share: f64, min_beta: f64) -> f64 {
+        let dim = self.dim();
+        let sizes = &self.config.selection.resampler;
+        let n = (sizes.uniform_per_dim * dim).max(sizes.min_uniform).max(1);
+        let points = greedy::shifted_sobol(dim, n, &mut self.lazy_rng(LazyStream::Temperature));
+        let mut log_values = vec![0.0; n];
+        AcquisitionTarget::new(acquisition, TargetScale::LogAcquisition).log_values(&points, &mut log_values);
+        boltzmann::adaptive_beta(&log_values, ess_share, min_beta)
+    }
+
+    /// `count` Boltzmann draws from p ∝ exp(β ln UEI) (or the tempered form), independent
+    /// given the fit; with `separate_draws`, redrawn (up to [`MAX_REDRAWS`] times) when they
+    /// land within the noise ball of a `pending` point or of an earlier draw.
     fn propose_boltzmann(
         &self,
         ensemble: &GpEnsemble,
+        pending: &[UnitPoint],
         count: usize,
         rng: &mut EngineRng,
     ) -> Result<Vec<UnitPoint>, EngineError> {
@@ -454,14 +496,28 @@ impl ModelFit {
         };
         let mut target = AcquisitionTarget::new(&acquisition, TargetScale::Boltzmann(state.density));
         let steps = self.config.selection.paper_steps_per_dim * dim;
-        Ok((0..count)
-            .map(|_| {
-                UnitPoint(match &state.resampler {
+        let mut taken: Vec<Vec<f64>> = pending.iter().filter(|p| p.0.len() == dim).map(|p| p.0.clone()).collect();
+        let mut draws = Vec::with_capacity(count);
+        for _ in 0..count {
+            let mut attempt = 0;
+            let point = loop {
+                let point = match &state.resampler {
                     Some(resampler) => resampler.draw(&mut target, rng),
                     None => boltzmann::metropolis_hastings_draw(&mut target, &state.start, steps, rng),
-                })
-            })
-            .collect())
+                };
+                attempt += 1;
+                let crowded = !state.separation.is_empty()
+                    && taken.iter().any(|t| {
+                        t.iter().zip(&point).zip(&state.separation).all(|((a, b), r)| (a - b).abs() < *r)
+                    });
+                if !crowded || attempt > MAX_REDRAWS {
+                    break point;
+                }
+            };
+            taken.push(point.clone());
+            draws.push(UnitPoint(point));
+        }
+        Ok(draws)
     }
 }
 
@@ -491,7 +547,11 @@ impl FittedModel for ModelFit {
             return Ok(proposals);
         };
         let model_points = match self.config.kind {
-            StrategyKind::UboBoltz => self.propose_boltzmann(ensemble, remaining, rng)?,
+            StrategyKind::UboBoltz => {
+                let mut pending: Vec<UnitPoint> = ctx.pending.to_vec();
+                pending.extend(proposals.iter().cloned());
+                self.propose_boltzmann(ensemble, &pending, remaining, rng)?
+            }
             _ => {
                 let mut pending: Vec<UnitPoint> = ctx.pending.to_vec();
                 pending.extend(proposals.iter().cloned());
@@ -505,18 +565,21 @@ impl FittedModel for ModelFit {
     fn recommend(&self) -> Option<Recommendation> {
         let method = match self.config.kind {
             StrategyKind::Bo => RecommendationMethod::BestObserved,
+            _ if self.config.settings.recommendation_kappa > 0.0 => RecommendationMethod::RobustIncumbent,
             _ => RecommendationMethod::UnscentedIncumbent,
         };
         match self.incumbent() {
             Some(incumbent) => Some(Recommendation {
                 index: incumbent.index,
                 robust_value: Some(incumbent.robust_value),
+                robust_std_dev: Some(incumbent.robust_std_dev).filter(|s| s.is_finite()),
                 method,
             }),
             // No model (or ĝ nowhere finite): the best observation, without a model value.
             None => self.data.best_index().map(|index| Recommendation {
                 index,
                 robust_value: None,
+                robust_std_dev: None,
                 method: RecommendationMethod::BestObserved,
             }),
         }
@@ -571,6 +634,9 @@ mod tests {
         let mut settings = AlgorithmSettings::paper_defaults(kind, 1);
         settings.input_noise = vec![noise];
         settings.initial_trials = 5;
+        // The paper's chain is tested on its own below; the cheaper sampler keeps debug
+        // builds fast.
+        settings.boltzmann_sampler = BoltzmannSampler::ImportanceResampling;
         settings
     }
 
@@ -726,11 +792,11 @@ mod tests {
     #[test]
     fn the_paper_sampler_is_available() {
         let data = dataset(6);
-        let settings = settings(StrategyKind::UboBoltz, 0.02);
+        let mut settings = settings(StrategyKind::UboBoltz, 0.02);
+        settings.boltzmann_sampler = BoltzmannSampler::MetropolisHastings;
         let mut model = ModelSettings::from_algorithm(&settings);
         model.hyperparameters = HyperparameterMethod::Map;
         let selection = SelectionSettings {
-            sampler: BoltzmannSampler::Paper,
             greedy: GreedySettings { evaluations_per_dim: 200, ..GreedySettings::default() },
             paper_steps_per_dim: 200,
             ..SelectionSettings::default()

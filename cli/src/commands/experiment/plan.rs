@@ -27,6 +27,9 @@ pub enum StrategyName {
     /// UBO-Boltz with the GLIE schedule (β grows as log(t + 1), greedy in the limit): not in
     /// the paper's figures, but the variant to try where the sampler explores too long.
     UboBoltzGlie,
+    /// robopt's default: UBO_BOLTZ under the robust preset (learned observation noise,
+    /// ĝ + κ·s_g recommendation, adaptive Boltzmann temperature, separated draws).
+    Robust,
     /// The Sobol sequence (a model-free baseline).
     Sobol,
     /// Uniform random (a model-free baseline).
@@ -34,11 +37,12 @@ pub enum StrategyName {
 }
 
 impl StrategyName {
-    const ALL: [(StrategyName, &'static str); 6] = [
+    const ALL: [(StrategyName, &'static str); 7] = [
         (StrategyName::Bo, "bo"),
         (StrategyName::Ubo, "ubo"),
         (StrategyName::UboBoltz, "ubo-boltz"),
         (StrategyName::UboBoltzGlie, "ubo-boltz-glie"),
+        (StrategyName::Robust, "robust"),
         (StrategyName::Sobol, "sobol"),
         (StrategyName::Random, "random"),
     ];
@@ -53,12 +57,33 @@ impl StrategyName {
         self == StrategyName::UboBoltzGlie
     }
 
+    /// The preset of the study: the paper's for the paper's methods (so their runs stay the
+    /// reproduction of docs/results.md), robopt's robust defaults for `robust`.
+    pub fn preset(self) -> pb::Preset {
+        match self {
+            StrategyName::Robust => pb::Preset::Robust,
+            _ => pb::Preset::Paper,
+        }
+    }
+
+    /// The Boltzmann sampler the method asks for: the paper's methods keep the
+    /// importance-resampling sampler their recorded runs used (it samples the paper's
+    /// density, ~10× faster than its Metropolis–Hastings chain); `robust` takes its preset's.
+    pub fn sampler(self) -> pb::BoltzmannSampler {
+        match self {
+            StrategyName::Robust => pb::BoltzmannSampler::Unspecified,
+            _ => pb::BoltzmannSampler::ImportanceResampling,
+        }
+    }
+
     /// The wire enum.
     pub fn proto(self) -> pb::Strategy {
         match self {
             StrategyName::Bo => pb::Strategy::Bo,
             StrategyName::Ubo => pb::Strategy::Ubo,
-            StrategyName::UboBoltz | StrategyName::UboBoltzGlie => pb::Strategy::UboBoltz,
+            StrategyName::UboBoltz | StrategyName::UboBoltzGlie | StrategyName::Robust => {
+                pb::Strategy::UboBoltz
+            }
             StrategyName::Sobol => pb::Strategy::Sobol,
             StrategyName::Random => pb::Strategy::Random,
         }

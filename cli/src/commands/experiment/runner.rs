@@ -140,6 +140,8 @@ impl Runner {
             initial_trials: self.settings.initial,
             seed: Some(seeds.study),
             glie_schedule: method.strategy.glie(),
+            preset: method.strategy.preset() as i32,
+            boltzmann_sampler: method.strategy.sampler() as i32,
             ..Default::default()
         });
         spec

@@ -198,14 +198,18 @@ pub fn markdown(settings: &Settings, curves: &[Curve]) -> String {
 /// The paper's claims as method pairs (first, second): UBO beats BO, UBO-Boltz beats UBO,
 /// and four workers match one at equal evaluations in less time; then the comparison a user
 /// choosing a method wants, UBO-Boltz against plain BO; and the GLIE variant against both
-/// (pairs whose methods did not run are left out).
-pub const CLAIMS: [(&str, &str); 6] = [
+/// (pairs whose methods did not run are left out); then robopt's robust default against
+/// plain BO, the paper's UBO-Boltz, and with four workers against one.
+pub const CLAIMS: [(&str, &str); 9] = [
     ("ubo", "bo"),
     ("ubo-boltz", "ubo"),
     ("ubo-boltz-x4", "ubo-boltz"),
     ("ubo-boltz", "bo"),
     ("ubo-boltz-glie", "ubo-boltz"),
     ("ubo-boltz-glie", "bo"),
+    ("robust", "bo"),
+    ("robust", "ubo-boltz"),
+    ("robust-x4", "robust"),
 ];
 
 /// A paired comparison of two methods over the repetitions both finished.
