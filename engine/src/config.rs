@@ -162,6 +162,9 @@ pub struct AlgorithmSettings {
     /// Whether Boltzmann draws of one call, and draws near pending trials, are redrawn when
     /// they land within the input-noise ball of each other.
     pub separate_draws: bool,
+    /// Whether the GP is fitted at the executed parameters workers report (a model of f,
+    /// integrated over the noise) rather than at the intended ones (a noisy model of g).
+    pub use_executed_parameters: bool,
 }
 
 /// ESS share of the robust preset's adaptive Boltzmann density: the policy samples from
@@ -195,6 +198,7 @@ impl AlgorithmSettings {
             boltzmann_sampler: BoltzmannSampler::MetropolisHastings,
             recommendation_kappa: 0.0,
             separate_draws: false,
+            use_executed_parameters: false,
         }
     }
 
@@ -210,6 +214,7 @@ impl AlgorithmSettings {
             boltzmann_sampler: BoltzmannSampler::ImportanceResampling,
             recommendation_kappa: ROBUST_RECOMMENDATION_KAPPA,
             separate_draws: true,
+            use_executed_parameters: true,
             ..Self::paper_defaults(strategy, dim)
         }
     }

@@ -12,7 +12,7 @@
 mod model_based;
 
 pub use crate::config::BoltzmannSampler;
-pub use model_based::{ModelStrategy, SelectionSettings, MAX_REDRAWS};
+pub use model_based::{ModelStrategy, SelectionSettings};
 
 use crate::config::{AlgorithmSettings, StrategyKind};
 use crate::rng::EngineRng;
@@ -21,13 +21,25 @@ use crate::{sobol, EngineError};
 use rand::Rng;
 use std::sync::Arc;
 
-/// One completed evaluation: the intended point (unit cube) and its value (minimized).
+/// One completed evaluation: the intended point (unit cube), its value (minimized), and
+/// where it actually ran if the worker said so.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Observation {
     /// Where the trial was meant to be evaluated, in the unit cube.
     pub x: UnitPoint,
     /// The observed value, oriented for minimization.
     pub y: f64,
+    /// Where it was executed (unit cube), when the worker reported it. Then y = f(executed)
+    /// and the GP models f there, integrating the input noise itself; without it y is a
+    /// noisy sample of g(x) = E f(x + ε) and the GP is fitted at x.
+    pub executed: Option<UnitPoint>,
+}
+
+impl Observation {
+    /// Where the model places this observation: the executed point if known, else x.
+    pub fn model_point(&self) -> &UnitPoint {
+        self.executed.as_ref().filter(|e| e.0.len() == self.x.0.len()).unwrap_or(&self.x)
+    }
 }
 
 /// The completed history a model is fitted to, in trial order.
@@ -276,9 +288,9 @@ mod tests {
     fn data() -> Dataset {
         Dataset {
             observations: vec![
-                Observation { x: UnitPoint(vec![0.1, 0.2]), y: 3.0 },
-                Observation { x: UnitPoint(vec![0.3, 0.2]), y: -1.0 },
-                Observation { x: UnitPoint(vec![0.5, 0.2]), y: 2.0 },
+                Observation { x: UnitPoint(vec![0.1, 0.2]), y: 3.0, executed: None },
+                Observation { x: UnitPoint(vec![0.3, 0.2]), y: -1.0, executed: None },
+                Observation { x: UnitPoint(vec![0.5, 0.2]), y: 2.0, executed: None },
             ],
         }
     }

@@ -91,7 +91,7 @@ fn run(kind: StrategyKind, seed: u64) -> f64 {
         let ctx = ProposalContext { next_trial_index: n, pending: &[] };
         let x = model.propose(&ctx, 1, &mut stage_rng(seed, n, Stage::Propose, 0)).expect("propose")[0].0[0];
         let executed = x + noise.sample(&mut noise_rng);
-        data.observations.push(Observation { x: UnitPoint(vec![x]), y: -rkhs(executed) });
+        data.observations.push(Observation { x: UnitPoint(vec![x]), y: -rkhs(executed), executed: None });
     }
     let n = data.observations.len() as u64;
     let model = strategy.fit(&data, warm.as_ref(), &mut stage_rng(seed, n, Stage::Fit, 0)).expect("fit");

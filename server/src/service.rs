@@ -127,6 +127,23 @@ fn user_point(space: &SearchSpace, values: &HashMap<String, f64>) -> Result<User
     Ok(UserPoint(point))
 }
 
+/// Where a trial ran, in the unit cube: its reported executed parameters, the intended value
+/// for any parameter the worker left out. `None` when nothing was reported, or when a value
+/// has no place in the cube (e.g. ≤ 0 on a log scale).
+fn executed_point(space: &SearchSpace, intended: &UserPoint, executed: &HashMap<String, f64>) -> Option<UnitPoint> {
+    if executed.is_empty() {
+        return None;
+    }
+    let values = space
+        .parameters()
+        .iter()
+        .zip(&intended.0)
+        .map(|(parameter, &value)| executed.get(&parameter.name).copied().unwrap_or(value))
+        .collect();
+    let unit = space.to_unit(&UserPoint(values));
+    unit.0.iter().all(|v| v.is_finite()).then_some(unit)
+}
+
 fn sorted<'a>(names: &HashSet<&'a str>) -> Vec<&'a str> {
     let mut names: Vec<_> = names.iter().copied().collect();
     names.sort_unstable();
@@ -253,8 +270,11 @@ impl OptimizerService {
                 continue;
             }
             let (Some(value), Ok(x)) = (trial.value, user_point(space, &trial.parameters)) else { continue };
-            data.observations
-                .push(Observation { x: space.to_unit(&x), y: if maximize { -value } else { value } });
+            data.observations.push(Observation {
+                x: space.to_unit(&x),
+                y: if maximize { -value } else { value },
+                executed: executed_point(space, &x, &trial.executed_parameters),
+            });
             ids.push(trial.id);
         }
         (data, ids)

@@ -231,6 +231,7 @@ pub fn resolve(raw: &pb::StudySpec) -> Result<pb::StudySpec, String> {
     algorithm.recommendation_kappa.get_or_insert(defaults.recommendation_kappa);
     algorithm.boltzmann_ess_share.get_or_insert(ROBUST_ESS_SHARE);
     algorithm.separate_draws.get_or_insert(defaults.separate_draws);
+    algorithm.use_executed_parameters.get_or_insert(defaults.use_executed_parameters);
     if algorithm.kernel == pb::Kernel::Unspecified as i32 {
         algorithm.kernel = pb::Kernel::Spartan as i32;
     }
@@ -323,6 +324,9 @@ pub fn engine_view(spec: &pb::StudySpec) -> Result<(SearchSpace, AlgorithmSettin
     }
     if let Some(separate) = algorithm.separate_draws {
         settings.separate_draws = separate;
+    }
+    if let Some(executed) = algorithm.use_executed_parameters {
+        settings.use_executed_parameters = executed;
     }
     settings.glie_schedule = algorithm.glie_schedule;
     settings.output_scaling = match pb::OutputScaling::try_from(algorithm.output_scaling) {

@@ -50,6 +50,7 @@ pub async fn run(cli: &Cli, args: &DemoArgs) -> anyhow::Result<String> {
         seed: args.seed,
         socket: None,
         socket_timeout: 60.0,
+        algorithm: None,
     };
     let Plan { evaluator, methods, settings, reps, out } = Plan::from_args(&experiment)?;
     let outcome = execute(cli, evaluator, settings, &methods, reps, &out, ExecuteMode::Fresh).await?;
@@ -117,6 +118,7 @@ mod tests {
             mc: 1000,
             metric_every: 5,
             seed: 1,
+            algorithm: None,
         };
         let run = RunRecord {
             method: "ubo-boltz-x4".into(),
@@ -132,6 +134,7 @@ mod tests {
                 parameters: vec![0.1234, 0.9],
                 method: "unscented_incumbent".into(),
                 robust_value: Some(1.5),
+                robust_std_dev: None,
                 observed_value: 1.25,
                 g: 1.75,
                 g_std_dev: 0.5,

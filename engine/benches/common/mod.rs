@@ -72,7 +72,7 @@ pub fn dataset(n: usize, dim: usize) -> Dataset {
                     .enumerate()
                     .map(|(j, v)| (v + 0.013 * ((i * 7 + j * 3) % 11) as f64).fract())
                     .collect();
-            Observation { y: objective(&x), x: UnitPoint(x) }
+            Observation { y: objective(&x), x: UnitPoint(x), executed: None }
         })
         .collect();
     Dataset { observations }

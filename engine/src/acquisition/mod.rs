@@ -552,7 +552,7 @@ mod tests {
         let model = ModelSettings::from_algorithm(&algorithm);
         let observations = crate::sobol::points(2, 0, 12)
             .into_iter()
-            .map(|x| Observation { y: (4.0 * x.0[0]).sin() + x.0[1] * x.0[1], x })
+            .map(|x| Observation { y: (4.0 * x.0[0]).sin() + x.0[1] * x.0[1], x, executed: None })
             .collect();
         let data = Dataset { observations };
         // Two hyperparameter samples, so the mixture term matters too.

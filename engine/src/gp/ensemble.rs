@@ -30,6 +30,9 @@ pub struct ModelSettings {
     pub observation_noise: f64,
     /// Learn log σ_n² as one more hyperparameter (prior in [`crate::hyper`]).
     pub learn_observation_noise: bool,
+    /// Fit the GP at the executed points of observations that have one (a model of f);
+    /// otherwise every observation sits at its intended point.
+    pub use_executed_points: bool,
     /// Slice-sampling sweeps discarded at every fit (100).
     pub burn_in_sweeps: usize,
     /// Slice-sampling sweeps kept, one GP each (10). MAP always gives one GP.
@@ -49,6 +52,7 @@ impl ModelSettings {
             output_scaling: settings.output_scaling,
             observation_noise: settings.observation_noise,
             learn_observation_noise: settings.learn_observation_noise,
+            use_executed_points: settings.use_executed_parameters,
             burn_in_sweeps: 100,
             n_samples: 10,
             slice: SliceSettings::default(),
@@ -113,14 +117,24 @@ pub struct GpEnsemble {
 fn prepare(
     data: &Dataset,
     dim: usize,
-    scaling: OutputScaling,
+    settings: &ModelSettings,
 ) -> Result<(PointSet, Vec<f64>, OutputTransform), EngineError> {
+    let scaling = settings.output_scaling;
+    let place = |o: &'_ crate::strategy::Observation| {
+        if settings.use_executed_points {
+            o.model_point().0.clone()
+        } else {
+            o.x.0.clone()
+        }
+    };
     if data.observations.is_empty() {
         return Err(EngineError::InvalidSetting("a GP needs at least one observation".into()));
     }
-    let points = PointSet::from_rows(dim, data.observations.iter().map(|o| o.x.0.as_slice()))?;
+    // Executed points, where reported, are where f was observed (see `Observation`).
+    let placed: Vec<Vec<f64>> = data.observations.iter().map(place).collect();
+    let points = PointSet::from_rows(dim, placed.iter().map(Vec::as_slice))?;
     if let Some(bad) =
-        data.observations.iter().position(|o| !o.y.is_finite() || o.x.0.iter().any(|v| !v.is_finite()))
+        data.observations.iter().zip(&placed).position(|(o, p)| !o.y.is_finite() || p.iter().any(|v| !v.is_finite()))
     {
         return Err(EngineError::Numerical(format!(
             "observation {bad} has a non-finite coordinate or value"
@@ -161,7 +175,7 @@ pub fn fit_ensemble(
     rng: &mut EngineRng,
 ) -> Result<GpEnsemble, EngineError> {
     settings.validate(dim)?;
-    let (points, residual, transform) = prepare(data, dim, settings.output_scaling)?;
+    let (points, residual, transform) = prepare(data, dim, settings)?;
     let layout = settings.layout(dim);
     let prior_means = layout.prior().means;
     let warm = warm_start
@@ -211,7 +225,7 @@ impl GpEnsemble {
                 layout.len()
             )));
         }
-        let (points, residual, transform) = prepare(data, dim, settings.output_scaling)?;
+        let (points, residual, transform) = prepare(data, dim, settings)?;
         let members = factorize_members(&layout, points, &residual, transform, &samples)?;
         Ok(GpEnsemble {
             settings: settings.clone(),
@@ -233,7 +247,7 @@ impl GpEnsemble {
     /// that must serve a Suggest after more reports arrived, and for Kriging-believer
     /// fantasies. Outputs are re-standardized on the new data; no sampling happens.
     pub fn condition_on(&self, data: &Dataset) -> Result<GpEnsemble, EngineError> {
-        let (points, residual, transform) = prepare(data, self.dim(), self.settings.output_scaling)?;
+        let (points, residual, transform) = prepare(data, self.dim(), &self.settings)?;
         let members = factorize_members(&self.layout, points, &residual, transform, &self.samples)?;
         Ok(GpEnsemble {
             settings: self.settings.clone(),
@@ -384,7 +398,7 @@ mod tests {
             .map(|_| {
                 let x: Vec<f64> = (0..dim).map(|_| rng.random::<f64>()).collect();
                 let y = x.iter().map(|v| (3.0 * v).sin()).sum::<f64>() + 2.0 * (x[0] - 0.3).powi(2);
-                Observation { x: UnitPoint(x), y }
+                Observation { x: UnitPoint(x), y, executed: None }
             })
             .collect();
         Dataset { observations }
@@ -397,7 +411,7 @@ mod tests {
             .into_iter()
             .map(|x| {
                 let y = x.0.iter().map(|v| (3.0 * v).sin()).sum::<f64>() + 2.0 * (x.0[0] - 0.3).powi(2);
-                Observation { x, y }
+                Observation { x, y, executed: None }
             })
             .collect();
         Dataset { observations }
@@ -424,8 +438,8 @@ mod tests {
         model.observation_noise = 0.01;
         let data = Dataset {
             observations: vec![
-                Observation { x: UnitPoint(vec![0.2]), y: 1.0 },
-                Observation { x: UnitPoint(vec![0.6]), y: -1.0 },
+                Observation { x: UnitPoint(vec![0.2]), y: 1.0, executed: None },
+                Observation { x: UnitPoint(vec![0.6]), y: -1.0, executed: None },
             ],
         };
         let ensemble = GpEnsemble::from_samples(&data, 1, &model, vec![vec![0.5_f64.ln()]]).expect("fit");
@@ -623,7 +637,7 @@ mod tests {
 
     #[test]
     fn a_single_observation_is_enough_for_both_methods() {
-        let data = Dataset { observations: vec![Observation { x: UnitPoint(vec![0.3, 0.7]), y: 4.0 }] };
+        let data = Dataset { observations: vec![Observation { x: UnitPoint(vec![0.3, 0.7]), y: 4.0, executed: None }] };
         for method in [HyperparameterMethod::Mcmc, HyperparameterMethod::Map] {
             let model = settings(KernelKind::Spartan, method);
             let ensemble = fit_ensemble(&data, 2, &model, None, &mut rng(2)).expect("fit");
@@ -682,7 +696,7 @@ mod tests {
         let mcmc_model = ModelSettings { hyperparameters: HyperparameterMethod::Mcmc, ..mcmc_model };
         let map = fit_ensemble(&data, 2, &map_model, None, &mut rng(5)).expect("map");
         let mcmc = fit_ensemble(&data, 2, &mcmc_model, None, &mut rng(5)).expect("mcmc");
-        let (points, residual, _) = prepare(&data, 2, map_model.output_scaling).expect("data");
+        let (points, residual, _) = prepare(&data, 2, &map_model).expect("data");
         let layout = map_model.layout(2);
         let prior_mean = layout.prior().means;
         let mut target = HyperTarget::new(layout.clone(), points, residual, &prior_mean);
@@ -747,7 +761,7 @@ mod tests {
         assert_relative_eq!(averaged[1], by_hand[1], epsilon = 1e-12);
         // A Kriging-believer fantasy: one more observation at the predicted mean.
         let mut more = data.clone();
-        more.observations.push(Observation { x: UnitPoint(vec![0.2, 0.4]), y: averaged[0] });
+        more.observations.push(Observation { x: UnitPoint(vec![0.2, 0.4]), y: averaged[0], executed: None });
         let conditioned = ensemble.condition_on(&more).expect("condition");
         let fresh = GpEnsemble::from_samples(&more, 2, &model, ensemble.hyperparameter_samples().to_vec())
             .expect("fresh");

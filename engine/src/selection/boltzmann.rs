@@ -289,10 +289,50 @@ impl ImportanceResampler {
         self.effective_size
     }
 
+    /// One draw from p restricted to outside the boxes of half-widths `radii` around
+    /// `centres` (`k × d`): a candidate outside them picked ∝ weight, then moved by kernel
+    /// steps of `target`, which the caller wraps in [`super::Excluding`] so moves into a box
+    /// are rejected. If every candidate is excluded, an unrestricted draw.
+    pub fn draw_excluding(
+        &self,
+        target: &mut dyn LogTarget,
+        centres: &[f64],
+        radii: &[f64],
+        rng: &mut EngineRng,
+    ) -> Vec<f64> {
+        if centres.is_empty() {
+            return self.draw(target, rng);
+        }
+        let mut previous = 0.0;
+        let mut running = 0.0;
+        let restricted: Vec<f64> = self
+            .cumulative
+            .iter()
+            .zip(self.candidates.chunks_exact(self.dim))
+            .map(|(&c, point)| {
+                let weight = c - previous;
+                previous = c;
+                if !super::excluded(centres, radii, point) {
+                    running += weight;
+                }
+                running
+            })
+            .collect();
+        if running <= 0.0 {
+            return self.draw(target, rng);
+        }
+        let normalized: Vec<f64> = restricted.iter().map(|c| c / running).collect();
+        self.move_from(pick(&normalized, rng), target, rng)
+    }
+
     /// One draw from p: a candidate picked ∝ weight, then moved by the kernel steps.
     /// Repeated calls give independent draws given the set.
     pub fn draw(&self, target: &mut dyn LogTarget, rng: &mut EngineRng) -> Vec<f64> {
         let idx = pick(&self.cumulative, rng);
+        self.move_from(idx, target, rng)
+    }
+
+    fn move_from(&self, idx: usize, target: &mut dyn LogTarget, rng: &mut EngineRng) -> Vec<f64> {
         let mut state = self.candidates[idx * self.dim..(idx + 1) * self.dim].to_vec();
         let mut log_value = self.log_values[idx];
         let mut scratch = vec![0.0; self.dim];
@@ -398,6 +438,44 @@ mod tests {
     use crate::selection::greedy::{self, GreedySettings};
     use crate::selection::FnTarget;
     use rand::SeedableRng;
+
+    #[test]
+    fn the_tempered_effective_size_has_its_closed_form_and_falls_with_beta() {
+        // k candidates at ℓ = 0 and m − k at ℓ = −1: ESS(β) = (k + (m−k)e^{−β})² / (k + (m−k)e^{−2β}).
+        let (m, k) = (128usize, 4usize);
+        let logs: Vec<f64> = (0..m).map(|i| if i < k { 0.0 } else { -1.0 }).collect();
+        let closed = |beta: f64| {
+            let (kf, rest) = (k as f64, (m - k) as f64);
+            (kf + rest * (-beta).exp()).powi(2) / (kf + rest * (-2.0 * beta).exp())
+        };
+        let mut previous = f64::INFINITY;
+        for beta in [0.0, 0.5, 1.0, 2.0, 5.0, 20.0] {
+            let ess = tempered_effective_size(&logs, beta);
+            assert!((ess - closed(beta)).abs() < 1e-9 * closed(beta), "β = {beta}");
+            assert!(ess <= previous);
+            previous = ess;
+        }
+        assert!((tempered_effective_size(&logs, 0.0) - m as f64).abs() < 1e-9);
+        // −∞ entries carry no weight; all −∞ means nothing to sample.
+        assert!((tempered_effective_size(&[0.0, f64::NEG_INFINITY], 1.0) - 1.0).abs() < 1e-12);
+        assert_eq!(tempered_effective_size(&[f64::NEG_INFINITY; 3], 1.0), 0.0);
+    }
+
+    #[test]
+    fn adaptive_beta_hits_the_target_share_and_never_goes_below_its_floor() {
+        let (m, k) = (128usize, 4usize);
+        let logs: Vec<f64> = (0..m).map(|i| if i < k { 0.0 } else { -1.0 }).collect();
+        // At β = 1 the ESS is ≈ 89 of 128: far more than 5%; the answer sits at 6.4.
+        let beta = adaptive_beta(&logs, 0.05, 1.0);
+        let ess = tempered_effective_size(&logs, beta);
+        assert!(beta > 1.0 && (ess - 6.4).abs() < 1e-6, "β = {beta}, ESS = {ess}");
+        // A landscape already sharper than the target keeps the floor.
+        let sharp: Vec<f64> = (0..m).map(|i| if i == 0 { 0.0 } else { -30.0 }).collect();
+        assert_eq!(adaptive_beta(&sharp, 0.05, 1.0), 1.0);
+        // Ties at the top (k = 10 > 6.4) cannot be split: the cap is returned.
+        let tied: Vec<f64> = (0..m).map(|i| if i < 10 { 0.0 } else { -1.0 }).collect();
+        assert!((adaptive_beta(&tied, 0.05, 1.0) - 1e6).abs() < 1e-3);
+    }
 
     /// An EI-like landscape on [0, 1]: a narrow peak, a broad bump and a small floor.
     fn acquisition_1d(x: f64) -> f64 {

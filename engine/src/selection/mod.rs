@@ -188,14 +188,34 @@ pub struct Excluding<'t> {
     inner: &'t mut dyn LogTarget,
     /// Excluded centres, `k × d` row-major.
     centres: Vec<f64>,
-    radius: f64,
+    /// Half-widths of the excluded box per dimension.
+    radii: Vec<f64>,
 }
 
 impl<'t> Excluding<'t> {
     /// `inner` without the max-norm balls of `radius` around `centres` (`k × d` row-major).
     pub fn new(inner: &'t mut dyn LogTarget, centres: Vec<f64>, radius: f64) -> Self {
-        Self { inner, centres, radius }
+        let radii = vec![radius; inner.dim()];
+        Self { inner, centres, radii }
     }
+
+    /// `inner` without the boxes of half-widths `radii` (one per dimension) around
+    /// `centres`: the Boltzmann draws' exclusion of each other's input-noise ball.
+    pub fn with_radii(inner: &'t mut dyn LogTarget, centres: Vec<f64>, radii: Vec<f64>) -> Self {
+        Self { inner, centres, radii }
+    }
+
+    /// Whether `point` lies in an excluded box.
+    pub fn excludes(&self, point: &[f64]) -> bool {
+        excluded(&self.centres, &self.radii, point)
+    }
+}
+
+/// Whether `point` lies within the box of half-widths `radii` of one of `centres` (`k × d`).
+pub(crate) fn excluded(centres: &[f64], radii: &[f64], point: &[f64]) -> bool {
+    let dim = point.len();
+    dim > 0
+        && centres.chunks_exact(dim).any(|c| c.iter().zip(point).zip(radii).all(|((a, b), r)| (a - b).abs() < *r))
 }
 
 impl LogTarget for Excluding<'_> {
@@ -207,11 +227,7 @@ impl LogTarget for Excluding<'_> {
         self.inner.log_values(points, out);
         let dim = self.inner.dim();
         for (point, value) in points.chunks_exact(dim).zip(out.iter_mut()) {
-            let excluded = self
-                .centres
-                .chunks_exact(dim)
-                .any(|c| c.iter().zip(point).all(|(a, b)| (a - b).abs() < self.radius));
-            if excluded {
+            if excluded(&self.centres, &self.radii, point) {
                 *value = f64::NEG_INFINITY;
             }
         }

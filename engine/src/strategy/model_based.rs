@@ -52,12 +52,6 @@ use std::sync::{Arc, OnceLock};
 /// model is confident and the only EI left is a sliver next to its predicted minimum.
 pub const MIN_SEPARATION: f64 = 0.005;
 
-/// A Boltzmann draw that lands within the noise ball of a pending trial or of an earlier
-/// draw of the same call is redrawn up to this many times (then kept): concurrent workers
-/// evaluating one point twice learn nothing about g that one evaluation and its noise
-/// model do not.
-pub const MAX_REDRAWS: usize = 32;
-
 /// How the model-based strategies search and sample; defaults follow the paper where it
 /// gives a number.
 #[derive(Debug, Clone, PartialEq)]
@@ -371,7 +365,7 @@ impl ModelFit {
                     "the posterior mean at a pending point is not finite".into(),
                 ));
             }
-            data.observations.push(Observation { x: x.clone(), y });
+            data.observations.push(Observation { x: x.clone(), y, executed: None });
         }
         ensemble.condition_on(&data)
     }
@@ -475,8 +469,9 @@ impl ModelFit {
     }
 
     /// `count` Boltzmann draws from p ∝ exp(β ln UEI) (or the tempered form), independent
-    /// given the fit; with `separate_draws`, redrawn (up to [`MAX_REDRAWS`] times) when they
-    /// land within the noise ball of a `pending` point or of an earlier draw.
+    /// given the fit; with `separate_draws`, each from p outside the noise balls of the
+    /// `pending` points and the earlier draws (two evaluations within one noise ball tell
+    /// about g little more than one does).
     fn propose_boltzmann(
         &self,
         ensemble: &GpEnsemble,
@@ -496,25 +491,25 @@ impl ModelFit {
         };
         let mut target = AcquisitionTarget::new(&acquisition, TargetScale::Boltzmann(state.density));
         let steps = self.config.selection.paper_steps_per_dim * dim;
-        let mut taken: Vec<Vec<f64>> = pending.iter().filter(|p| p.0.len() == dim).map(|p| p.0.clone()).collect();
+        let mut taken: Vec<f64> = Vec::new();
+        if !state.separation.is_empty() {
+            taken.extend(pending.iter().filter(|p| p.0.len() == dim).flat_map(|p| p.0.iter().copied()));
+        }
         let mut draws = Vec::with_capacity(count);
         for _ in 0..count {
-            let mut attempt = 0;
-            let point = loop {
-                let point = match &state.resampler {
-                    Some(resampler) => resampler.draw(&mut target, rng),
-                    None => boltzmann::metropolis_hastings_draw(&mut target, &state.start, steps, rng),
-                };
-                attempt += 1;
-                let crowded = !state.separation.is_empty()
-                    && taken.iter().any(|t| {
-                        t.iter().zip(&point).zip(&state.separation).all(|((a, b), r)| (a - b).abs() < *r)
-                    });
-                if !crowded || attempt > MAX_REDRAWS {
-                    break point;
+            // Each draw is from p restricted to outside the noise balls of the pending trials
+            // and the earlier draws: candidates inside are not picked, moves into them are
+            // rejected (an exact sample of the restricted density).
+            let mut excluding = Excluding::with_radii(&mut target, taken.clone(), state.separation.clone());
+            let point = match &state.resampler {
+                Some(resampler) => {
+                    resampler.draw_excluding(&mut excluding, &taken, &state.separation, rng)
                 }
+                None => boltzmann::metropolis_hastings_draw(&mut excluding, &state.start, steps, rng),
             };
-            taken.push(point.clone());
+            if !state.separation.is_empty() {
+                taken.extend_from_slice(&point);
+            }
             draws.push(UnitPoint(point));
         }
         Ok(draws)
@@ -625,7 +620,7 @@ mod tests {
         Dataset {
             observations: sobol::points(1, 0, n)
                 .into_iter()
-                .map(|x| Observation { y: objective(x.0[0]), x })
+                .map(|x| Observation { y: objective(x.0[0]), x, executed: None })
                 .collect(),
         }
     }
@@ -704,6 +699,45 @@ mod tests {
             assert_eq!(a, b, "{kind:?}");
             assert!(a.iter().all(|p| p.0.len() == 1 && (0.0..=1.0).contains(&p.0[0])));
         }
+    }
+
+    /// Smallest max-norm distance between two of `points`, and from any of them to `others`.
+    fn closest(points: &[UnitPoint], others: &[UnitPoint]) -> f64 {
+        let distance = |a: &UnitPoint, b: &UnitPoint| a.0.iter().zip(&b.0).map(|(u, v)| (u - v).abs()).fold(0.0, f64::max);
+        let mut best = f64::INFINITY;
+        for (i, p) in points.iter().enumerate() {
+            for q in points[..i].iter().chain(others) {
+                best = best.min(distance(p, q));
+            }
+        }
+        best
+    }
+
+    #[test]
+    fn separated_boltzmann_draws_stay_out_of_each_others_noise_ball() {
+        let data = dataset(10);
+        let noise = 0.02;
+        let build = |separate: bool| {
+            let mut settings = AlgorithmSettings::robust_defaults(StrategyKind::UboBoltz, 1);
+            settings.input_noise = vec![noise];
+            settings.initial_trials = 5;
+            settings.separate_draws = separate;
+            let mut model = ModelSettings::from_algorithm(&settings);
+            model.hyperparameters = HyperparameterMethod::Map;
+            ModelStrategy::with_model(&settings, 1, model, SelectionSettings::default()).unwrap()
+        };
+        let pending = [UnitPoint(vec![0.8])];
+        let (mut together, mut apart) = (f64::INFINITY, f64::INFINITY);
+        for seed in 0..6 {
+            let free = propose(fit(&build(false), &data, seed).as_ref(), 10, &pending, 6, seed);
+            together = together.min(closest(&free, &pending));
+            let separated = propose(fit(&build(true), &data, seed).as_ref(), 10, &pending, 6, seed);
+            apart = apart.min(closest(&separated, &pending));
+        }
+        // The adaptive density is sharp here: independent draws crowd one another, separated
+        // ones keep a noise radius from each other and from the pending trial.
+        assert!(together < noise, "independent draws were {together} apart at the closest");
+        assert!(apart >= noise, "separated draws came {apart} close");
     }
 
     #[test]
@@ -812,7 +846,7 @@ mod tests {
         let strategy = strategy(StrategyKind::Ubo, 0.02, HyperparameterMethod::Map);
         let mut data = dataset(5);
         for y in [0.1, -0.2, 0.3] {
-            data.observations.push(Observation { x: UnitPoint(vec![0.42]), y });
+            data.observations.push(Observation { x: UnitPoint(vec![0.42]), y, executed: None });
         }
         let fit = ModelFit::new(Arc::clone(&strategy.config), data.clone(), None, 0);
         assert!(fit.is_stuck(&[0.4201]));

@@ -81,6 +81,10 @@ pub struct ExperimentArgs {
     /// Seconds to wait for a socket evaluator's reply.
     #[arg(long, default_value_t = 60.0, value_name = "SECONDS")]
     pub socket_timeout: f64,
+    /// AlgorithmConfig fields in proto3 JSON laid over every method's, for ablations, e.g.
+    /// '{"recommendationKappa": 0}' (recorded in experiment.json; a resumed run must match).
+    #[arg(long, value_name = "JSON")]
+    pub algorithm: Option<String>,
 }
 
 /// Whether finished runs already in the output directory count.
@@ -197,6 +201,22 @@ fn settings_for(args: &ExperimentArgs, evaluator: &dyn Evaluator) -> anyhow::Res
     if args.initial == Some(0) {
         problems.push("--initial must be at least 1".to_string());
     }
+    let algorithm = match &args.algorithm {
+        None => None,
+        Some(text) => match serde_json::from_str::<serde_json::Value>(text) {
+            Ok(value @ serde_json::Value::Object(_)) => {
+                // Check it now: every field must be an AlgorithmConfig field of the right type.
+                if let Err(error) = robopt_client::json::from_value::<robopt_client::pb::AlgorithmConfig>(value.clone()) {
+                    problems.push(format!("--algorithm is not an AlgorithmConfig: {error}"));
+                }
+                Some(value)
+            }
+            _ => {
+                problems.push("--algorithm must be a JSON object of AlgorithmConfig fields".to_string());
+                None
+            }
+        },
+    };
     if !problems.is_empty() {
         return Err(usage(problems.join("; ")));
     }
@@ -210,6 +230,7 @@ fn settings_for(args: &ExperimentArgs, evaluator: &dyn Evaluator) -> anyhow::Res
         mc: args.mc,
         metric_every: args.metric_every,
         seed: args.seed,
+        algorithm,
     })
 }
 

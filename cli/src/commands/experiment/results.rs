@@ -33,6 +33,10 @@ pub struct Settings {
     pub metric_every: u64,
     /// Experiment seed.
     pub seed: u64,
+    /// Proto3-JSON fields of `AlgorithmConfig` laid over every method's (`--algorithm`), for
+    /// ablations; absent in the paper's protocol.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub algorithm: Option<serde_json::Value>,
 }
 
 impl Settings {
@@ -53,6 +57,8 @@ impl Settings {
         compare("mc", self.mc.to_string(), other.mc.to_string());
         compare("metric-every", self.metric_every.to_string(), other.metric_every.to_string());
         compare("seed", self.seed.to_string(), other.seed.to_string());
+        let show = |v: &Option<serde_json::Value>| v.as_ref().map_or("none".to_string(), ToString::to_string);
+        compare("algorithm", show(&self.algorithm), show(&other.algorithm));
         differences
     }
 }
@@ -74,6 +80,9 @@ pub struct Checkpoint {
     pub method: String,
     /// The model's estimate ĝ, if it gave one.
     pub robust_value: Option<f64>,
+    /// The model's standard deviation s_g of that estimate (absent in older runs).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub robust_std_dev: Option<f64>,
     /// The value observed at the trial.
     pub observed_value: f64,
     /// The integrated outcome g(x) = mean of f(x + ε_j) over the repetition's perturbations.
@@ -285,6 +294,7 @@ mod tests {
             mc: 100,
             metric_every: 1,
             seed: 1,
+            algorithm: None,
         }
     }
 
@@ -322,6 +332,7 @@ mod tests {
                 parameters: vec![0.25],
                 method: "unscented_incumbent".into(),
                 robust_value: None,
+                robust_std_dev: None,
                 observed_value: 1.0,
                 g: 0.9,
                 g_std_dev: 0.1,

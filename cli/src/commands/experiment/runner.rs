@@ -85,7 +85,7 @@ impl Runner {
         }
         let started = Instant::now();
         let study =
-            self.client.create_study(self.spec(&name, method, seeds)).await.context("creating the study")?;
+            self.client.create_study(self.spec(&name, method, seeds)?).await.context("creating the study")?;
         let initial = u64::from(
             study
                 .spec
@@ -131,7 +131,7 @@ impl Runner {
 
     /// The study of a run: the evaluator's box and goal, the method's strategy, the input
     /// noise, the initial design and the repetition's seed.
-    fn spec(&self, name: &str, method: &Method, seeds: RepSeeds) -> pb::StudySpec {
+    fn spec(&self, name: &str, method: &Method, seeds: RepSeeds) -> anyhow::Result<pb::StudySpec> {
         let mut spec = pb::StudySpec { name: name.to_string(), ..Default::default() };
         adopt_evaluator_space(&mut spec, self.evaluator.as_ref());
         spec.algorithm = Some(pb::AlgorithmConfig {
@@ -144,7 +144,10 @@ impl Runner {
             boltzmann_sampler: method.strategy.sampler() as i32,
             ..Default::default()
         });
-        spec
+        if let (Some(overrides), Some(algorithm)) = (&self.settings.algorithm, spec.algorithm.as_mut()) {
+            *algorithm = overlay(algorithm, overrides)?;
+        }
+        Ok(spec)
     }
 
     /// One worker, paused at every checkpoint for an exact recommendation.
@@ -276,6 +279,7 @@ impl Runner {
                         parameters,
                         method: recommendation.method,
                         robust_value: recommendation.robust_value,
+                        robust_std_dev: recommendation.robust_std_dev,
                         observed_value: recommendation.observed_value,
                         g: outcome.mean,
                         g_std_dev: outcome.std_dev,
@@ -286,4 +290,15 @@ impl Runner {
         .await
         .context("the scoring task panicked")?
     }
+}
+
+/// `base` with the fields of the JSON object `overrides` replacing its own (proto3 JSON).
+fn overlay(base: &pb::AlgorithmConfig, overrides: &serde_json::Value) -> anyhow::Result<pb::AlgorithmConfig> {
+    let mut value = robopt_client::json::to_value(base).context("encoding the algorithm")?;
+    if let (Some(target), Some(fields)) = (value.as_object_mut(), overrides.as_object()) {
+        for (key, field) in fields {
+            target.insert(key.clone(), field.clone());
+        }
+    }
+    robopt_client::json::from_value(value).context("--algorithm")
 }

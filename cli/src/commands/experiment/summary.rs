@@ -334,6 +334,7 @@ mod tests {
                     parameters: vec![0.5, 0.25],
                     method: "best_observed".into(),
                     robust_value: None,
+                    robust_std_dev: None,
                     observed_value: g,
                     g,
                     g_std_dev: 0.0,
@@ -395,6 +396,7 @@ mod tests {
             mc: 1,
             metric_every: 5,
             seed: 1,
+            algorithm: None,
         };
         let runs = [
             run("bo", 1, &[(5, 10.0)], 10.0),
@@ -429,6 +431,7 @@ mod tests {
             mc: 100,
             metric_every: 25,
             seed: 1,
+            algorithm: None,
         };
         let runs = [run("bo", 1, &[(0, 1.0), (25, 2.0), (50, 3.0)], 1.0)];
         let text = markdown(&settings, &curves(&["bo".into()], &runs));
