@@ -328,6 +328,7 @@ pub fn recommendation_details(recommendation: &pb::Recommendation, order: &[Stri
         ("method", recommendation.method.clone()),
         ("observed value", human_number(recommendation.observed_value)),
         ("robust value", recommendation.robust_value.map(human_number).unwrap_or_else(|| "-".to_string())),
+        ("robust std dev", recommendation.robust_std_dev.map(human_number).unwrap_or_else(|| "-".to_string())),
     ];
     for name in order {
         if let Some(value) = recommendation.parameters.get(name) {
@@ -547,13 +548,15 @@ arm   UBO_BOLTZ  MAXIMIZE    2      12         10  2023-11-14T22:13:20Z
             parameters: HashMap::from([("x".into(), 0.3), ("n".into(), 2.0)]),
             robust_value: Some(0.123_456_7),
             observed_value: 0.1,
-            method: "unscented_incumbent".into(),
+            method: "robust_incumbent".into(),
+            robust_std_dev: Some(0.02),
         };
         let expected = "\
 trial:           7
-method:          unscented_incumbent
+method:          robust_incumbent
 observed value:  0.1
 robust value:    0.123457
+robust std dev:  0.02
 x:               0.3
 n:               2
 ";

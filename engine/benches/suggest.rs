@@ -18,7 +18,7 @@ mod common;
 
 use common::{fresh, prepare, refit, suggest, Case, Prepared};
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
-use robopt_engine::config::{HyperparameterMethod, StrategyKind};
+use robopt_engine::config::{HyperparameterMethod, Preset, StrategyKind};
 use robopt_engine::strategy::BoltzmannSampler;
 use std::time::Duration;
 
@@ -32,6 +32,7 @@ fn cases() -> Vec<Case> {
                 n: 100,
                 dim: 4,
                 sampler: BoltzmannSampler::ImportanceResampling,
+                preset: Preset::Paper,
             });
         }
     }
@@ -39,11 +40,22 @@ fn cases() -> Vec<Case> {
         [(StrategyKind::UboBoltz, HyperparameterMethod::Mcmc), (StrategyKind::Bo, HyperparameterMethod::Map)]
     {
         for n in [25, 50, 200] {
-            cases.push(Case { kind, method, n, dim: 4, sampler: BoltzmannSampler::ImportanceResampling });
+            cases.push(Case { kind, method, n, dim: 4, sampler: BoltzmannSampler::ImportanceResampling, preset: Preset::Paper });
         }
         for dim in [1, 2] {
-            cases.push(Case { kind, method, n: 100, dim, sampler: BoltzmannSampler::ImportanceResampling });
+            cases.push(Case { kind, method, n: 100, dim, sampler: BoltzmannSampler::ImportanceResampling, preset: Preset::Paper });
         }
+    }
+    // robopt's default beside the paper's settings at the latency target's point.
+    for n in [100, 200] {
+        cases.push(Case {
+            kind: StrategyKind::UboBoltz,
+            method: HyperparameterMethod::Mcmc,
+            n,
+            dim: 4,
+            sampler: BoltzmannSampler::ImportanceResampling,
+            preset: Preset::Robust,
+        });
     }
     cases
 }

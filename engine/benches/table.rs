@@ -18,7 +18,7 @@
 mod common;
 
 use common::{fresh, prepare, refit, suggest, Case};
-use robopt_engine::config::{HyperparameterMethod, StrategyKind};
+use robopt_engine::config::{HyperparameterMethod, Preset, StrategyKind};
 use robopt_engine::strategy::BoltzmannSampler;
 use std::time::{Duration, Instant};
 
@@ -83,7 +83,7 @@ fn main() {
         for method in [HyperparameterMethod::Map, HyperparameterMethod::Mcmc] {
             for &dim in &dims {
                 for &n in &ns {
-                    let case = Case { kind, method, n, dim, sampler: BoltzmannSampler::ImportanceResampling };
+                    let case = Case { kind, method, n, dim, sampler: BoltzmannSampler::ImportanceResampling, preset: Preset::Paper };
                     cases.push(case);
                 }
             }
@@ -96,7 +96,8 @@ fn main() {
             method,
             n: 100,
             dim: 4,
-            sampler: BoltzmannSampler::Paper,
+            sampler: BoltzmannSampler::MetropolisHastings,
+            preset: Preset::Paper,
         });
     }
     for case in cases {

@@ -167,10 +167,12 @@ pub struct AlgorithmSettings {
     pub use_executed_parameters: bool,
 }
 
-/// ESS share of the robust preset's adaptive Boltzmann density: the policy samples from
-/// about 5% of a uniform candidate set (6 of 128 at d = 4). Set once a priori, not tuned
-/// per problem.
-pub const ROBUST_ESS_SHARE: f64 = 0.05;
+/// ESS share of the robust preset's adaptive Boltzmann density: β is raised until about 1%
+/// of a uniform candidate set carries the weight (one or two of 128 at d = 4), so the
+/// policy concentrates on the acquisition's best region and its spread comes from the
+/// sampler's local stage; the paper's β = 1 is the floor. One constant for every problem:
+/// 0.05 explored too long in 4-D (docs/quality.md, michalewicz4 and push4 ablations).
+pub const ROBUST_ESS_SHARE: f64 = 0.01;
 
 /// κ of the robust preset's recommendation ĝ + κ·s_g: one posterior standard deviation of
 /// pessimism, so a point the model has seen once, and luckily, does not win on its mean.

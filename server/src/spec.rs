@@ -390,6 +390,82 @@ mod tests {
         assert_eq!(settings.strategy, StrategyKind::UboBoltz);
     }
 
+    fn spec_with(algorithm: pb::AlgorithmConfig) -> pb::StudySpec {
+        pb::StudySpec {
+            name: "s".into(),
+            parameters: vec![double("a", 0.0, 1.0), double("b", -1.0, 1.0)],
+            algorithm: Some(algorithm),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn the_robust_preset_is_the_default_and_its_settings_come_from_the_engine() {
+        let spec = resolve(&spec_with(pb::AlgorithmConfig { input_noise: vec![0.02], ..Default::default() }))
+            .expect("valid");
+        let algorithm = spec.algorithm.clone().expect("filled");
+        assert_eq!(algorithm.preset, pb::Preset::Robust as i32);
+        assert_eq!(algorithm.boltzmann_form, pb::BoltzmannForm::Adaptive as i32);
+        assert_eq!(algorithm.boltzmann_sampler, pb::BoltzmannSampler::ImportanceResampling as i32);
+        assert!(algorithm.learn_observation_noise);
+        assert_eq!(algorithm.separate_draws, Some(true));
+        assert_eq!(algorithm.use_executed_parameters, Some(true));
+        assert_eq!(resolve(&spec).expect("valid"), spec, "resolving is idempotent");
+        let (_, settings) = engine_view(&spec).expect("valid");
+        let mut expected = AlgorithmSettings::robust_defaults(StrategyKind::UboBoltz, 2);
+        expected.input_noise = vec![0.02, 0.02];
+        expected.initial_trials = 10;
+        assert_eq!(settings, expected);
+        // A fixed noise level given under the robust preset turns learning off.
+        let fixed = resolve(&spec_with(pb::AlgorithmConfig { observation_noise: Some(1e-3), ..Default::default() }))
+            .expect("valid");
+        let (_, settings) = engine_view(&fixed).expect("valid");
+        assert!(!settings.learn_observation_noise);
+        assert_eq!(settings.observation_noise, 1e-3);
+    }
+
+    #[test]
+    fn the_paper_preset_gives_the_papers_settings_and_old_specs_keep_theirs() {
+        let paper = resolve(&spec_with(pb::AlgorithmConfig {
+            preset: pb::Preset::Paper as i32,
+            input_noise: vec![0.02],
+            ..Default::default()
+        }))
+        .expect("valid");
+        let (_, settings) = engine_view(&paper).expect("valid");
+        let mut expected = AlgorithmSettings::paper_defaults(StrategyKind::UboBoltz, 2);
+        expected.input_noise = vec![0.02, 0.02];
+        expected.initial_trials = 10;
+        assert_eq!(settings, expected);
+        assert_eq!(settings.boltzmann_sampler, BoltzmannSampler::MetropolisHastings);
+        // A spec stored before presets existed: paper settings, with the sampler of its day.
+        let mut legacy = paper.clone();
+        let algorithm = legacy.algorithm.as_mut().expect("filled");
+        algorithm.preset = pb::Preset::Unspecified as i32;
+        algorithm.boltzmann_sampler = pb::BoltzmannSampler::Unspecified as i32;
+        algorithm.recommendation_kappa = None;
+        algorithm.separate_draws = None;
+        algorithm.use_executed_parameters = None;
+        algorithm.boltzmann_form = pb::BoltzmannForm::Power as i32;
+        let (_, settings) = engine_view(&legacy).expect("valid");
+        assert_eq!(settings.boltzmann_sampler, BoltzmannSampler::ImportanceResampling);
+        assert_eq!(settings, AlgorithmSettings { boltzmann_sampler: BoltzmannSampler::ImportanceResampling, ..expected });
+    }
+
+    #[test]
+    fn bad_robust_options_are_named() {
+        let error = resolve(&spec_with(pb::AlgorithmConfig {
+            recommendation_kappa: Some(-1.0),
+            boltzmann_ess_share: Some(1.5),
+            preset: 9,
+            ..Default::default()
+        }))
+        .unwrap_err();
+        for field in ["algorithm.recommendation_kappa", "algorithm.boltzmann_ess_share", "algorithm.preset"] {
+            assert!(error.contains(field), "{field} missing from {error}");
+        }
+    }
+
     #[test]
     fn every_violation_is_named_in_one_message() {
         let raw = pb::StudySpec {

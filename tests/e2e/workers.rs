@@ -84,8 +84,10 @@ async fn four_concurrent_workers_complete_a_forty_trial_rover4_study() {
         .await
         .expect("recommendation")
         .into_inner();
-    assert_eq!(rec.method, "unscented_incumbent");
+    // The default (robust) preset answers with argmin ĝ + κ·s_g and says how sure it is.
+    assert_eq!(rec.method, "robust_incumbent");
     assert!(rec.robust_value.is_some_and(f64::is_finite));
+    assert!(rec.robust_std_dev.is_some_and(|s| s.is_finite() && s >= 0.0));
 }
 
 /// Starts the MuJoCo pusher on an ephemeral port; returns the process and its address.

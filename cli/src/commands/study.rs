@@ -61,6 +61,9 @@ pub struct CreateArgs {
     /// How trials are chosen [default: ubo-boltz].
     #[arg(long, value_enum)]
     pub strategy: Option<StrategyArg>,
+    /// The defaults of the optimizer's options [default: robust].
+    #[arg(long, value_enum)]
+    pub preset: Option<PresetArg>,
     /// Input noise σ in unit-cube units: one value, or one per parameter (comma-separated).
     #[arg(long, value_delimiter = ',', value_name = "SIGMA")]
     pub input_noise: Vec<f64>,
@@ -95,6 +98,24 @@ impl From<GoalArg> for pb::Goal {
         match goal {
             GoalArg::Minimize => pb::Goal::Minimize,
             GoalArg::Maximize => pb::Goal::Maximize,
+        }
+    }
+}
+
+/// `--preset`.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum PresetArg {
+    /// robopt's defaults: learned observation noise, robust recommendation, adaptive Boltzmann.
+    Robust,
+    /// The RA-L 2021 paper's settings exactly (for reproductions).
+    Paper,
+}
+
+impl From<PresetArg> for pb::Preset {
+    fn from(preset: PresetArg) -> pb::Preset {
+        match preset {
+            PresetArg::Robust => pb::Preset::Robust,
+            PresetArg::Paper => pb::Preset::Paper,
         }
     }
 }
@@ -216,6 +237,7 @@ pub fn build_spec(mut spec: pb::StudySpec, args: &CreateArgs) -> anyhow::Result<
         spec.lease_seconds = Some(lease_seconds);
     }
     let has_algorithm_flags = args.strategy.is_some()
+        || args.preset.is_some()
         || !args.input_noise.is_empty()
         || args.initial_trials.is_some()
         || args.seed.is_some();
@@ -223,6 +245,9 @@ pub fn build_spec(mut spec: pb::StudySpec, args: &CreateArgs) -> anyhow::Result<
         let algorithm = spec.algorithm.get_or_insert_with(Default::default);
         if let Some(strategy) = args.strategy {
             algorithm.strategy = pb::Strategy::from(strategy) as i32;
+        }
+        if let Some(preset) = args.preset {
+            algorithm.preset = pb::Preset::from(preset) as i32;
         }
         if !args.input_noise.is_empty() {
             algorithm.input_noise = args.input_noise.clone();

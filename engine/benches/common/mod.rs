@@ -4,7 +4,7 @@
 // Each bench binary uses a different subset of these helpers.
 #![allow(dead_code)]
 
-use robopt_engine::config::{AlgorithmSettings, HyperparameterMethod, KernelKind, StrategyKind};
+use robopt_engine::config::{AlgorithmSettings, HyperparameterMethod, KernelKind, Preset, StrategyKind};
 use robopt_engine::rng::{stage_rng, Stage};
 use robopt_engine::space::UnitPoint;
 use robopt_engine::strategy::{
@@ -23,6 +23,8 @@ pub struct Case {
     pub dim: usize,
     /// The Boltzmann sampler (UBO_BOLTZ only).
     pub sampler: BoltzmannSampler,
+    /// The preset the other settings come from.
+    pub preset: Preset,
 }
 
 impl Case {
@@ -32,17 +34,22 @@ impl Case {
             HyperparameterMethod::Map => "MAP",
         };
         let sampler = match (self.kind, self.sampler) {
-            (StrategyKind::UboBoltz, BoltzmannSampler::Paper) => "-paperMH",
+            (StrategyKind::UboBoltz, BoltzmannSampler::MetropolisHastings) => "-paperMH",
             _ => "",
         };
-        format!("{}{sampler}/{}/n{}/d{}", self.kind.name(), method, self.n, self.dim)
+        let preset = match self.preset {
+            Preset::Robust => "-robust",
+            Preset::Paper => "",
+        };
+        format!("{}{sampler}{preset}/{}/n{}/d{}", self.kind.name(), method, self.n, self.dim)
     }
 
     /// The paper's settings for UBO strategies (Spartan, σ = 0.02); BO uses Matérn-5/2 ARD,
     /// the usual plain-BO model, and no input noise.
     pub fn settings(&self) -> AlgorithmSettings {
-        let mut settings = AlgorithmSettings::paper_defaults(self.kind, self.dim);
+        let mut settings = AlgorithmSettings::defaults(self.preset, self.kind, self.dim);
         settings.hyperparameters = self.method;
+        settings.boltzmann_sampler = self.sampler;
         settings.initial_trials = 5;
         if self.kind == StrategyKind::Bo {
             settings.kernel = KernelKind::Matern52Ard;
@@ -89,8 +96,7 @@ pub struct Prepared {
 }
 
 pub fn prepare(case: Case) -> Result<Prepared, EngineError> {
-    let selection = SelectionSettings { sampler: case.sampler, ..SelectionSettings::default() };
-    let strategy = ModelStrategy::with_selection(&case.settings(), case.dim, selection)?;
+    let strategy = ModelStrategy::with_selection(&case.settings(), case.dim, SelectionSettings::default())?;
     let data = dataset(case.n, case.dim);
     let previous = Dataset { observations: data.observations[..case.n - 1].to_vec() };
     let warm = strategy
