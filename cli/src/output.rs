@@ -328,7 +328,10 @@ pub fn recommendation_details(recommendation: &pb::Recommendation, order: &[Stri
         ("method", recommendation.method.clone()),
         ("observed value", human_number(recommendation.observed_value)),
         ("robust value", recommendation.robust_value.map(human_number).unwrap_or_else(|| "-".to_string())),
-        ("robust std dev", recommendation.robust_std_dev.map(human_number).unwrap_or_else(|| "-".to_string())),
+        (
+            "robust std dev",
+            recommendation.robust_std_dev.map(human_number).unwrap_or_else(|| "-".to_string()),
+        ),
     ];
     for name in order {
         if let Some(value) = recommendation.parameters.get(name) {

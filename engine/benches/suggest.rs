@@ -40,10 +40,24 @@ fn cases() -> Vec<Case> {
         [(StrategyKind::UboBoltz, HyperparameterMethod::Mcmc), (StrategyKind::Bo, HyperparameterMethod::Map)]
     {
         for n in [25, 50, 200] {
-            cases.push(Case { kind, method, n, dim: 4, sampler: BoltzmannSampler::ImportanceResampling, preset: Preset::Paper });
+            cases.push(Case {
+                kind,
+                method,
+                n,
+                dim: 4,
+                sampler: BoltzmannSampler::ImportanceResampling,
+                preset: Preset::Paper,
+            });
         }
         for dim in [1, 2] {
-            cases.push(Case { kind, method, n: 100, dim, sampler: BoltzmannSampler::ImportanceResampling, preset: Preset::Paper });
+            cases.push(Case {
+                kind,
+                method,
+                n: 100,
+                dim,
+                sampler: BoltzmannSampler::ImportanceResampling,
+                preset: Preset::Paper,
+            });
         }
     }
     // robopt's default beside the paper's settings at the latency target's point.

@@ -83,7 +83,14 @@ fn main() {
         for method in [HyperparameterMethod::Map, HyperparameterMethod::Mcmc] {
             for &dim in &dims {
                 for &n in &ns {
-                    let case = Case { kind, method, n, dim, sampler: BoltzmannSampler::ImportanceResampling, preset: Preset::Paper };
+                    let case = Case {
+                        kind,
+                        method,
+                        n,
+                        dim,
+                        sampler: BoltzmannSampler::ImportanceResampling,
+                        preset: Preset::Paper,
+                    };
                     cases.push(case);
                 }
             }

@@ -25,7 +25,13 @@ pub trait Posterior: Send + Sync {
     /// Joint latent mean and covariance of sample `sample` at the rows of `xs` (`m × d`,
     /// m ≤ 256): `mean[..m]`, `covariance[..m·m]` row-major. The default knows only the
     /// marginals and leaves the off-diagonal at 0; GPs override it.
-    fn predict_sample_joint(&self, sample: usize, xs: MatRef<'_, f64>, mean: &mut [f64], covariance: &mut [f64]) {
+    fn predict_sample_joint(
+        &self,
+        sample: usize,
+        xs: MatRef<'_, f64>,
+        mean: &mut [f64],
+        covariance: &mut [f64],
+    ) {
         let m = xs.nrows();
         let mut variance = vec![0.0; m];
         self.predict_sample(sample, xs, mean, &mut variance);

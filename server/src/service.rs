@@ -130,7 +130,11 @@ fn user_point(space: &SearchSpace, values: &HashMap<String, f64>) -> Result<User
 /// Where a trial ran, in the unit cube: its reported executed parameters, the intended value
 /// for any parameter the worker left out. `None` when nothing was reported, or when a value
 /// has no place in the cube (e.g. ≤ 0 on a log scale).
-fn executed_point(space: &SearchSpace, intended: &UserPoint, executed: &HashMap<String, f64>) -> Option<UnitPoint> {
+fn executed_point(
+    space: &SearchSpace,
+    intended: &UserPoint,
+    executed: &HashMap<String, f64>,
+) -> Option<UnitPoint> {
     if executed.is_empty() {
         return None;
     }
@@ -170,6 +174,49 @@ fn check_metadata(metadata: &HashMap<String, String>) -> Result<(), ServiceError
     Ok(())
 }
 
+/// Largest |value| a report may carry. Finite values near f64::MAX (1.5e308) overflow the
+/// model's standardization (their squares are infinite) and would leave the study with a
+/// NaN model for good; no objective of this field needs more than 1e100.
+pub const MAX_ABS_VALUE: f64 = 1e100;
+
+fn check_magnitude(value: f64, field: &str) -> Result<(), ServiceError> {
+    if value.abs() > MAX_ABS_VALUE {
+        return Err(ServiceError::InvalidArgument(format!(
+            "{field} {value} is beyond ±{MAX_ABS_VALUE:e}; rescale the objective"
+        )));
+    }
+    Ok(())
+}
+
+/// Executed parameters are where the model places a trial (robust preset), so they must be
+/// near the box: within one box width of it on every side (unit coordinates in [−1, 2]).
+fn check_executed_in_reach(space: &SearchSpace, executed: &HashMap<String, f64>) -> Result<(), ServiceError> {
+    let inside: Vec<f64> = space.parameters().iter().map(midpoint).collect();
+    for (index, parameter) in space.parameters().iter().enumerate() {
+        let Some(&value) = executed.get(&parameter.name) else { continue };
+        let mut point = inside.clone();
+        point[index] = value;
+        let unit = space.to_unit(&UserPoint(point)).0[index];
+        if !(unit.is_finite() && (-1.0..=2.0).contains(&unit)) {
+            return Err(ServiceError::InvalidArgument(format!(
+                "executed_parameters[{:?}] = {value} is more than one range width outside the parameter's bounds",
+                parameter.name
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// A value inside a parameter's range (its geometric mean on a log scale).
+fn midpoint(parameter: &robopt_engine::space::Parameter) -> f64 {
+    use robopt_engine::space::{ParameterKind, Scale};
+    match parameter.kind {
+        ParameterKind::Double { min, max, scale: Scale::Log } => (min * max).sqrt(),
+        ParameterKind::Double { min, max, .. } => 0.5 * (min + max),
+        ParameterKind::Integer { min, max } => 0.5 * (min + max) as f64,
+    }
+}
+
 fn decode_page_token(token: &str) -> Result<Option<String>, ServiceError> {
     if token.is_empty() {
         return Ok(None);
@@ -177,7 +224,9 @@ fn decode_page_token(token: &str) -> Result<Option<String>, ServiceError> {
     let invalid = || {
         ServiceError::InvalidArgument(format!("page_token {token:?} is not a token this server issued; pass the previous response's next_page_token, or empty for the first page"))
     };
-    if !token.len().is_multiple_of(2) {
+    // Tokens are hex: anything else (multi-byte UTF-8 above all, which byte slicing would
+    // split inside a character) is refused before it is sliced.
+    if !token.len().is_multiple_of(2) || !token.bytes().all(|b| b.is_ascii_hexdigit()) {
         return Err(invalid());
     }
     let bytes: Result<Vec<u8>, _> =
@@ -572,6 +621,7 @@ impl OptimizerService {
                     "value must be finite, got {value}; report a failure instead if the evaluation broke"
                 )));
             }
+            check_magnitude(value, "value")?;
         }
         check_metadata(&request.metadata)?;
         let record = self.load(&request.study)?;
@@ -590,6 +640,7 @@ impl OptimizerService {
                 )));
             }
         }
+        check_executed_in_reach(&space, &request.executed_parameters)?;
         let state = self.state(record.id);
         let guard = state.mutation.lock().await;
         let mut record = self.load(&request.study)?;
@@ -647,6 +698,7 @@ impl OptimizerService {
                     trial.value
                 )));
             }
+            check_magnitude(trial.value, &format!("trials[{idx}].value"))?;
             check_metadata(&trial.metadata)?;
             points.push(point);
         }

@@ -149,7 +149,12 @@ pub fn resolve(raw: &pb::StudySpec) -> Result<pb::StudySpec, String> {
         "STANDARDIZE, NONE",
         &mut violations,
     );
-    check_enum::<pb::Preset>(algorithm.preset, "algorithm.preset", "PRESET_ROBUST, PRESET_PAPER", &mut violations);
+    check_enum::<pb::Preset>(
+        algorithm.preset,
+        "algorithm.preset",
+        "PRESET_ROBUST, PRESET_PAPER",
+        &mut violations,
+    );
     check_enum::<pb::BoltzmannSampler>(
         algorithm.boltzmann_sampler,
         "algorithm.boltzmann_sampler",
@@ -305,7 +310,9 @@ pub fn engine_view(spec: &pb::StudySpec) -> Result<(SearchSpace, AlgorithmSettin
         Ok(pb::BoltzmannForm::Tempered) => {
             BoltzmannForm::Tempered { temperature: algorithm.temperature.unwrap_or(0.4) }
         }
-        Ok(pb::BoltzmannForm::Power) => BoltzmannForm::Power { beta: algorithm.boltzmann_beta.unwrap_or(1.0) },
+        Ok(pb::BoltzmannForm::Power) => {
+            BoltzmannForm::Power { beta: algorithm.boltzmann_beta.unwrap_or(1.0) }
+        }
         Ok(pb::BoltzmannForm::Adaptive) => BoltzmannForm::Adaptive {
             min_beta: algorithm.boltzmann_beta.unwrap_or(1.0),
             ess_share: algorithm.boltzmann_ess_share.unwrap_or(ROBUST_ESS_SHARE),
@@ -417,8 +424,9 @@ mod tests {
         expected.initial_trials = 10;
         assert_eq!(settings, expected);
         // A fixed noise level given under the robust preset turns learning off.
-        let fixed = resolve(&spec_with(pb::AlgorithmConfig { observation_noise: Some(1e-3), ..Default::default() }))
-            .expect("valid");
+        let fixed =
+            resolve(&spec_with(pb::AlgorithmConfig { observation_noise: Some(1e-3), ..Default::default() }))
+                .expect("valid");
         let (_, settings) = engine_view(&fixed).expect("valid");
         assert!(!settings.learn_observation_noise);
         assert_eq!(settings.observation_noise, 1e-3);
@@ -449,7 +457,10 @@ mod tests {
         algorithm.boltzmann_form = pb::BoltzmannForm::Power as i32;
         let (_, settings) = engine_view(&legacy).expect("valid");
         assert_eq!(settings.boltzmann_sampler, BoltzmannSampler::ImportanceResampling);
-        assert_eq!(settings, AlgorithmSettings { boltzmann_sampler: BoltzmannSampler::ImportanceResampling, ..expected });
+        assert_eq!(
+            settings,
+            AlgorithmSettings { boltzmann_sampler: BoltzmannSampler::ImportanceResampling, ..expected }
+        );
     }
 
     #[test]

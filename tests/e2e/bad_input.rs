@@ -160,6 +160,52 @@ async fn every_kind_of_bad_input_gets_its_status_code_and_the_server_survives() 
         .await
         .map(|_| ()),
     );
+    // Multi-byte UTF-8 of even byte length: once a panic inside the handler (byte slicing).
+    for token in ["éé", "日本"] {
+        row(
+            "multi-byte page token",
+            Code::InvalidArgument,
+            c.list_trials(pb::ListTrialsRequest {
+                study: "ok".into(),
+                page_token: token.into(),
+                ..Default::default()
+            })
+            .await
+            .map(|_| ()),
+        );
+        row(
+            "multi-byte study page token",
+            Code::InvalidArgument,
+            c.list_studies(pb::ListStudiesRequest { page_token: token.into(), ..Default::default() })
+                .await
+                .map(|_| ()),
+        );
+    }
+    let leased = suggest(&mut c, "ok", "w", 1).await.remove(0);
+    row("huge finite value", Code::InvalidArgument, report_status(&mut c, "ok", leased.id, 1.5e308).await);
+    row(
+        "executed parameter far outside the box",
+        Code::InvalidArgument,
+        c.report(pb::ReportRequest {
+            study: "ok".into(),
+            trial_id: leased.id,
+            outcome: Some(pb::report_request::Outcome::Value(0.5)),
+            executed_parameters: [("x".to_string(), 1e300)].into(),
+            ..Default::default()
+        })
+        .await
+        .map(|_| ()),
+    );
+    row(
+        "robust option out of range",
+        Code::InvalidArgument,
+        create_status(&mut c, {
+            let mut bad = sobol_spec("bad-kappa");
+            bad.algorithm.as_mut().expect("algorithm").recommendation_kappa = Some(f64::NAN);
+            bad
+        })
+        .await,
+    );
     let mut conflicting = sobol_spec("ok");
     conflicting.parameters.push(double("z", 0.0, 1.0));
     row(

@@ -531,7 +531,8 @@ mod tests {
         let mut got = [0.0];
         unscented_spread(&posterior, &transform, &x, &mut got).unwrap();
         let w_sq: f64 = transform.point_weights().iter().map(|w| w * w).sum();
-        let g: Vec<f64> = (0..3).map(|s| posterior.mean(s, &x) + 2.0 * (0.05f64.powi(2) + 0.02f64.powi(2))).collect();
+        let g: Vec<f64> =
+            (0..3).map(|s| posterior.mean(s, &x) + 2.0 * (0.05f64.powi(2) + 0.02f64.powi(2))).collect();
         let g_mean = g.iter().sum::<f64>() / 3.0;
         let between = g.iter().map(|v| (v - g_mean).powi(2)).sum::<f64>() / 3.0;
         let within = posterior.variances.iter().map(|v| v * w_sq).sum::<f64>() / 3.0;
@@ -597,7 +598,10 @@ mod tests {
             let (mean, l) = &factors[rng.random_range(0..2)];
             z.iter_mut().for_each(|v| *v = StandardNormal.sample(&mut rng));
             let g: f64 = (0..k)
-                .map(|i| transform.point_weights()[i] * (mean[i] + (0..=i).map(|j| l[i * k + j] * z[j]).sum::<f64>()))
+                .map(|i| {
+                    transform.point_weights()[i]
+                        * (mean[i] + (0..=i).map(|j| l[i * k + j] * z[j]).sum::<f64>())
+                })
                 .sum();
             sum += g;
             sum_sq += g * g;

@@ -133,8 +133,11 @@ fn prepare(
     // Executed points, where reported, are where f was observed (see `Observation`).
     let placed: Vec<Vec<f64>> = data.observations.iter().map(place).collect();
     let points = PointSet::from_rows(dim, placed.iter().map(Vec::as_slice))?;
-    if let Some(bad) =
-        data.observations.iter().zip(&placed).position(|(o, p)| !o.y.is_finite() || p.iter().any(|v| !v.is_finite()))
+    if let Some(bad) = data
+        .observations
+        .iter()
+        .zip(&placed)
+        .position(|(o, p)| !o.y.is_finite() || p.iter().any(|v| !v.is_finite()))
     {
         return Err(EngineError::Numerical(format!(
             "observation {bad} has a non-finite coordinate or value"
@@ -359,7 +362,13 @@ impl Posterior for GpEnsemble {
         self.predict_sample_with(sample, xs, mean, variance, &mut ws);
     }
 
-    fn predict_sample_joint(&self, sample: usize, xs: MatRef<'_, f64>, mean: &mut [f64], covariance: &mut [f64]) {
+    fn predict_sample_joint(
+        &self,
+        sample: usize,
+        xs: MatRef<'_, f64>,
+        mean: &mut [f64],
+        covariance: &mut [f64],
+    ) {
         match self.members.get(sample) {
             Some(member) if xs.ncols() == self.dim() => {
                 member.predict_joint_into(xs, mean, covariance, &mut self.workspace());
@@ -515,12 +524,19 @@ mod tests {
         let (marginal_mean, marginal_variance) = predict(&ensemble, 0, &q);
         for a in 0..m {
             assert_relative_eq!(mean[a], marginal_mean[a], max_relative = 1e-12);
-            assert_relative_eq!(covariance[a * m + a], marginal_variance[a], max_relative = 1e-9, epsilon = 1e-12);
+            assert_relative_eq!(
+                covariance[a * m + a],
+                marginal_variance[a],
+                max_relative = 1e-9,
+                epsilon = 1e-12
+            );
             let ka: Vec<f64> = xs.iter().map(|xb| model.kernel.eval(&hyper, &queries[a], xb)).collect();
             for b in 0..m {
                 let kb: Vec<f64> = xs.iter().map(|xb| model.kernel.eval(&hyper, &queries[b], xb)).collect();
-                let reduction: f64 =
-                    (0..n).flat_map(|i| (0..n).map(move |j| (i, j))).map(|(i, j)| ka[i] * inv[i][j] * kb[j]).sum();
+                let reduction: f64 = (0..n)
+                    .flat_map(|i| (0..n).map(move |j| (i, j)))
+                    .map(|(i, j)| ka[i] * inv[i][j] * kb[j])
+                    .sum();
                 let mut expected = model.kernel.eval(&hyper, &queries[a], &queries[b]) - reduction;
                 if a == b {
                     expected = expected.max(0.0);
@@ -637,7 +653,9 @@ mod tests {
 
     #[test]
     fn a_single_observation_is_enough_for_both_methods() {
-        let data = Dataset { observations: vec![Observation { x: UnitPoint(vec![0.3, 0.7]), y: 4.0, executed: None }] };
+        let data = Dataset {
+            observations: vec![Observation { x: UnitPoint(vec![0.3, 0.7]), y: 4.0, executed: None }],
+        };
         for method in [HyperparameterMethod::Mcmc, HyperparameterMethod::Map] {
             let model = settings(KernelKind::Spartan, method);
             let ensemble = fit_ensemble(&data, 2, &model, None, &mut rng(2)).expect("fit");

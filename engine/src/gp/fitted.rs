@@ -183,7 +183,8 @@ impl FactorizedGp {
         solve_lower_triangular_in_place(self.chol.as_ref(), block_view, Par::Seq);
         for a in 0..m {
             for b in a..m {
-                let prior = if a == b { ws.self_covariance[a] } else { self.cross.between(&rows[a], &rows[b]) };
+                let prior =
+                    if a == b { ws.self_covariance[a] } else { self.cross.between(&rows[a], &rows[b]) };
                 let reduction: f64 =
                     ws.cross.col_as_slice(a).iter().zip(ws.cross.col_as_slice(b)).map(|(u, v)| u * v).sum();
                 let mut latent = prior - reduction;

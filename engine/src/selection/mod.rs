@@ -215,7 +215,9 @@ impl<'t> Excluding<'t> {
 pub(crate) fn excluded(centres: &[f64], radii: &[f64], point: &[f64]) -> bool {
     let dim = point.len();
     dim > 0
-        && centres.chunks_exact(dim).any(|c| c.iter().zip(point).zip(radii).all(|((a, b), r)| (a - b).abs() < *r))
+        && centres
+            .chunks_exact(dim)
+            .any(|c| c.iter().zip(point).zip(radii).all(|((a, b), r)| (a - b).abs() < *r))
 }
 
 impl LogTarget for Excluding<'_> {

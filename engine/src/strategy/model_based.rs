@@ -253,7 +253,8 @@ impl ModelFit {
                     let mut mean = [0.0];
                     ensemble.mean_all(MatRef::from_row_major_slice(x, 1, x.len()), &mut mean);
                     let mut spread = [f64::NAN];
-                    unscented_spread(ensemble, &UnscentedTransform::identity(x.len()), x, &mut spread).ok()?;
+                    unscented_spread(ensemble, &UnscentedTransform::identity(x.len()), x, &mut spread)
+                        .ok()?;
                     Some(Incumbent {
                         index,
                         value: self.data.observations[index].y,
@@ -264,7 +265,8 @@ impl ModelFit {
                 _ => {
                     let points: Vec<UnitPoint> = self.data.observations.iter().map(|o| o.x.clone()).collect();
                     let kappa = self.config.settings.recommendation_kappa;
-                    let found = robust_choice(ensemble, &self.config.transform, &points, kappa).ok().flatten()?;
+                    let found =
+                        robust_choice(ensemble, &self.config.transform, &points, kappa).ok().flatten()?;
                     Some(Incumbent {
                         index: found.index,
                         value: found.min_value,
@@ -502,9 +504,7 @@ impl ModelFit {
             // rejected (an exact sample of the restricted density).
             let mut excluding = Excluding::with_radii(&mut target, taken.clone(), state.separation.clone());
             let point = match &state.resampler {
-                Some(resampler) => {
-                    resampler.draw_excluding(&mut excluding, &taken, &state.separation, rng)
-                }
+                Some(resampler) => resampler.draw_excluding(&mut excluding, &taken, &state.separation, rng),
                 None => boltzmann::metropolis_hastings_draw(&mut excluding, &state.start, steps, rng),
             };
             if !state.separation.is_empty() {
@@ -703,7 +703,9 @@ mod tests {
 
     /// Smallest max-norm distance between two of `points`, and from any of them to `others`.
     fn closest(points: &[UnitPoint], others: &[UnitPoint]) -> f64 {
-        let distance = |a: &UnitPoint, b: &UnitPoint| a.0.iter().zip(&b.0).map(|(u, v)| (u - v).abs()).fold(0.0, f64::max);
+        let distance = |a: &UnitPoint, b: &UnitPoint| {
+            a.0.iter().zip(&b.0).map(|(u, v)| (u - v).abs()).fold(0.0, f64::max)
+        };
         let mut best = f64::INFINITY;
         for (i, p) in points.iter().enumerate() {
             for q in points[..i].iter().chain(others) {

@@ -206,7 +206,9 @@ fn settings_for(args: &ExperimentArgs, evaluator: &dyn Evaluator) -> anyhow::Res
         Some(text) => match serde_json::from_str::<serde_json::Value>(text) {
             Ok(value @ serde_json::Value::Object(_)) => {
                 // Check it now: every field must be an AlgorithmConfig field of the right type.
-                if let Err(error) = robopt_client::json::from_value::<robopt_client::pb::AlgorithmConfig>(value.clone()) {
+                if let Err(error) =
+                    robopt_client::json::from_value::<robopt_client::pb::AlgorithmConfig>(value.clone())
+                {
                     problems.push(format!("--algorithm is not an AlgorithmConfig: {error}"));
                 }
                 Some(value)
