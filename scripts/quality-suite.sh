@@ -40,9 +40,9 @@ run_shard 2
 wait "$first"
 for entry in "${problems[@]}"; do
   problem=${entry%%:*} sigma=${entry#*:}
-  # Rewrite the reports over both shards' runs (a run of no missing work only reports).
+  # Rewrite the reports over both shards' runs.
   "$ROBOPT" experiment --problem "$problem" --sigma "$sigma" --reps "$REPS" --budget 100 \
     --metric-every 5 --mc 1000 --seed 1 --methods "$METHODS" --out "$OUT/$problem-sigma$sigma" \
-    "${extra[@]}" > /dev/null
+    "${extra[@]}" --report-only > /dev/null
   sed -n '/| claim |/,/^$/p' "$OUT/$problem-sigma$sigma/summary.md"
 done

@@ -51,6 +51,7 @@ pub async fn run(cli: &Cli, args: &DemoArgs) -> anyhow::Result<String> {
         socket: None,
         socket_timeout: 60.0,
         algorithm: None,
+        report_only: false,
     };
     let Plan { evaluator, methods, settings, reps, out } = Plan::from_args(&experiment)?;
     let outcome = execute(cli, evaluator, settings, &methods, reps, &out, ExecuteMode::Fresh).await?;

@@ -81,6 +81,10 @@ pub struct ExperimentArgs {
     /// Seconds to wait for a socket evaluator's reply.
     #[arg(long, default_value_t = 60.0, value_name = "SECONDS")]
     pub socket_timeout: f64,
+    /// Run nothing: rewrite the reports from the finished runs of --methods × --reps found in
+    /// the output directory (e.g. after shards or different method lists added runs).
+    #[arg(long)]
+    pub report_only: bool,
     /// AlgorithmConfig fields in proto3 JSON laid over every method's, for ablations, e.g.
     /// '{"recommendationKappa": 0}' (recorded in experiment.json; a resumed run must match).
     #[arg(long, value_name = "JSON")]
@@ -94,6 +98,8 @@ pub enum ExecuteMode {
     Resume,
     /// Start over: earlier runs and settings there are replaced (the demo).
     Fresh,
+    /// Run nothing; report what is there.
+    ReportOnly,
 }
 
 /// What an experiment produced.
@@ -152,7 +158,8 @@ impl Plan {
 /// Runs `robopt experiment` and returns the summary to print.
 pub async fn run(cli: &Cli, args: &ExperimentArgs) -> anyhow::Result<String> {
     let Plan { evaluator, methods, settings, reps, out } = Plan::from_args(args)?;
-    let outcome = execute(cli, evaluator, settings, &methods, reps, &out, ExecuteMode::Resume).await?;
+    let mode = if args.report_only { ExecuteMode::ReportOnly } else { ExecuteMode::Resume };
+    let outcome = execute(cli, evaluator, settings, &methods, reps, &out, mode).await?;
     let mut text = summary::markdown(&outcome.settings, &outcome.curves);
     text.push_str(&summary::comparisons_markdown(&summary::comparisons(&outcome.settings, &outcome.runs)));
     text.push('\n');
@@ -260,6 +267,13 @@ pub async fn execute(
         out.clear()?;
     }
     out.adopt_settings(&settings)?;
+    let method_names: Vec<String> = methods.iter().map(ToString::to_string).collect();
+    if mode == ExecuteMode::ReportOnly {
+        let runs = finished_runs(&out, methods, reps.count)?;
+        let files = write_reports(&out, &settings, &method_names, &runs)?;
+        let curves = summary::curves(&method_names, &runs);
+        return Ok(Outcome { settings, runs, curves, files });
+    }
     let (client, embedded) = match &cli.server {
         Some(_) => (crate::commands::connect(cli).await?, None),
         None => {
@@ -277,7 +291,6 @@ pub async fn execute(
             server.data_dir().display()
         ));
     }
-    let method_names: Vec<String> = methods.iter().map(ToString::to_string).collect();
     let mut files = Vec::new();
     let work = async {
         for rep in reps.iter() {
