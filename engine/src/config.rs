@@ -54,6 +54,11 @@ pub enum UnscentedVariant {
     Paper,
     /// d + γ = α²(d + κ) (van der Merwe; the authors' code).
     VanDerMerwe,
+    /// Not a scaled unscented rule: Stroud's degree-5 cubature for a Gaussian, 2d² + 1 points
+    /// (the centre, ±√(d+2)·σ_i e_i, and ±√((d+2)/2)·(σ_i e_i ± σ_j e_j)). Exact for every
+    /// polynomial of degree ≤ 5, and it looks along the diagonals, where the 2d + 1 axis
+    /// points are blind. α and κ do not apply.
+    Cubature5,
 }
 
 /// Which family of defaults a study starts from. Explicit settings override either.

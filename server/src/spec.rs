@@ -134,7 +134,7 @@ pub fn resolve(raw: &pb::StudySpec) -> Result<pb::StudySpec, String> {
     check_enum::<pb::UnscentedVariant>(
         algorithm.unscented_variant,
         "algorithm.unscented_variant",
-        "PAPER, VAN_DER_MERWE",
+        "PAPER, VAN_DER_MERWE, CUBATURE5",
         &mut violations,
     );
     check_enum::<pb::BoltzmannForm>(
@@ -304,6 +304,7 @@ pub fn engine_view(spec: &pb::StudySpec) -> Result<(SearchSpace, AlgorithmSettin
     settings.unscented_kappa = algorithm.unscented_kappa.unwrap_or(0.0);
     settings.unscented_variant = match pb::UnscentedVariant::try_from(algorithm.unscented_variant) {
         Ok(pb::UnscentedVariant::VanDerMerwe) => UnscentedVariant::VanDerMerwe,
+        Ok(pb::UnscentedVariant::Cubature5) => UnscentedVariant::Cubature5,
         _ => UnscentedVariant::Paper,
     };
     settings.boltzmann = match pb::BoltzmannForm::try_from(algorithm.boltzmann_form) {

@@ -68,6 +68,7 @@ impl UnscentedTransform {
         let spread = match variant {
             UnscentedVariant::Paper => alpha * alpha * (2.0 * d + kappa),
             UnscentedVariant::VanDerMerwe => alpha * alpha * (d + kappa),
+            UnscentedVariant::Cubature5 => return Ok(Self::cubature5(input_noise)),
         };
         if !(spread > 0.0 && spread.is_finite()) {
             return Err(EngineError::InvalidSetting(format!(
@@ -108,6 +109,61 @@ impl UnscentedTransform {
             compact_weights[0] = centre_weight;
         }
         Ok(Self { dim, spread, offsets, weights, compact_offsets, compact_weights })
+    }
+
+    /// Stroud's degree-5 rule for N(x̄, diag σ²) (see [`UnscentedVariant::Cubature5`]):
+    /// weights 2/(d+2) at the centre, (4 − d)/(2(d+2)²) on the 2d axis points at distance
+    /// √(d+2)·σ_i, and 1/(d+2)² on the 2d(d − 1) points ±√((d+2)/2)·(σ_i e_i ± σ_j e_j).
+    /// At d = 4 the axis weights vanish (25 points are evaluated); above it they are negative.
+    /// `input_noise` must already be validated.
+    fn cubature5(input_noise: &[f64]) -> Self {
+        let dim = input_noise.len();
+        let d = dim as f64;
+        let axis = (d + 2.0).sqrt();
+        let pair = ((d + 2.0) / 2.0).sqrt();
+        let mut offsets = vec![0.0; dim];
+        let mut weights = vec![2.0 / (d + 2.0)];
+        for (i, &sigma) in input_noise.iter().enumerate() {
+            for sign in [1.0, -1.0] {
+                let mut point = vec![0.0; dim];
+                point[i] = sign * axis * sigma;
+                offsets.extend_from_slice(&point);
+                weights.push((4.0 - d) / (2.0 * (d + 2.0) * (d + 2.0)));
+            }
+        }
+        for i in 0..dim {
+            for j in i + 1..dim {
+                for (si, sj) in [(1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)] {
+                    let mut point = vec![0.0; dim];
+                    point[i] = si * pair * input_noise[i];
+                    point[j] = sj * pair * input_noise[j];
+                    offsets.extend_from_slice(&point);
+                    weights.push(1.0 / ((d + 2.0) * (d + 2.0)));
+                }
+            }
+        }
+        // Merge coincident points (axes without noise) and drop zero weights.
+        let mut compact_offsets: Vec<f64> = Vec::new();
+        let mut compact_weights: Vec<f64> = Vec::new();
+        for (point, &weight) in offsets.chunks_exact(dim).zip(&weights) {
+            match compact_offsets.chunks_exact(dim).position(|q| q == point) {
+                Some(k) => compact_weights[k] += weight,
+                None => {
+                    compact_offsets.extend_from_slice(point);
+                    compact_weights.push(weight);
+                }
+            }
+        }
+        let mut k = 0;
+        while k < compact_weights.len() {
+            if compact_weights[k].abs() < 1e-15 {
+                compact_weights.remove(k);
+                compact_offsets.drain(k * dim..(k + 1) * dim);
+            } else {
+                k += 1;
+            }
+        }
+        Self { dim, spread: d + 2.0, offsets, weights, compact_offsets, compact_weights }
     }
 
     /// The rule a study's settings ask for: [`Self::identity`] without input noise, else
@@ -313,6 +369,70 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn the_degree_5_cubature_integrates_random_quintic_polynomials_exactly() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(12);
+        for dim in [1, 2, 3, 4, 5] {
+            for _ in 0..4 {
+                let terms = monomials(dim, 5);
+                let coefficients: Vec<f64> = terms.iter().map(|_| rng.random_range(-2.0..2.0)).collect();
+                let mean: Vec<f64> = (0..dim).map(|_| rng.random_range(0.0..1.0)).collect();
+                let sigma: Vec<f64> = (0..dim).map(|_| rng.random_range(0.0..0.2)).collect();
+                let rule = UnscentedTransform::new(&sigma, 1.0, 0.0, UnscentedVariant::Cubature5).unwrap();
+                assert_eq!(rule.weights().len(), 2 * dim * dim + 1);
+                let polynomial = |x: &[f64]| {
+                    terms
+                        .iter()
+                        .zip(&coefficients)
+                        .map(|(a, c)| c * a.iter().zip(x).map(|(&p, &v)| v.powi(p as i32)).product::<f64>())
+                        .sum::<f64>()
+                };
+                let exact: f64 = terms
+                    .iter()
+                    .zip(&coefficients)
+                    .map(|(a, c)| c * gaussian_monomial_moment(a, &mean, &sigma))
+                    .sum();
+                assert_relative_eq!(
+                    rule.integrate(&mean, polynomial),
+                    exact,
+                    epsilon = 1e-12,
+                    max_relative = 1e-12
+                );
+            }
+        }
+        // At d = 4 the axis points carry no weight: 1 + 24 points are evaluated.
+        let four = UnscentedTransform::new(&[0.02; 4], 1.0, 0.0, UnscentedVariant::Cubature5).unwrap();
+        assert_eq!(four.n_points(), 25);
+        assert!(!four.has_negative_weights());
+        // Above it they are negative, and sums fall back to linear space.
+        let six = UnscentedTransform::new(&[0.02; 6], 1.0, 0.0, UnscentedVariant::Cubature5).unwrap();
+        assert!(six.has_negative_weights());
+    }
+
+    #[test]
+    fn the_cubature_is_exact_where_the_axis_rule_is_not() {
+        // E[x⁴] = 3σ⁴ and E[x²y²] = σ⁴ under N(0, σ²I): the degree-5 rule gets both, the
+        // paper's axis rule neither (it has no point off the axes).
+        let sigma = [0.1, 0.1];
+        let cubature = UnscentedTransform::new(&sigma, 1.0, 0.0, UnscentedVariant::Cubature5).unwrap();
+        let axis = UnscentedTransform::new(&sigma, 1.0, 0.0, UnscentedVariant::Paper).unwrap();
+        assert_relative_eq!(cubature.integrate(&[0.0, 0.0], |x| x[0].powi(4)), 3e-4, epsilon = 1e-16);
+        assert_relative_eq!(
+            cubature.integrate(&[0.0, 0.0], |x| x[0] * x[0] * x[1] * x[1]),
+            1e-4,
+            epsilon = 1e-16
+        );
+        assert_eq!(axis.integrate(&[0.0, 0.0], |x| x[0] * x[0] * x[1] * x[1]), 0.0);
+        // A noiseless axis folds its points into the ones that remain.
+        let folded = UnscentedTransform::new(&[0.1, 0.0], 1.0, 0.0, UnscentedVariant::Cubature5).unwrap();
+        assert_relative_eq!(folded.point_weights().iter().sum::<f64>(), 1.0, epsilon = 1e-15);
+        assert_relative_eq!(
+            folded.integrate(&[0.0, 0.5], |x| x[0].powi(4) + x[1]),
+            3e-4 + 0.5,
+            epsilon = 1e-15
+        );
     }
 
     #[test]
