@@ -193,10 +193,8 @@ fn the_demo_compares_ubo_boltz_and_bo_and_writes_its_plot() {
         .unwrap();
     let stdout = String::from_utf8_lossy(&output.stdout);
     assert!(output.status.success(), "{}\n{stdout}", String::from_utf8_lossy(&output.stderr));
-    let rows: Vec<&str> = stdout
-        .lines()
-        .filter(|line| line.starts_with("ubo-boltz-x4 ") || line.starts_with("bo-x4 "))
-        .collect();
+    let rows: Vec<&str> =
+        stdout.lines().filter(|line| line.starts_with("robust-x4 ") || line.starts_with("bo-x4 ")).collect();
     assert_eq!(rows.len(), 2, "one row per method:\n{stdout}");
     for row in rows {
         // 30 initial + 5 trials; a recommendation with four coordinates and g ± sd.
@@ -205,7 +203,7 @@ fn the_demo_compares_ubo_boltz_and_bo_and_writes_its_plot() {
     }
     let png = std::fs::read(out.join("rover4.png")).unwrap();
     assert!(png.starts_with(b"\x89PNG"), "rover4.png is not a PNG");
-    for method in ["ubo-boltz-x4", "bo-x4"] {
+    for method in ["robust-x4", "bo-x4"] {
         let run = read_json(&out.join(format!("runs/{method}-rep001.json")));
         assert_eq!(run["values"].as_array().unwrap().len(), 35, "{method}");
     }

@@ -1,6 +1,6 @@
 //! `robopt demo`: the README's first command. On an embedded server it optimizes the paper's
-//! 4-D rover path (rover4) under input noise σ = 0.02 twice, with UBO-Boltz and with plain
-//! BO, four concurrent workers each, then prints both recommendations side by side with
+//! 4-D rover path (rover4) under input noise σ = 0.02 twice, with robopt's default
+//! (UBO-Boltz under the robust preset) and with plain BO, four concurrent workers each, then prints both recommendations side by side with
 //! their integrated outcomes and writes the plot of g against evaluations. It is an
 //! experiment of one repetition ([`crate::commands::experiment`]), so what it shows is what
 //! the full experiments measure.
@@ -38,7 +38,7 @@ pub struct DemoArgs {
 pub async fn run(cli: &Cli, args: &DemoArgs) -> anyhow::Result<String> {
     let experiment = ExperimentArgs {
         problem: PROBLEM.to_string(),
-        methods: "ubo-boltz-x4,bo-x4".to_string(),
+        methods: "robust-x4,bo-x4".to_string(),
         reps: 1,
         shard: None,
         budget: args.budget,
@@ -97,7 +97,8 @@ fn comparison(settings: &Settings, runs: &[RunRecord]) -> String {
     let _ = writeln!(
         text,
         "\ng is the mean cost over 1000 perturbations of the recommendation, the same for both methods;\n\
-         UBO-Boltz answers with the unscented incumbent (robust to the noise), BO with its best observed trial."
+         robopt's default (robust) answers with the trial of least ĝ + s_g (its robust estimate plus its uncertainty),\n\
+         BO with its best observed trial."
     );
     text
 }
@@ -122,7 +123,7 @@ mod tests {
             algorithm: None,
         };
         let run = RunRecord {
-            method: "ubo-boltz-x4".into(),
+            method: "robust-x4".into(),
             rep: 1,
             study: "s".into(),
             study_seed: 1,
@@ -144,7 +145,7 @@ mod tests {
             build: String::new(),
         };
         let text = comparison(&settings, &[run]);
-        let row = text.lines().find(|line| line.starts_with("ubo-boltz-x4")).unwrap();
+        let row = text.lines().find(|line| line.starts_with("robust-x4")).unwrap();
         for expected in ["61", "12.3", "(0.123, 0.900)", "1.2500", "1.5000", "1.7500 ± 0.5000"] {
             assert!(row.contains(expected), "{expected} missing from {row:?}");
         }
