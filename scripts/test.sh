@@ -1,10 +1,29 @@
 #!/usr/bin/env bash
-# The project's test command (README). Builds once in release mode (the numeric tests are
-# heavy and the end-to-end tests run the optimizer for real), then runs every Rust test —
-# the end-to-end tests start real robopt-server, robopt-worker and pusher.py processes and
-# the Python gRPC client — and the Python tests of the MuJoCo pusher.
+# The project's test command (README), self-sufficient on a fresh machine: it creates a
+# git-ignored virtual environment (.venv, or $ROBOPT_VENV) with the Python packages the tests
+# need (the MuJoCo pusher, the Python gRPC client, pytest), adds rustfmt and clippy if they
+# are missing, builds once in release mode (the numeric tests are heavy and the end-to-end
+# tests run the optimizer for real), then runs every Rust test — the end-to-end tests start
+# real robopt-server, robopt-worker and pusher.py processes and the Python gRPC client, with
+# the environment's python3 first on PATH — and the Python tests of the MuJoCo pusher.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+
+venv=${ROBOPT_VENV:-.venv}
+if [ ! -x "$venv/bin/python3" ]; then
+  echo "== creating the Python environment $venv"
+  python3 -m venv "$venv"
+fi
+echo "== Python packages (MuJoCo pusher, Python gRPC client, pytest)"
+"$venv/bin/python3" -m pip install --quiet --disable-pip-version-check \
+  -r evaluators/mujoco/requirements.txt \
+  -r client/python/requirements.txt
+export PATH="$(cd "$venv/bin" && pwd):$PATH"
+
+if ! cargo fmt --version >/dev/null 2>&1 || ! cargo clippy --version >/dev/null 2>&1; then
+  echo "== adding rustfmt and clippy"
+  rustup component add rustfmt clippy
+fi
 
 cargo fmt --all -- --check
 cargo clippy --workspace --all-targets --locked -- -D warnings
