@@ -132,8 +132,9 @@ struct RunArgs {
     /// PEM file of the CA that signed the server's TLS certificate (for https:// URLs).
     #[arg(long)]
     tls_ca: Option<PathBuf>,
-    /// Worker ids are PREFIX/slot (default host/pid/slot).
-    #[arg(long)]
+    /// Worker ids are PREFIX/slot (default host/slot, stable across restarts so a restarted
+    /// worker gets its leased trials back). Give each worker process on one host its own.
+    #[arg(long, visible_alias = "worker-id")]
     worker_id_prefix: Option<String>,
 }
 

@@ -1,13 +1,15 @@
-//! Worker ids: `host/pid/slot` by default, so every pull loop of every worker process is told
-//! apart by the server's leases and affinity, and a person reading a trial list can find the
-//! machine and process that ran it.
+//! Worker ids: `host/slot` by default — stable across a restart of the same worker, so the
+//! server's affinity hands a restarted worker the trial it held — and a person reading a
+//! trial list can find the machine that ran it. Two worker processes for one study on one
+//! host must be told apart with `--worker-id` (otherwise they share their slots' leases).
 
 /// The server accepts worker ids of at most this many bytes.
 pub const MAX_WORKER_ID_BYTES: usize = 256;
 
-/// `host/pid`: the default prefix of this process's worker ids.
+/// `host`: the default prefix of this process's worker ids (no pid: a restarted worker must
+/// get the same ids back).
 pub fn default_prefix() -> String {
-    format!("{}/{}", hostname(), std::process::id())
+    hostname()
 }
 
 /// The id of pull loop `slot`: `prefix/slot`.
@@ -48,12 +50,10 @@ mod tests {
     use super::*;
 
     #[test]
-    fn default_ids_are_host_pid_slot_and_distinct_per_slot() {
+    fn default_ids_are_host_slot_stable_and_distinct_per_slot() {
         let prefix = default_prefix();
-        let parts: Vec<&str> = prefix.split('/').collect();
-        assert_eq!(parts.len(), 2, "{prefix}");
-        assert!(!parts[0].is_empty());
-        assert_eq!(parts[1], std::process::id().to_string());
+        assert!(!prefix.is_empty() && !prefix.contains(&std::process::id().to_string()), "{prefix}");
+        assert_eq!(default_prefix(), prefix, "the same process, or its restart, gets the same ids");
         assert_eq!(worker_id(&prefix, 3), format!("{prefix}/3"));
         assert_ne!(worker_id(&prefix, 0), worker_id(&prefix, 1));
     }

@@ -30,7 +30,7 @@ mod tests;
 use crate::evaluator::{EvalError, Evaluator, Parameter};
 use noise::{perturb, slot_rng, WorkerRng};
 use rand::{Rng, SeedableRng};
-use retry::{with_retry, RetryPolicy};
+use retry::{with_retry, with_retry_on, RetryPolicy};
 use robopt_client::pb::{report_request, Failure, ReportRequest, Study, Trial};
 use service::TrialService;
 use std::collections::HashMap;
@@ -59,7 +59,7 @@ pub struct WorkerConfig {
     /// Seed of every random draw the worker makes (input noise, original noise), so a run is
     /// reproducible loop by loop.
     pub seed: u64,
-    /// Worker ids are `prefix/slot`; default `host/pid` ([`identity::default_prefix`]).
+    /// Worker ids are `prefix/slot`; default `host` ([`identity::default_prefix`]).
     pub worker_id_prefix: String,
     /// How `UNAVAILABLE` RPCs are retried.
     pub retry: RetryPolicy,
@@ -495,7 +495,13 @@ impl<S: TrialService> PullLoop<S> {
                         }
                     }
                     Err(_) if self.stopping() => return StopReason::Shutdown,
-                    Err(status) => return StopReason::Error(WorkerError::rpc("GetStudy", &status)),
+                    Err(status) if is_final(&status) => {
+                        return StopReason::Error(WorkerError::rpc("GetStudy", &status))
+                    }
+                    Err(status) => {
+                        self.pause_after_error("GetStudy", &status).await;
+                        continue;
+                    }
                 }
             }
             let suggested =
@@ -512,7 +518,17 @@ impl<S: TrialService> PullLoop<S> {
                     match other {
                         Ok(_) => {}
                         Err(_) if self.stopping() => return StopReason::Shutdown,
-                        Err(status) => return StopReason::Error(WorkerError::rpc("Suggest", &status)),
+                        // The study is gone or we may not use it: retrying cannot help.
+                        Err(status) if is_final(&status) => {
+                            return StopReason::Error(WorkerError::rpc("Suggest", &status))
+                        }
+                        // Anything else (a deadline, an overloaded or restarting server, a
+                        // model that failed this once) must not end the loop: wait, then ask
+                        // again.
+                        Err(status) => {
+                            self.pause_after_error("Suggest", &status).await;
+                            continue;
+                        }
                     }
                     Vec::new()
                 }
@@ -535,6 +551,18 @@ impl<S: TrialService> PullLoop<S> {
                     return StopReason::Error(error);
                 }
             }
+        }
+    }
+
+    /// After an RPC error the loop survives: logs it and waits the backoff's ceiling (or
+    /// until a stop), so a persistent error costs one call per 10 s, not a spin.
+    async fn pause_after_error(&mut self, operation: &'static str, status: &Status) {
+        tracing::warn!(slot = self.slot, code = ?status.code(), message = status.message(), "{operation} failed; asking again");
+        let wait = self.config.retry.backoff.ceiling(self.config.retry.max_retries);
+        let mut stop = self.stop.clone();
+        tokio::select! {
+            () = tokio::time::sleep(wait) => {}
+            _ = stop.wait_for(|stopping| *stopping) => {}
         }
     }
 
@@ -578,7 +606,10 @@ impl<S: TrialService> PullLoop<S> {
         };
         let seconds = started.elapsed().as_secs_f64();
         let request = self.report_request(trial_id, &result, executed.as_deref(), seconds);
-        let reply = with_retry(&self.config.retry, &mut self.jitter_rng, None, || {
+        // Report is idempotent: resend on every transient status, even while stopping (the
+        // evaluation is done; only the server's final word may drop it).
+        let policy = self.config.retry.for_reports();
+        let reply = with_retry_on(&policy, &mut self.jitter_rng, None, retry::is_transient, || {
             self.service.report(request.clone())
         })
         .await;
@@ -710,4 +741,13 @@ pub fn heartbeat_wait(
     let expires = SystemTime::try_from(lease_expire_time?).ok()?;
     let remaining = expires.duration_since(now).unwrap_or(Duration::ZERO);
     Some(remaining.mul_f64(fraction).max(MIN_HEARTBEAT_WAIT))
+}
+
+/// Statuses that end a pull loop: the study is gone, or this worker may not use it. Every
+/// other error is waited out.
+fn is_final(status: &Status) -> bool {
+    matches!(
+        status.code(),
+        Code::NotFound | Code::Unauthenticated | Code::PermissionDenied | Code::InvalidArgument
+    )
 }

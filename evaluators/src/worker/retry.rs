@@ -1,7 +1,9 @@
-//! Retrying RPCs the server refused for now: `UNAVAILABLE` (shutting down, restarting, not
-//! yet listening) is retried with exponential backoff and jitter ([`robopt_client::Backoff`]);
-//! every other status is final, because resending an invalid or unauthorized request cannot
-//! help.
+//! Retrying RPCs the server refused for now, with exponential backoff and jitter
+//! ([`robopt_client::Backoff`]). Most calls retry `UNAVAILABLE` only (shutting down,
+//! restarting, not yet listening): resending an invalid or unauthorized request cannot help.
+//! Report is idempotent, so a finished evaluation is resent on every transient status
+//! ([`is_transient`]) until it lands or the server answers for good (the lease is gone, the
+//! study was deleted): a worker never drops a result the server may not have.
 
 use robopt_client::Backoff;
 use std::future::Future;
@@ -46,13 +48,54 @@ pub fn is_retryable(status: &Status) -> bool {
     status.code() == Code::Unavailable
 }
 
+/// Whether an idempotent call (Report) should be resent after `status`: every status that
+/// says the call may not have taken effect and a later one may — unavailable, deadline
+/// exceeded, cancelled, unknown (a broken connection), resource exhausted (a full queue),
+/// internal (a storage hiccup).
+pub fn is_transient(status: &Status) -> bool {
+    matches!(
+        status.code(),
+        Code::Unavailable
+            | Code::DeadlineExceeded
+            | Code::Cancelled
+            | Code::Unknown
+            | Code::ResourceExhausted
+            | Code::Internal
+    )
+}
+
+impl RetryPolicy {
+    /// The policy for Report: the same backoff, and patience for a long outage — about
+    /// 15 minutes at the 10 s ceiling (the default lease is an hour; a longer outage loses the
+    /// lease anyway).
+    pub fn for_reports(&self) -> RetryPolicy {
+        RetryPolicy { backoff: self.backoff.clone(), max_retries: self.max_retries.max(100) }
+    }
+}
+
 /// Runs `operation` until it succeeds, fails with a status that is not retryable, or the
 /// retries run out. With `stop` given, a stop request ends the waiting early (the last status
 /// is returned), so a worker being shut down does not sit out a long backoff.
 pub async fn with_retry<T, F, Fut, R>(
     policy: &RetryPolicy,
     rng: &mut R,
+    stop: Option<&mut watch::Receiver<bool>>,
+    operation: F,
+) -> Result<T, Status>
+where
+    F: FnMut() -> Fut,
+    Fut: Future<Output = Result<T, Status>>,
+    R: rand::Rng + ?Sized,
+{
+    with_retry_on(policy, rng, stop, is_retryable, operation).await
+}
+
+/// As [`with_retry`], retrying the statuses `retryable` accepts.
+pub async fn with_retry_on<T, F, Fut, R>(
+    policy: &RetryPolicy,
+    rng: &mut R,
     mut stop: Option<&mut watch::Receiver<bool>>,
+    retryable: fn(&Status) -> bool,
     mut operation: F,
 ) -> Result<T, Status>
 where
@@ -66,11 +109,11 @@ where
             Ok(value) => return Ok(value),
             Err(status) => status,
         };
-        if !is_retryable(&status) || retry >= policy.max_retries {
+        if !retryable(&status) || retry >= policy.max_retries {
             return Err(status);
         }
         let delay = policy.backoff.delay(retry, rng);
-        tracing::debug!(retry, ?delay, message = status.message(), "server unavailable; retrying");
+        tracing::debug!(retry, ?delay, code = ?status.code(), message = status.message(), "retrying");
         match stop.as_deref_mut() {
             Some(stop) => {
                 if *stop.borrow() {

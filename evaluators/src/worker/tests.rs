@@ -20,6 +20,13 @@ struct FakeState {
     suggests: usize,
     /// The next this many Suggests fail with UNAVAILABLE.
     unavailable_suggests: usize,
+    /// The next Suggests fail with these statuses, in order.
+    failing_suggests: Vec<Code>,
+    /// The next Reports fail with these statuses, in order; the first two of them after
+    /// the report was stored (the reply was lost), the rest before.
+    failing_reports: Vec<Code>,
+    /// Report calls received, stored or not.
+    report_calls: usize,
     /// Lease of new trials.
     lease: Duration,
     /// Every RPC fails with NOT_FOUND (the study was deleted).
@@ -99,6 +106,10 @@ impl TrialService for Fake {
             state.unavailable_suggests -= 1;
             return Err(Status::unavailable("server restarting"));
         }
+        if !state.failing_suggests.is_empty() {
+            let code = state.failing_suggests.remove(0);
+            return Err(Status::new(code, "a Suggest that failed this once"));
+        }
         let id = state.next_trial_id;
         state.next_trial_id += 1;
         let values = point_of_trial(id, state.parameter_names.len());
@@ -136,10 +147,23 @@ impl TrialService for Fake {
         Fake::missing(&state)?;
         let trial =
             state.trials.get(&request.trial_id).cloned().ok_or_else(|| Status::not_found("no trial"))?;
-        if matches!(request.outcome, Some(report_request::Outcome::Value(_))) {
-            state.completed += 1;
+        state.report_calls += 1;
+        let failure =
+            if state.failing_reports.is_empty() { None } else { Some(state.failing_reports.remove(0)) };
+        let lost_reply = failure.is_some() && state.report_calls <= 2;
+        if let Some(code) = failure.filter(|_| !lost_reply) {
+            return Err(Status::new(code, "the report did not land"));
         }
-        state.reports.push(request);
+        // Idempotent, like the server: a resent identical report is acknowledged once more.
+        if state.reports.iter().all(|r| r.trial_id != request.trial_id) {
+            if matches!(request.outcome, Some(report_request::Outcome::Value(_))) {
+                state.completed += 1;
+            }
+            state.reports.push(request);
+        }
+        if let Some(code) = failure.filter(|_| lost_reply) {
+            return Err(Status::new(code, "stored, but the reply was lost"));
+        }
         Ok(trial)
     }
 }
@@ -299,15 +323,60 @@ async fn unavailable_suggests_are_retried_with_backoff() {
 }
 
 #[tokio::test(start_paused = true)]
-async fn a_server_that_stays_unavailable_stops_the_loop_with_its_status() {
+async fn a_server_unavailable_past_every_retry_does_not_end_the_loop() {
+    // 40 refusals: three times the retries of one call. The loop waits them out and finishes.
     let fake = Fake::with_parameters(&["a", "b"]);
-    fake.lock().unavailable_suggests = usize::MAX;
+    fake.lock().unavailable_suggests = 40;
     let summary = run_to_completion(&fake, Arc::new(Sum::new()), config(2, 3)).await;
-    assert_eq!(summary.errors.len(), 2);
+    assert!(summary.errors.is_empty(), "{:?}", summary.errors);
+    assert_eq!(summary.completed, 3);
+}
+
+#[tokio::test(start_paused = true)]
+async fn suggest_errors_other_than_a_missing_study_never_end_the_loop() {
+    let fake = Fake::with_parameters(&["a", "b"]);
+    fake.lock().failing_suggests = vec![
+        Code::Internal,
+        Code::DeadlineExceeded,
+        Code::ResourceExhausted,
+        Code::Unknown,
+        Code::FailedPrecondition,
+    ];
+    let summary = run_to_completion(&fake, Arc::new(Sum::new()), config(1, 4)).await;
+    assert!(summary.errors.is_empty(), "{:?}", summary.errors);
+    assert_eq!(summary.completed, 4);
+    // A deleted study does end it.
+    let gone = Fake::with_parameters(&["a", "b"]);
+    gone.lock().failing_suggests = vec![Code::NotFound];
+    let summary = run_to_completion(&gone, Arc::new(Sum::new()), config(1, 4)).await;
     assert!(matches!(
         &summary.errors[0].1,
-        WorkerError::Rpc { operation: "Suggest", code: Code::Unavailable, .. }
+        WorkerError::Rpc { operation: "Suggest", code: Code::NotFound, .. }
     ));
+}
+
+#[tokio::test(start_paused = true)]
+async fn finished_evaluations_are_resent_on_every_transient_status_and_never_dropped() {
+    let fake = Fake::with_parameters(&["a", "b"]);
+    // Two lost replies (stored, then an error), then one of each transient status.
+    fake.lock().failing_reports = vec![
+        Code::Unavailable,
+        Code::Internal,
+        Code::DeadlineExceeded,
+        Code::Cancelled,
+        Code::Unknown,
+        Code::ResourceExhausted,
+        Code::Internal,
+    ];
+    let summary = run_to_completion(&fake, Arc::new(Sum::new()), config(1, 3)).await;
+    assert!(summary.errors.is_empty(), "{:?}", summary.errors);
+    assert_eq!(summary.completed, 3);
+    assert_eq!(summary.rejected_reports, 0);
+    let state = fake.lock();
+    let mut ids: Vec<u64> = state.reports.iter().map(|r| r.trial_id).collect();
+    ids.sort_unstable();
+    assert_eq!(ids, [1, 2, 3], "every trial reported exactly once");
+    assert_eq!(state.report_calls, 3 + 7);
 }
 
 #[tokio::test]
