@@ -102,14 +102,15 @@ pub enum BoltzmannForm {
         beta: f64,
     },
     /// p ∝ A^β with β set per fit: the smallest β ≥ `min_beta` at which the effective sample
-    /// size of p over a uniform candidate set is at most `ess_share` of the set. A fixed β
-    /// grows more exploratory with d (A is large over most of an unexplored 4-D cube); this
-    /// keeps the share of the cube the policy samples from fixed instead.
+    /// size of p over a uniform candidate set is at most `ess_share_per_axis`^d of the set. A
+    /// fixed β grows more exploratory with d (A is large over most of an unexplored 4-D
+    /// cube); this keeps the policy on a region of a fixed share *per axis* instead, the
+    /// same concentration in every dimension.
     Adaptive {
         /// Floor of β (1: never more exploratory than the paper's p ∝ A).
         min_beta: f64,
-        /// Target effective sample size as a share of the candidates, in (0, 1].
-        ess_share: f64,
+        /// Target effective sample size per axis, in (0, 1]: the share is this to the d.
+        ess_share_per_axis: f64,
     },
     /// p ∝ exp(A / (T·(y_max − y_min))).
     Tempered {
@@ -172,12 +173,18 @@ pub struct AlgorithmSettings {
     pub use_executed_parameters: bool,
 }
 
-/// ESS share of the robust preset's adaptive Boltzmann density: β is raised until about 1%
-/// of a uniform candidate set carries the weight (one or two of 128 at d = 4), so the
-/// policy concentrates on the acquisition's best region and its spread comes from the
-/// sampler's local stage; the paper's β = 1 is the floor. One constant for every problem:
-/// 0.05 explored too long in 4-D (docs/quality.md, michalewicz4 and push4 ablations).
-pub const ROBUST_ESS_SHARE: f64 = 0.01;
+/// Per-axis ESS share of the robust preset's adaptive Boltzmann density, 10^(−1/2): β is
+/// raised until 10^(−d/2) of a uniform candidate set carries the weight — 1% at d = 4 (one
+/// or two of 128 candidates), 32% at d = 1, where the paper's β = 1 floor usually already
+/// holds. Measured (docs/quality.md): an absolute 5% explored too long in 4-D, an absolute
+/// 1% made the 1-D search greedy (rkhs stuck on the sharp peak); per axis, one constant
+/// serves both. `10^(-1/2)`⁴ is exactly 0.01 in f64 (`config::tests`).
+pub const ROBUST_ESS_SHARE_PER_AXIS: f64 = 0.316_227_766_016_837_94;
+
+/// The share of candidates the adaptive density's ESS is held to in `dim` dimensions.
+pub fn adaptive_ess_share(per_axis: f64, dim: usize) -> f64 {
+    per_axis.powi(i32::try_from(dim).unwrap_or(i32::MAX))
+}
 
 /// κ of the robust preset's recommendation ĝ + κ·s_g: one posterior standard deviation of
 /// pessimism, so a point the model has seen once, and luckily, does not win on its mean.
@@ -215,7 +222,10 @@ impl AlgorithmSettings {
     /// importance resampling, and draws kept apart.
     pub fn robust_defaults(strategy: StrategyKind, dim: usize) -> Self {
         Self {
-            boltzmann: BoltzmannForm::Adaptive { min_beta: 1.0, ess_share: ROBUST_ESS_SHARE },
+            boltzmann: BoltzmannForm::Adaptive {
+                min_beta: 1.0,
+                ess_share_per_axis: ROBUST_ESS_SHARE_PER_AXIS,
+            },
             learn_observation_noise: true,
             preset: Preset::Robust,
             boltzmann_sampler: BoltzmannSampler::ImportanceResampling,
@@ -243,4 +253,18 @@ impl AlgorithmSettings {
 /// The default initial design size, max(5, 5·d).
 pub fn default_initial_trials(dim: usize) -> u32 {
     u32::try_from(5 * dim.max(1)).unwrap_or(u32::MAX)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_per_axis_share_is_exactly_one_percent_in_four_dimensions() {
+        // The 4-D ablations and quick-suite runs were made with an absolute share of 0.01:
+        // the per-axis form reproduces them bit for bit.
+        assert_eq!(adaptive_ess_share(ROBUST_ESS_SHARE_PER_AXIS, 4), 0.01);
+        assert!((adaptive_ess_share(ROBUST_ESS_SHARE_PER_AXIS, 2) - 0.1).abs() < 1e-16);
+        assert_eq!(adaptive_ess_share(ROBUST_ESS_SHARE_PER_AXIS, 1), ROBUST_ESS_SHARE_PER_AXIS);
+    }
 }

@@ -4,7 +4,7 @@
 
 use robopt_engine::config::{
     default_initial_trials, AlgorithmSettings, BoltzmannForm, BoltzmannSampler, HyperparameterMethod,
-    KernelKind, OutputScaling, Preset, StrategyKind, UnscentedVariant, ROBUST_ESS_SHARE,
+    KernelKind, OutputScaling, Preset, StrategyKind, UnscentedVariant, ROBUST_ESS_SHARE_PER_AXIS,
 };
 use robopt_engine::space::{Parameter, ParameterKind, Scale, SearchSpace};
 use robopt_proto::v1 as pb;
@@ -166,9 +166,10 @@ pub fn resolve(raw: &pb::StudySpec) -> Result<pb::StudySpec, String> {
             violations.add("algorithm.recommendation_kappa", format!("must be finite and ≥ 0, got {kappa}"));
         }
     }
-    if let Some(share) = algorithm.boltzmann_ess_share {
+    if let Some(share) = algorithm.boltzmann_ess_share_per_axis {
         if !(share.is_finite() && share > 0.0 && share <= 1.0) {
-            violations.add("algorithm.boltzmann_ess_share", format!("must be in (0, 1], got {share}"));
+            violations
+                .add("algorithm.boltzmann_ess_share_per_axis", format!("must be in (0, 1], got {share}"));
         }
     }
     match algorithm.input_noise.len() {
@@ -234,7 +235,7 @@ pub fn resolve(raw: &pb::StudySpec) -> Result<pb::StudySpec, String> {
         algorithm.learn_observation_noise = defaults.learn_observation_noise;
     }
     algorithm.recommendation_kappa.get_or_insert(defaults.recommendation_kappa);
-    algorithm.boltzmann_ess_share.get_or_insert(ROBUST_ESS_SHARE);
+    algorithm.boltzmann_ess_share_per_axis.get_or_insert(ROBUST_ESS_SHARE_PER_AXIS);
     algorithm.separate_draws.get_or_insert(defaults.separate_draws);
     algorithm.use_executed_parameters.get_or_insert(defaults.use_executed_parameters);
     if algorithm.kernel == pb::Kernel::Unspecified as i32 {
@@ -316,7 +317,7 @@ pub fn engine_view(spec: &pb::StudySpec) -> Result<(SearchSpace, AlgorithmSettin
         }
         Ok(pb::BoltzmannForm::Adaptive) => BoltzmannForm::Adaptive {
             min_beta: algorithm.boltzmann_beta.unwrap_or(1.0),
-            ess_share: algorithm.boltzmann_ess_share.unwrap_or(ROBUST_ESS_SHARE),
+            ess_share_per_axis: algorithm.boltzmann_ess_share_per_axis.unwrap_or(ROBUST_ESS_SHARE_PER_AXIS),
         },
         _ => settings.boltzmann,
     };
@@ -468,12 +469,14 @@ mod tests {
     fn bad_robust_options_are_named() {
         let error = resolve(&spec_with(pb::AlgorithmConfig {
             recommendation_kappa: Some(-1.0),
-            boltzmann_ess_share: Some(1.5),
+            boltzmann_ess_share_per_axis: Some(1.5),
             preset: 9,
             ..Default::default()
         }))
         .unwrap_err();
-        for field in ["algorithm.recommendation_kappa", "algorithm.boltzmann_ess_share", "algorithm.preset"] {
+        for field in
+            ["algorithm.recommendation_kappa", "algorithm.boltzmann_ess_share_per_axis", "algorithm.preset"]
+        {
             assert!(error.contains(field), "{field} missing from {error}");
         }
     }

@@ -98,7 +98,7 @@ impl BoltzmannDensity {
             }
             // The adaptive form starts from its floor; the strategy raises β per fit
             // (`boltzmann::adaptive_beta`). The schedule, if asked for, scales the floor.
-            BoltzmannForm::Adaptive { min_beta, ess_share } => {
+            BoltzmannForm::Adaptive { min_beta, ess_share_per_axis: ess_share } => {
                 if !(min_beta.is_finite() && min_beta > 0.0) {
                     return Err(EngineError::InvalidSetting(format!(
                         "Boltzmann beta must be > 0, got {min_beta}"

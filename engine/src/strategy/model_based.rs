@@ -410,7 +410,8 @@ impl ModelFit {
                 .map_err(|e| e.to_string())?;
                 let selection = &self.config.selection;
                 let density = match settings.boltzmann {
-                    BoltzmannForm::Adaptive { ess_share, .. } => {
+                    BoltzmannForm::Adaptive { ess_share_per_axis, .. } => {
+                        let ess_share = crate::config::adaptive_ess_share(ess_share_per_axis, self.dim());
                         let BoltzmannDensity::Power { beta: min_beta } = density else {
                             return Err("the adaptive Boltzmann form is a power density".to_string());
                         };
