@@ -55,6 +55,8 @@ impl Default for Limits {
 
 const DEFAULT_PAGE_SIZE: u32 = 100;
 const MAX_WORKER_ID_BYTES: usize = 256;
+/// Longest failure reason a report may carry: a message, not a log.
+const MAX_FAILURE_REASON_BYTES: usize = 4096;
 const MAX_METADATA_ENTRIES: usize = 64;
 const MAX_METADATA_BYTES: usize = 4096;
 
@@ -456,7 +458,7 @@ impl OptimizerService {
     async fn suggest(&self, request: pb::SuggestRequest) -> Result<Vec<pb::Trial>, ServiceError> {
         if request.worker_id.is_empty() || request.worker_id.len() > MAX_WORKER_ID_BYTES {
             return Err(ServiceError::InvalidArgument(format!(
-                "worker_id must be 1 to {MAX_WORKER_ID_BYTES} bytes (e.g. host/pid/slot), got {} bytes",
+                "worker_id must be 1 to {MAX_WORKER_ID_BYTES} bytes (e.g. host/slot), got {} bytes",
                 request.worker_id.len()
             )));
         }
@@ -622,6 +624,14 @@ impl OptimizerService {
                 )));
             }
             check_magnitude(value, "value")?;
+        }
+        if let pb::report_request::Outcome::Failure(failure) = &outcome {
+            if failure.reason.len() > MAX_FAILURE_REASON_BYTES {
+                return Err(ServiceError::InvalidArgument(format!(
+                    "failure.reason is {} bytes; at most {MAX_FAILURE_REASON_BYTES} (keep the gist, log the rest)",
+                    failure.reason.len()
+                )));
+            }
         }
         check_metadata(&request.metadata)?;
         let record = self.load(&request.study)?;

@@ -82,6 +82,18 @@ fn engine_space(parameters: &[pb::ParameterSpec], violations: &mut Violations) -
         violations.add("parameters", "a study needs at least one parameter");
         return None;
     }
+    // The Sobol design (every strategy's first trials) is defined up to this dimension.
+    if parameters.len() > robopt_engine::sobol::MAX_DIM {
+        violations.add(
+            "parameters",
+            format!(
+                "a study has at most {} parameters, got {}",
+                robopt_engine::sobol::MAX_DIM,
+                parameters.len()
+            ),
+        );
+        return None;
+    }
     match SearchSpace::new(engine_parameters) {
         Ok(space) => Some(space),
         Err(space_violations) => {

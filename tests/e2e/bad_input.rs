@@ -197,6 +197,27 @@ async fn every_kind_of_bad_input_gets_its_status_code_and_the_server_survives() 
         .map(|_| ()),
     );
     row(
+        "1001 parameters (beyond the Sobol design)",
+        Code::InvalidArgument,
+        create_status(
+            &mut c,
+            with_parameters((0..1001).map(|i| double(&format!("p{i}"), 0.0, 1.0)).collect()),
+        )
+        .await,
+    );
+    row(
+        "huge failure reason",
+        Code::InvalidArgument,
+        c.report(pb::ReportRequest {
+            study: "ok".into(),
+            trial_id: leased.id,
+            outcome: Some(pb::report_request::Outcome::Failure(pb::Failure { reason: "x".repeat(5000) })),
+            ..Default::default()
+        })
+        .await
+        .map(|_| ()),
+    );
+    row(
         "robust option out of range",
         Code::InvalidArgument,
         create_status(&mut c, {

@@ -655,7 +655,9 @@ impl<S: TrialService> PullLoop<S> {
     ) -> ReportRequest {
         let outcome = match result {
             Ok(value) => report_request::Outcome::Value(*value),
-            Err(reason) => report_request::Outcome::Failure(Failure { reason: reason.clone() }),
+            Err(reason) => {
+                report_request::Outcome::Failure(Failure { reason: clip(reason, MAX_REASON_BYTES) })
+            }
         };
         let executed_parameters = match executed {
             Some(point) if self.config.input_noise > 0.0 => self.mapping.named(point),
@@ -750,4 +752,31 @@ fn is_final(status: &Status) -> bool {
         status.code(),
         Code::NotFound | Code::Unauthenticated | Code::PermissionDenied | Code::InvalidArgument
     )
+}
+
+/// The server refuses failure reasons above 4096 bytes; a worker sends at most this many
+/// (an evaluator's error can carry a whole traceback).
+const MAX_REASON_BYTES: usize = 4000;
+
+/// `text` cut to at most `max` bytes on a character boundary, marked when cut.
+fn clip(text: &str, max: usize) -> String {
+    if text.len() <= max {
+        return text.to_string();
+    }
+    let mut end = max.saturating_sub(3);
+    while !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    format!("{}…", &text[..end])
+}
+
+#[cfg(test)]
+mod clip_tests {
+    #[test]
+    fn long_reasons_are_cut_on_a_character_boundary() {
+        assert_eq!(super::clip("short", 10), "short");
+        let long = "é".repeat(3000);
+        let cut = super::clip(&long, 4000);
+        assert!(cut.len() <= 4000 && cut.ends_with('…'));
+    }
 }
