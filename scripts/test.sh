@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The project's test command (README), self-sufficient on a fresh machine: it creates a
 # git-ignored virtual environment (.venv, or $ROBOPT_VENV) with the Python packages the tests
-# need (the MuJoCo pusher, the Python gRPC client, pytest), adds rustfmt and clippy if they
+# need (the MuJoCo pusher, the Python gRPC client, pytest, grpcurl), adds rustfmt and clippy if they
 # are missing, builds once in release mode (the numeric tests are heavy and the end-to-end
 # tests run the optimizer for real), then runs every Rust test — the end-to-end tests start
 # real robopt-server, robopt-worker and pusher.py processes and the Python gRPC client, with
@@ -17,7 +17,8 @@ fi
 echo "== Python packages (MuJoCo pusher, Python gRPC client, pytest)"
 "$venv/bin/python3" -m pip install --quiet --disable-pip-version-check \
   -r evaluators/mujoco/requirements.txt \
-  -r client/python/requirements.txt
+  -r client/python/requirements.txt \
+  -r tests/requirements.txt
 export PATH="$(cd "$venv/bin" && pwd):$PATH"
 
 if ! cargo fmt --version >/dev/null 2>&1 || ! cargo clippy --version >/dev/null 2>&1; then

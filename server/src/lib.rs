@@ -119,10 +119,16 @@ pub async fn run(
     health_reporter
         .set_serving::<robopt_proto::v1::optimizer_server::OptimizerServer<OptimizerService>>()
         .await;
-    let reflection = tonic_reflection::server::Builder::configure()
-        .register_encoded_file_descriptor_set(robopt_proto::FILE_DESCRIPTOR_SET)
-        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
-        .build_v1()?;
+    // Both reflection versions: v1 for current tools, v1alpha for grpcurl ≤ 1.8 and Python's
+    // grpcio-reflection, which speak only v1alpha ("server does not support the reflection
+    // API" otherwise).
+    let reflection_builder = || {
+        tonic_reflection::server::Builder::configure()
+            .register_encoded_file_descriptor_set(robopt_proto::FILE_DESCRIPTOR_SET)
+            .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+    };
+    let reflection = reflection_builder().build_v1()?;
+    let reflection_v1alpha = reflection_builder().build_v1alpha()?;
     let optimizer = robopt_proto::v1::optimizer_server::OptimizerServer::new(service.clone())
         .max_decoding_message_size(config.max_message_bytes)
         .max_encoding_message_size(config.max_message_bytes);
@@ -160,6 +166,7 @@ pub async fn run(
     let serve = builder
         .add_service(health_service)
         .add_service(reflection)
+        .add_service(reflection_v1alpha)
         .add_service(optimizer)
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), drained);
     tokio::pin!(serve);

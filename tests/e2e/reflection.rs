@@ -1,4 +1,5 @@
-//! Server reflection and health: `grpcurl list` and `describe` work with no `.proto` at hand.
+//! Server reflection and health: `grpcurl list` and `describe` work with no `.proto` at hand,
+//! over reflection v1 and v1alpha, and the real grpcurl binary drives a study by reflection.
 
 use crate::support::*;
 use prost::Message;
@@ -65,4 +66,78 @@ async fn reflection_lists_the_optimizer_and_describes_its_methods() {
     ] {
         assert!(methods.contains(&method.to_string()), "{method} missing from {methods:?}");
     }
+}
+
+#[tokio::test]
+async fn reflection_v1alpha_lists_the_optimizer_too() {
+    use tonic_reflection::pb::v1alpha::server_reflection_client::ServerReflectionClient as AlphaClient;
+    use tonic_reflection::pb::v1alpha::server_reflection_request::MessageRequest as AlphaRequest;
+    use tonic_reflection::pb::v1alpha::server_reflection_response::MessageResponse as AlphaResponse;
+    use tonic_reflection::pb::v1alpha::ServerReflectionRequest as AlphaReflectionRequest;
+    let (server, _dir) = start_server(&[]);
+    let channel =
+        tonic::transport::Endpoint::from_shared(server.url()).expect("url").connect().await.expect("connect");
+    let mut client = AlphaClient::new(channel);
+    let request = AlphaReflectionRequest {
+        host: String::new(),
+        message_request: Some(AlphaRequest::ListServices(String::new())),
+    };
+    let mut responses =
+        client.server_reflection_info(tokio_stream::once(request)).await.expect("v1alpha call").into_inner();
+    let Some(AlphaResponse::ListServicesResponse(list)) =
+        responses.next().await.expect("one response").expect("ok").message_response
+    else {
+        panic!("expected a service list")
+    };
+    let names: Vec<String> = list.service.into_iter().map(|s| s.name).collect();
+    assert!(names.contains(&"robopt.v1.Optimizer".to_string()), "{names:?}");
+}
+
+/// Runs the real `grpcurl` (tests/requirements.txt; scripts/test.sh puts it on PATH).
+fn grpcurl(args: &[&str]) -> String {
+    let output = std::process::Command::new("grpcurl")
+        .args(args)
+        .output()
+        .expect("grpcurl on PATH (pip install -r tests/requirements.txt, or run scripts/test.sh)");
+    let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
+    assert!(
+        output.status.success(),
+        "grpcurl {args:?}: {}\n{stdout}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    stdout
+}
+
+#[test]
+fn grpcurl_lists_describes_and_runs_a_study_through_reflection_alone() {
+    let (server, _dir) = start_server(&[]);
+    let address = server.url().trim_start_matches("http://").to_string();
+    let listed = grpcurl(&["-plaintext", &address, "list"]);
+    assert!(listed.lines().any(|line| line == "robopt.v1.Optimizer"), "{listed}");
+    let described = grpcurl(&["-plaintext", &address, "describe", "robopt.v1.Optimizer"]);
+    assert!(described.contains("rpc Suggest") && described.contains("rpc Report"), "{described}");
+    let created = grpcurl(&[
+        "-plaintext",
+        "-d",
+        r#"{"spec":{"name":"by-grpcurl","parameters":[{"name":"x","double":{"min":0,"max":1}}],"algorithm":{"strategy":"SOBOL"}}}"#,
+        &address,
+        "robopt.v1.Optimizer/CreateStudy",
+    ]);
+    assert!(created.contains("\"by-grpcurl\""), "{created}");
+    let suggested = grpcurl(&[
+        "-plaintext",
+        "-d",
+        r#"{"study":"by-grpcurl","worker_id":"sh","count":1}"#,
+        &address,
+        "robopt.v1.Optimizer/Suggest",
+    ]);
+    assert!(suggested.contains("\"id\": \"1\""), "{suggested}");
+    let reported = grpcurl(&[
+        "-plaintext",
+        "-d",
+        r#"{"study":"by-grpcurl","trial_id":1,"value":0.42}"#,
+        &address,
+        "robopt.v1.Optimizer/Report",
+    ]);
+    assert!(reported.contains("COMPLETED"), "{reported}");
 }
