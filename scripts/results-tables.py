@@ -7,6 +7,7 @@ hand-written and the numbers always come from the experiment's own output.
 """
 import pathlib
 import re
+import subprocess
 import sys
 
 root = pathlib.Path(__file__).resolve().parent.parent
@@ -24,5 +25,15 @@ def body(match):
 
 
 updated = re.sub(r"<!-- summary ([\w.-]+) -->.*?<!-- /summary -->", body, text, flags=re.S)
+# The robust preset's target table, from its own script.
+targets = subprocess.run(
+    [sys.executable, str(root / "scripts" / "robust-targets.py")], check=True, capture_output=True, text=True
+).stdout.strip()
+updated = re.sub(
+    r"<!-- robust-targets -->.*?<!-- /robust-targets -->",
+    lambda _: f"<!-- robust-targets -->\n{targets}\n<!-- /robust-targets -->",
+    updated,
+    flags=re.S,
+)
 results.write_text(updated)
 print(f"refreshed {len(re.findall(r'<!-- summary ', updated))} tables in {results.relative_to(root)}")
