@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The full protocol of DESIGN §6 / issue 5: 20 repetitions × 100 evaluations of BO, UBO,
+# The full protocol of docs/design.md §6 / issue 5: 20 repetitions × 100 evaluations of BO, UBO,
 # UBO-Boltz and UBO-Boltz with 4 workers, scored every 5 evaluations over 1000 perturbations,
 # each problem into docs/results/PROBLEM-sigmaSIGMA/. Runs resume: rerun the same command after
 # an interruption and only the missing runs are done.

@@ -3,7 +3,7 @@
 //! Every method takes `&self` and works on a clone of the underlying tonic client (a clone
 //! shares the HTTP/2 connection), so one `Client` can be cloned into many tasks — the worker
 //! runs K pull loops over a single connection. Errors are the server's `tonic::Status`
-//! unchanged: the code is the contract (DESIGN.md §2, "Errors").
+//! unchanged: the code is the contract (docs/design.md §1.6).
 
 use std::collections::HashMap;
 

@@ -2,7 +2,7 @@
 //! `sobol` crate), in Gray-code order, with the all-zero first point skipped — as the
 //! authors' BayesOpt and scipy's unscrambled `Sobol` do. Dimensions 1–2 match the authors'
 //! points exactly; dimensions ≥ 3 use Joe–Kuo rather than their Bratley–Fox numbers, which
-//! spec/algorithm.md §10 allows.
+//! docs/design.md §4.11 allows.
 
 use crate::space::UnitPoint;
 use std::sync::OnceLock;
@@ -31,7 +31,7 @@ mod tests {
 
     #[test]
     fn first_points_match_the_authors_sequence_in_the_first_two_dimensions() {
-        // spec/algorithm.md §10: BayesOpt's i8_sobol_generate with row 0 dropped.
+        // docs/design.md §4.11: BayesOpt's i8_sobol_generate with row 0 dropped.
         let expected = [
             [0.5, 0.5],
             [0.75, 0.25],

@@ -151,7 +151,8 @@ pub trait FittedModel: Send + Sync {
 
     /// The same model (hyperparameters fixed) conditioned on `data`, a superset of the data
     /// it was fitted to. The server uses it when reports arrive while a fit is in flight:
-    /// DESIGN §4 allows a stale fit to serve a Suggest only once conditioned on all data.
+    /// docs/design.md §4.14 allows a stale fit to serve a Suggest only once conditioned on all
+    /// data.
     fn condition_on(&self, data: &Dataset) -> Result<Arc<dyn FittedModel>, EngineError>;
 }
 

@@ -1,8 +1,8 @@
 //! Behaviour test: on the 1-D RKHS function with input noise, the recommendations of UBO and
 //! UBO_BOLTZ land in the safe (broad) basin more often than plain BO's, which is drawn to the
-//! narrow global peak (algorithm.md §11.1; the paper's Fig. on RKHS).
+//! narrow global peak (docs/design.md §5.3; the paper's Fig. on RKHS).
 //!
-//! Protocol as algorithm.md §10: 5 Sobol points, then 40 model-based evaluations, the noise
+//! Protocol as docs/design.md §4.12: 5 Sobol points, then 40 model-based evaluations, the noise
 //! ε ~ N(0, 0.02²) applied to the *executed* point while the data are stored at the intended
 //! point; a refit (paper settings: Spartan kernel, slice sampling with 100 burn-in sweeps and
 //! 10 samples, warm-started) before every proposal; the greedy search and `force_jump` at
@@ -20,7 +20,7 @@ use robopt_engine::space::UnitPoint;
 use robopt_engine::space::{Parameter, ParameterKind, Scale, SearchSpace};
 use robopt_engine::strategy::{build_strategy, Dataset, Observation, ProposalContext, Recommendation};
 
-/// The RKHS function of Assael, Wang & de Freitas (2014), copied from algorithm.md §11.1
+/// The RKHS function of Assael, Wang & de Freitas (2014), copied from docs/design.md §5.3
 /// (the authors' `python/rkhs.py`); maximized.
 fn rkhs(x: f64) -> f64 {
     const S: [f64; 5] = [0.1, 0.15, 0.08, 0.3, 0.4];
@@ -101,7 +101,7 @@ fn run(kind: StrategyKind, seed: u64) -> f64 {
 
 #[test]
 fn the_reference_function_matches_the_spec() {
-    // algorithm.md §14 and §11.1.
+    // docs/design.md §8 and §5.3.
     assert!((rkhs(0.5) - 0.335_309_949).abs() < 1e-8);
     assert!((rkhs(0.077) - 4.967_609_764).abs() < 1e-8);
     assert!((integrated(0.077) - 4.853).abs() < 5e-3, "g(0.077) = {}", integrated(0.077));

@@ -2,10 +2,10 @@
 """How far the MuJoCo pusher is from the Box2D original, and what one evaluation costs.
 
 For every sample of the Box2D reference files (``reference/push3.json``, ``push4.json``,
-copied from the spec), evaluate x in MuJoCo and report the median, p90 and max of
-|f_MuJoCo - f_Box2D|, over all samples and over the starts that do not overlap the object
-(|r| >= 1.4, spec §5), noise-free and with the recorded velocity noise. Then time an
-evaluation directly (`PushSimulator.episode`), through the socket one request per round
+computed by the original pybox2d code), evaluate x in MuJoCo and report the median, p90 and max
+of |f_MuJoCo - f_Box2D|, over all samples and over the starts that do not overlap the object
+(|r| >= 1.4, docs/design.md §5.11), noise-free and with the recorded velocity noise. Then time
+an evaluation directly (`PushSimulator.episode`), through the socket one request per round
 trip, and through the socket as one batch, with one thread and with ``--workers`` processes.
 
 Usage: ``python3 evaluators/mujoco/compare_box2d.py [--substeps 1 5] [--repeats 3]``.

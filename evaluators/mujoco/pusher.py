@@ -1,9 +1,9 @@
 #!/usr/bin/env python3
 """The robot-pushing benchmark (push3 / push4) simulated in MuJoCo, served over TCP.
 
-This is robopt's *socket evaluator* backend (DESIGN.md §5): a separate benchmark that
-reproduces the Box2D pushing task of Wang & Jegelka (spec/benchmarks.md §1) qualitatively
-in MuJoCo, modelled as spec/benchmarks.md §5 advises. It is not a numerical copy of Box2D;
+This is robopt's *socket evaluator* backend (docs/design.md §5.2): a separate benchmark that
+reproduces the Box2D pushing task of Wang & Jegelka (docs/design.md §5.6–5.8) qualitatively
+in MuJoCo, modelled as docs/design.md §5.11 advises. It is not a numerical copy of Box2D;
 `compare_box2d.py` measures how far apart the two are.
 
 Layout
@@ -23,7 +23,7 @@ Protocol (one JSON value per line, UTF-8, replies newline-terminated)
 * ``{"id": ID, "x": [r_x, r_y, t_r(, r_theta)]}`` -> ``{"id": ID, "value": f}``, where f is
   the final distance of the object to the goal (4.0, 1.5), to be minimized. An optional
   ``"noise": [n_x, n_y]`` adds to the commanded velocity, as the original's N(0, 0.1²) draw
-  does (spec §1.5); it defaults to none.
+  does (docs/design.md §5.7); it defaults to none.
 * A JSON array of such objects -> a JSON array of their replies, in the same order.
 * ``{"describe": true}`` -> the search space: name, dim, lower, upper, names, goal.
 * Anything malformed -> ``{"id": ID or null, "error": "..."}``; the connection stays open.
@@ -49,15 +49,15 @@ from typing import Any
 
 import mujoco
 
-# --- The task, in the units of spec/benchmarks.md §1 -----------------------------------------
+# --- The task, in the units of docs/design.md §5.7 ------------------------------------------
 
 #: Control period of the original (TARGET_FPS = 100): the servo is updated once per period.
 CONTROL_DT = 0.01
 #: Steps the bodies coast after the push ends (the original's fixed 100, not "until rest").
 COAST_STEPS = 100
-#: Goal of the RA-L experiments (spec §1.4); f is the object's final distance to it.
+#: Goal of the RA-L experiments (docs/design.md §5.7); f is the object's final distance to it.
 GOAL = (4.0, 1.5)
-#: Servo gain of the original ("force unit" 30 for a rectangular hand, spec §1.3).
+#: Servo gain of the original ("force unit" 30 for a rectangular hand, docs/design.md §5.6).
 SERVO_GAIN = 30.0
 
 #: Box2D's mass and rotational inertia of the circular object (radius 1, density 0.05).
@@ -80,7 +80,8 @@ HAND_MAX_FRICTION_TORQUE = 2.0
 CONTACT_FRICTION = math.sqrt(0.1 * 0.01)
 
 #: Longest accepted pushing duration. The domain ends at 30; input noise may leave it
-#: (spec §1.2), but an unbounded t_r would let one request occupy a worker indefinitely.
+#: (docs/design.md §5.7), but an unbounded t_r would let one request occupy a worker
+#: indefinitely.
 MAX_PUSH_DURATION = 300.0
 #: Longest accepted request line, in bytes (a 60-D batch of thousands of points fits easily).
 MAX_LINE_BYTES = 1 << 20
@@ -90,7 +91,10 @@ MAX_IN_FLIGHT_PER_CONNECTION = 64
 
 @dataclasses.dataclass(frozen=True)
 class Variant:
-    """One pushing benchmark: its search space and how x sets up the episode (spec §1.2)."""
+    """One pushing benchmark: its search space and how x sets up the episode.
+
+    See docs/design.md §5.7.
+    """
 
     name: str
     lower: tuple[float, ...]
@@ -118,7 +122,7 @@ class Variant:
         }
 
 
-#: The two variants of spec §1.2, keyed by the ``--variant`` flag.
+#: The two variants of docs/design.md §5.7, keyed by the ``--variant`` flag.
 VARIANTS = {
     "push3": Variant(
         name="mujoco-push3",
@@ -156,12 +160,12 @@ class Episode:
 
     @property
     def distance_to_goal(self) -> float:
-        """The benchmark's cost f = ||goal - object_final||, to be minimized (spec §1.3)."""
+        """The cost f = ||goal - object_final||, to be minimized (docs/design.md §5.7)."""
         return math.hypot(GOAL[0] - self.object_final[0], GOAL[1] - self.object_final[1])
 
 
 def model_xml(substeps: int) -> str:
-    """MJCF of the planar world (spec §5): two free planar bodies and one contact pair.
+    """MJCF of the planar world (docs/design.md §5.11): two free planar bodies, one contact pair.
 
     Each body has world-aligned slide x, slide y and hinge z joints in that order, so its
     qvel is (v_x, v_y, omega) in world coordinates and its generalized mass is diagonal with
@@ -169,10 +173,10 @@ def model_xml(substeps: int) -> str:
     :class:`PushSimulator` as a force. The geoms collide only through the explicit pair
     (contype = conaffinity = 0 elsewhere).
 
-    Departure from spec §5's advice: the object is a *sphere* of radius 1, not a cylinder.
-    Both bodies stay in the plane z = 0 and the box spans z in [-0.5, 0.5], so the sphere's
-    closest point to the box is always at z = 0, where it is exactly Box2D's circle; MuJoCo
-    also has an analytic sphere-box collider, while cylinder-box needs general convex
+    Departure from the advice of docs/design.md §5.11: the object is a *sphere* of radius 1, not
+    a cylinder. Both bodies stay in the plane z = 0 and the box spans z in [-0.5, 0.5], so the
+    sphere's closest point to the box is always at z = 0, where it is exactly Box2D's circle;
+    MuJoCo also has an analytic sphere-box collider, while cylinder-box needs general convex
     collision. The contact is soft with time constant 2 dt and damping ratio 1, the stiffest
     that MuJoCo integrates stably, and without restitution. Auto-reset is off: MuJoCo would
     otherwise reset a diverging episode to its start and carry on, returning a finite but
@@ -217,7 +221,8 @@ def capped_friction(
     F = -m v / h, shortened to norm `max_force` if longer.
 
     The cap applies to the norm, as Box2D's friction joint does; MuJoCo's per-axis
-    ``frictionloss`` would cap each axis instead and make the limit a square (spec §5).
+    ``frictionloss`` would cap each axis instead and make the limit a square
+    (docs/design.md §5.11).
     """
     scale = -mass / step
     force_x, force_y = scale * velocity_x, scale * velocity_y
@@ -255,7 +260,7 @@ class PushSimulator:
         """Run one push from x (original units, already validated as finite, of the right
         length) and return where the bodies end.
 
-        Timing as the original (spec §1.3): n = floor(10 t_r) control periods of servo
+        Timing as the original (docs/design.md §5.7): n = floor(10 t_r) control periods of servo
         pushing, then 100 periods of coasting; each period is `substeps` MuJoCo steps.
         Raises :class:`EpisodeError` for r = (0, 0), where the push direction is undefined
         (the original returns NaN there), for t_r above :data:`MAX_PUSH_DURATION`, and when
@@ -277,7 +282,7 @@ class PushSimulator:
             # Principal atan of +-infinity, as numpy's atan(r_y / r_x) gives it.
             hand_angle = math.copysign(math.pi / 2.0, start_y)
         else:
-            hand_angle = math.atan(start_y / start_x)  # atan, not atan2: spec §1.2
+            hand_angle = math.atan(start_y / start_x)  # atan, not atan2: docs/design.md §5.7
         # The commanded velocity heads from the hand's start towards the object's (the origin).
         command_x = -self.variant.speed * start_x / distance + float(velocity_noise[0])
         command_y = -self.variant.speed * start_y / distance + float(velocity_noise[1])

@@ -125,7 +125,10 @@ def push3(push3_server: RunningServer) -> Iterator[Connection]:
 
 
 def load_reference(variant: str) -> list[dict[str, Any]]:
-    """The Box2D reference samples copied into the repository (spec reference/push*.json)."""
+    """The Box2D reference samples kept in the repository (reference/push*.json).
+
+    See docs/design.md §0.
+    """
     with open(HERE / "reference" / f"{variant}.json", encoding="utf-8") as file:
         return json.load(file)["samples"]
 
@@ -188,7 +191,7 @@ def test_friction_force_is_capped_in_norm_and_stops_slow_bodies():
 @pytest.mark.parametrize("variant, median_limit", [("push3", 0.05), ("push4", 0.2)])
 def test_values_track_box2d_on_the_reference_samples(variant, median_limit):
     # An independent reference: the original Box2D code's f. MuJoCo is a different engine, so
-    # the match is statistical (spec §5 measured medians 0.018 / 0.09 at this time step).
+    # the match is statistical (docs/design.md §5.11: medians 0.018 / 0.09 at this time step).
     # Starts overlapping the object (|r| < 1.4) are engine-specific and left out.
     simulator = pusher.PushSimulator(pusher.VARIANTS[variant])
     samples = [s for s in load_reference(variant) if math.hypot(*s["x"][:2]) >= 1.4]
@@ -223,7 +226,7 @@ def test_degenerate_and_unservable_inputs_raise_episode_errors():
         simulator.episode((0.0, 0.0, 5.0))
     with pytest.raises(pusher.EpisodeError, match="exceeds"):
         simulator.episode((1.0, 1.0, 1e9))
-    # Out of the box but plausible under input noise: still evaluated (spec §1.2).
+    # Out of the box but plausible under input noise: still evaluated (docs/design.md §5.7).
     assert math.isfinite(simulator.episode((-5.5, 0.2, 0.5)).distance_to_goal)
 
 

@@ -1,5 +1,5 @@
 //! The integrated outcome g(x) = E_ε[f(x + ε)], the metric of the paper's experiments
-//! (spec/algorithm.md §12): the value a robot commanded to x really gets on average when it
+//! (docs/design.md §6.3): the value a robot commanded to x really gets on average when it
 //! executes x + ε, ε ~ N(0, σ²I) in unit-cube units.
 //!
 //! It is estimated by Monte Carlo over a [`Perturbations`] set drawn once per repetition and
@@ -171,7 +171,7 @@ mod tests {
 
     #[test]
     fn rkhs_integrated_optima_match_the_spec_values() {
-        // spec/algorithm.md §11.1: at σ = 0.02 the safe optimum x ≈ 0.077 has g ≈ 4.853 while
+        // docs/design.md §5.3: at σ = 0.02 the safe optimum x ≈ 0.077 has g ≈ 4.853 while
         // the global maximum 0.89236 has g ≈ 3.52; at σ = 0.015, x ≈ 0.0775 has g ≈ 4.902.
         let rkhs = crate::get("rkhs").expect("registered");
         for (x, sigma, expected, rounding) in

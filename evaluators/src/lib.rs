@@ -6,8 +6,9 @@
 //!   `evaluate_noisy` where the original is stochastic), [`Parameter`], [`Goal`], [`EvalError`].
 //! - [`registry()`] / [`get`]: the one list of native evaluators (`rkhs`, `gm`, `gm-a`,
 //!   `michalewicz4`, `push3`, `push4`, `rover4`, `rover4default`, `rover60`).
-//! - [`synthetic`], [`rover`], [`push`]: the native definitions (spec/benchmarks.md).
-//! - [`socket`]: [`socket::SocketEvaluator`], newline-delimited JSON over TCP (DESIGN §5).
+//! - [`synthetic`], [`rover`], [`push`]: the native definitions (docs/design.md §5).
+//! - [`socket`]: [`socket::SocketEvaluator`], newline-delimited JSON over TCP
+//!   (docs/design.md §5.2).
 //! - [`worker`]: the `robopt-worker run` loop (Suggest → evaluate → Report), with its input
 //!   noise, backoff and heartbeat pieces; the binary only parses flags and draws progress.
 //!

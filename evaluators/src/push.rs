@@ -1,4 +1,4 @@
-//! Robot pushing, `push3` and `push4` (spec/benchmarks.md §1; Wang & Jegelka 2017, the RA-L
+//! Robot pushing, `push3` and `push4` (docs/design.md §5.6–5.8; Wang & Jegelka 2017, the RA-L
 //! runner's goal (4.0, 1.5)): a rectangular hand is driven toward the origin for
 //! ⌊10·t_r⌋ steps and pushes a round object; the cost is the object's final distance to the
 //! goal, to minimize. The physics is `robopt-pushworld`'s Box2D-faithful simulation; this

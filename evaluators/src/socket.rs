@@ -1,5 +1,5 @@
 //! [`SocketEvaluator`]: an objective served by an external process (the MuJoCo pusher, a real
-//! robot's controller) over TCP, as newline-delimited JSON (DESIGN.md §5).
+//! robot's controller) over TCP, as newline-delimited JSON (docs/design.md §5.2).
 //!
 //! # Protocol
 //! One JSON value per line, UTF-8, `\n`-terminated, many requests per connection:

@@ -1,4 +1,4 @@
-//! The paper's synthetic test functions (spec/benchmarks.md §0, algorithm.md §11): the 1-D
+//! The paper's synthetic test functions (docs/design.md §5.3–5.5): the 1-D
 //! RKHS function ([`Rkhs`]), the 2-D Gaussian mixture in the RA-L runner's variant B
 //! ([`GaussianMixture::variant_b`], registered as `gm`) and Nogueira's variant A
 //! ([`GaussianMixture::variant_a`], `gm-a`), and 4-D Michalewicz ([`Michalewicz4`]).
@@ -80,8 +80,8 @@ impl Evaluator for Rkhs {
 }
 
 /// One weighted bivariate normal component of [`GaussianMixture`]: mean, covariance
-/// `[[a, b], [b, c]]` (the lower triangle of the spec's table, as Cholesky and scipy read it)
-/// and weight.
+/// `[[a, b], [b, c]]` (the lower triangle of the table in docs/design.md §5.4, as Cholesky and
+/// scipy read it) and weight.
 #[derive(Debug, Clone, Copy)]
 struct Component {
     mean: [f64; 2],
@@ -89,7 +89,7 @@ struct Component {
     weight: f64,
 }
 
-/// The six components of Nogueira et al.'s mixture (spec/benchmarks.md §0.2). Σ₃ is written
+/// The six components of Nogueira et al.'s mixture (docs/design.md §5.4). Σ₃ is written
 /// `[[2, −0.5], [0.5, 4]]`; only its lower triangle (b = 0.5) is used.
 const MIXTURE: [Component; 6] = [
     Component { mean: [1.5, 0.0], covariance: [1.0, 0.0, 1.0], weight: 0.2 },
@@ -256,7 +256,7 @@ mod tests {
         // And it is the global one: a 0.0001 grid on [0, 1] finds nothing higher.
         let grid_best = (0..=10_000).map(|i| Rkhs::value(i as f64 * 1e-4)).fold(f64::MIN, f64::max);
         assert!(grid_best <= 5.738394 + 1e-6, "grid found {grid_best}");
-        // The other maxima listed in the spec.
+        // The other maxima listed in docs/design.md §5.3.
         assert_relative_eq!(Rkhs::value(0.79429), 5.1753, epsilon = 1e-4);
         assert_relative_eq!(Rkhs::value(0.07773), 4.96777, epsilon = 1e-5);
         assert_relative_eq!(Rkhs::value(0.99016), 3.97863, epsilon = 1e-5);
@@ -303,10 +303,10 @@ mod tests {
     fn michalewicz4_matches_the_test_vector_and_its_known_minimum() {
         let micha = Michalewicz4::new();
         assert_relative_eq!(micha.evaluate(&[PI / 2.0; 4]).unwrap(), -1.001953125, epsilon = 1e-12);
-        // The spec quotes z*₂ as 1.570796; it is π/2.
+        // docs/design.md §5.5 quotes z*₂ as 1.570796; it is π/2.
         let z_star = [2.202906, std::f64::consts::FRAC_PI_2, 1.284992, 1.923058];
         assert_relative_eq!(micha.evaluate(&z_star).unwrap(), -3.698857, epsilon = 1e-6);
-        // The spec's unit-cube x* maps to the same point.
+        // The unit-cube x* of docs/design.md §5.5 maps to the same point.
         let x_star = [0.70121, 0.5, 0.40903, 0.61213];
         let from_unit: Vec<f64> = x_star.iter().map(|x| x * PI).collect();
         assert_relative_eq!(micha.evaluate(&from_unit).unwrap(), -3.698857, epsilon = 1e-4);

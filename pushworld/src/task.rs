@@ -1,4 +1,4 @@
-//! The robot-pushing episodes `push3` and `push4` (benchmarks.md §1), as the original
+//! The robot-pushing episodes `push3` and `push4` (docs/design.md §5.6–5.8), as the original
 //! `push_world.py` with `generate_simudata3.py` / `generate_simudata4.py` runs them on
 //! pybox2d, including where that code rounds through `f32` and where it computes in `f64`.
 //!
@@ -11,7 +11,7 @@ use crate::box2d::{
     BodyDef, BodyId, BodyType, CircleShape, FixtureDef, FrictionJointDef, PolygonShape, Shape, Vec2, World,
 };
 
-/// The goal the RA-L experiments push towards, (4.0, 1.5) (benchmarks.md §1.4).
+/// The goal the RA-L experiments push towards, (4.0, 1.5) (docs/design.md §5.7).
 pub const GOAL: [f64; 2] = [4.0, 1.5];
 
 /// Box2D step length: the original's `1.0 / TARGET_FPS` with 100 frames per second, as `f32`.
@@ -131,7 +131,7 @@ struct PushWorld {
 }
 
 impl PushWorld {
-    /// Builds the world in the original's creation order (benchmarks.md §1.1, §1.3): table and
+    /// Builds the world in the original's creation order (docs/design.md §5.6, §5.7): table and
     /// its fixture, object, object–table joint, hand, hand–table joint. `None` when the hand's
     /// pose does not fit in `f32`.
     fn new(r_x: f64, r_y: f64, hand_angle: f64) -> Option<Self> {

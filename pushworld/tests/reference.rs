@@ -1,5 +1,5 @@
 //! Every sample of the reference files (computed by the original `push_world.py` on pybox2d
-//! 2.3.10, copied from shared/reference into `tests/reference/`) against this port: object and
+//! 2.3.10, kept in `tests/reference/`; docs/design.md §0) against this port: object and
 //! hand positions, push-step counts and costs, noise-free and noisy. Then 600 more episodes
 //! computed by Box2D 2.3.0's own C++ (`tests/oracle/`), over the domain, the overlapping-start
 //! regime and out-of-domain durations.

@@ -89,8 +89,8 @@ impl tonic::service::Interceptor for BearerAuth {
 }
 
 /// tonic answers a request above the message-size limit with OUT_OF_RANGE; the gRPC spec
-/// (and DESIGN §7: limits are RESOURCE_EXHAUSTED) wants RESOURCE_EXHAUSTED, so clients can
-/// tell "too big" from "bad value". The status travels in the trailers-only headers.
+/// (and docs/design.md §3: limits are RESOURCE_EXHAUSTED) wants RESOURCE_EXHAUSTED, so clients
+/// can tell "too big" from "bad value". The status travels in the trailers-only headers.
 fn oversize_is_resource_exhausted<B>(mut response: http::Response<B>) -> http::Response<B> {
     let headers = response.headers_mut();
     let is_oversize = headers.get("grpc-status").is_some_and(|v| v == "11")

@@ -1,10 +1,10 @@
 //! The durable store: studies and trials in sled.
 //!
-//! Trees (DESIGN §3): `studies` (name → [`StudyRecord`]), `trials` (study id BE ‖ trial id BE
-//! → [`TrialRecord`], so a prefix scan returns one study's trials in id order), `meta`
-//! (schema version and the study-id counter). Records are versioned protobuf. Every mutation
-//! is one sled transaction; callers flush ([`Store::flush`]) before acknowledging it, because
-//! sled only guarantees durability after a flush.
+//! Trees (docs/design.md §2): `studies` (name → [`StudyRecord`]), `trials` (study id BE ‖ trial
+//! id BE → [`TrialRecord`], so a prefix scan returns one study's trials in id order), `meta`
+//! (schema version and the study-id counter). Records are versioned protobuf. Every mutation is
+//! one sled transaction; callers flush ([`Store::flush`]) before acknowledging it, because sled
+//! only guarantees durability after a flush.
 //!
 //! The store does no locking of its own beyond sled's: the service serializes mutations of
 //! one study with a per-study lock, so transactions never race within a study.

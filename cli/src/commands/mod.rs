@@ -6,7 +6,8 @@
 //! - [`trials`]: `suggest`, `report`, `trials`, `best` — the worker's and the analyst's view.
 //! - [`evaluators`]: `evaluators`, the registry of built-in objectives (no server needed).
 //!
-//! - [`experiment`]: `experiment`, the paper's experiments through the service (DESIGN §6).
+//! - [`experiment`]: `experiment`, the paper's experiments through the service
+//!   (docs/design.md §6).
 //! - [`demo`]: `demo`, a one-repetition experiment on rover4 (the README's first command).
 //! - [`embedded`]: the in-process server those two start when no `--server` is given.
 

@@ -1,4 +1,4 @@
-//! Expected improvement for **minimization** (algorithm.md §6) and its logarithm.
+//! Expected improvement for **minimization** (docs/design.md §4.5) and its logarithm.
 //!
 //! With incumbent ρ, posterior mean μ and standard deviation σ, z = (ρ − μ)/σ and
 //! EI = (ρ − μ)Φ(z) + σφ(z) = σ·h(z), h(z) = φ(z) + zΦ(z). The plain form underflows to 0
@@ -9,7 +9,7 @@
 use std::f64::consts::{FRAC_1_SQRT_2, PI};
 
 /// Below this standard deviation the posterior is treated as a point mass and
-/// EI = max(ρ − μ, 0) (algorithm.md §6 REC: the authors' code has no guard and divides by 0).
+/// EI = max(ρ − μ, 0) (docs/design.md §4.5: the authors' code has no guard and divides by 0).
 pub const STD_DEV_FLOOR: f64 = 1e-12;
 
 /// ln √(2π).
@@ -123,7 +123,7 @@ mod tests {
 
     #[test]
     fn ei_matches_the_spec_test_vectors() {
-        // algorithm.md §14.
+        // docs/design.md §8.
         assert_relative_eq!(expected_improvement(0.2, 0.5, 0.0), 0.115_219_418, epsilon = 1e-9);
         assert_relative_eq!(expected_improvement(-0.1, 0.3, 0.0), 0.176_270_834, epsilon = 1e-9);
         // BoTorch's test_analytic.py: mean −0.5, variance 1, incumbent 0 → φ(0.5) + 0.5Φ(0.5).

@@ -3,11 +3,11 @@
 //! - [`ei`]: expected improvement for minimization and its numerically stable logarithm.
 //! - [`unscented`]: the scaled unscented transform (sigma points and weights).
 //! - [`EiAcquisition`]: UEI(x) = Σ_k w_k EI_avg(X_k), EI averaged over the posterior's
-//!   hyperparameter samples and integrated over the sigma points X_k of x (algorithm.md §7.2).
+//!   hyperparameter samples and integrated over the sigma points X_k of x (docs/design.md §4.7).
 //!   With [`UnscentedTransform::identity`] it is plain EI_avg (BO, or UBO without input noise).
 //! - [`unscented_outcome`] and [`unscented_incumbent`]: ĝ(x) = Σ_k w_k μ̄(X_k) and its
 //!   minimizer over the observed points, x̃, whose value ρ̃ is the incumbent of UEI and whose
-//!   index is the UBO recommendation (algorithm.md §7.3).
+//!   index is the UBO recommendation (docs/design.md §4.7).
 //!
 //! Evaluation is batched in matrix form: the sigma points of up to [`CANDIDATES_PER_CALL`]
 //! candidates go to the posterior in one `predict_sample` call per hyperparameter sample,
@@ -181,7 +181,7 @@ fn accumulate_log_sum(max: &mut f64, sum: &mut f64, term: f64) {
 }
 
 /// The unscented outcome ĝ(x) = Σ_k w_k μ̄(X_k) at each row of `xs` (`m × d` row-major), μ̄ the
-/// posterior mean averaged over hyperparameter samples (algorithm.md §7.3 and §5 REC: all
+/// posterior mean averaged over hyperparameter samples (docs/design.md §4.7 and §4.4: all
 /// samples, not the authors' particle 0). With the identity transform it is μ̄ itself.
 pub fn unscented_outcome(
     posterior: &dyn Posterior,
@@ -320,9 +320,9 @@ pub struct Incumbent {
     pub value: f64,
 }
 
-/// x̃ = argmin over the *observed* points of ĝ, and ρ̃ = ĝ(x̃) (algorithm.md §7.3: the search
-/// covers the observed points only, not the continuum). `None` if there are no points or ĝ
-/// is nowhere finite.
+/// x̃ = argmin over the *observed* points of ĝ, and ρ̃ = ĝ(x̃) (docs/design.md §4.7: the
+/// search covers the observed points only, not the continuum). `None` if there are no points
+/// or ĝ is nowhere finite.
 pub fn unscented_incumbent(
     posterior: &dyn Posterior,
     transform: &UnscentedTransform,

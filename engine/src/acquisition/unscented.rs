@@ -1,4 +1,4 @@
-//! The scaled unscented transform (algorithm.md §7.1): 2d + 1 sigma points and weights that
+//! The scaled unscented transform (docs/design.md §4.6): 2d + 1 sigma points and weights that
 //! integrate any polynomial of degree ≤ 3 exactly under the input-noise Gaussian
 //! N(x̄, Σ), Σ = diag(σ²). UEI and the unscented outcome ĝ are weighted sums over them.
 //!
@@ -251,7 +251,7 @@ mod tests {
 
     #[test]
     fn weights_and_offsets_match_the_spec_for_d_2() {
-        // algorithm.md §14: σ = 0.02, α = 1, κ = 0.
+        // docs/design.md §8: σ = 0.02, α = 1, κ = 0.
         let paper = UnscentedTransform::new(&[0.02, 0.02], 1.0, 0.0, UnscentedVariant::Paper).unwrap();
         assert_relative_eq!(paper.weights()[0], 0.5);
         for &w in &paper.weights()[1..] {

@@ -2,7 +2,7 @@
 //!
 //! [`fit_ensemble`] standardizes (or not) the outputs, builds the log posterior of the
 //! hyperparameters, and either slice-samples it (100 burn-in sweeps warm-started from the
-//! previous fit's last sample, then 10 kept consecutive sweeps: algorithm.md §5) or finds its
+//! previous fit's last sample, then 10 kept consecutive sweeps: docs/design.md §4.4) or finds its
 //! MAP, then factorizes one GP per kept vector. Predictions are per sample, in the dataset's
 //! units; acquisitions average over samples ([`GpEnsemble::mean_all`] does it for the mean).
 

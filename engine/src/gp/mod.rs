@@ -1,4 +1,4 @@
-//! The GP surrogate (DESIGN.md §4, algorithm.md §4).
+//! The GP surrogate (docs/design.md §4.3).
 //!
 //! - [`Factorization`]: K = k(X, X) + σ_n² I, its Cholesky factor with the jitter fallback,
 //!   the log marginal likelihood and α = K⁻¹(y − m). [`zeroed_matrix`] makes every matrix

@@ -4,7 +4,7 @@
 //! (s_y = 1 when it is 0 or undefined, i.e. one observation or all values equal), uses prior
 //! mean 0 and signal variance 1 in those units, and maps predictions back: μ → ȳ + s_y μ,
 //! σ² → s_y² σ². `None` uses the raw values with the paper's constant prior mean 1 and
-//! signal variance 1 (algorithm.md §1.3).
+//! signal variance 1 (docs/design.md §4.1).
 
 use crate::config::OutputScaling;
 

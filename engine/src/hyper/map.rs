@@ -1,5 +1,5 @@
 //! Maximum a posteriori hyperparameters: multi-start L-BFGS on log p(θ | D), the cheap
-//! alternative to slice sampling (DESIGN.md §4).
+//! alternative to slice sampling (docs/design.md §4.4).
 //!
 //! Budget (the defaults): with no warm start, the prior mean and
 //! [`MapSettings::n_random_starts`] = 2 random starts; with a warm start (the previous fit's

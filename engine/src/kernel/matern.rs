@@ -1,5 +1,5 @@
-//! The Matérn-5/2 correlation, k(r) = (1 + √5 r + 5r²/3)·e^(−√5 r) (DESIGN.md §4,
-//! algorithm.md §3), evaluated from the *squared* scaled distance r² because that is what the
+//! The Matérn-5/2 correlation, k(r) = (1 + √5 r + 5r²/3)·e^(−√5 r) (docs/design.md
+//! §4.2), evaluated from the *squared* scaled distance r² because that is what the
 //! ARD kernels cache (r² = Σ_i (x_i − x′_i)²/ℓ_i²).
 //!
 //! The batch forms ([`matern52_batch`], [`matern52_update_batch`]) are the hot loop of every

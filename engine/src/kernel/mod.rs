@@ -1,5 +1,5 @@
 //! Covariance functions on the unit cube: Matérn-5/2 ARD and the Spartan kernel of the paper
-//! (DESIGN.md §4, algorithm.md §2–3).
+//! (docs/design.md §4.2).
 //!
 //! - [`KernelSpec`] is the fixed structure of a kernel (which kind, Spartan windows) and
 //!   knows the layout and prior of its hyperparameter vector θ.
@@ -36,7 +36,7 @@ use crate::EngineError;
 use faer::MatRef;
 use std::sync::Arc;
 
-/// Prior mean of each coordinate of the Spartan local centre θ_p (algorithm.md §2.2).
+/// Prior mean of each coordinate of the Spartan local centre θ_p (docs/design.md §4.2).
 pub const CENTRE_PRIOR_MEAN: f64 = 0.5;
 /// Prior standard deviation of each coordinate of θ_p.
 pub const CENTRE_PRIOR_STD: f64 = 0.2;
@@ -47,7 +47,7 @@ pub const LOG_LENGTHSCALE_PRIOR_STD: f64 = 5.0;
 
 /// The structure of a covariance function; its hyperparameters θ are passed separately.
 ///
-/// θ layout (algorithm.md §2.2), for input dimension d:
+/// θ layout (docs/design.md §4.2), for input dimension d:
 /// - Matérn-5/2 ARD: `[log ℓ (d)]`.
 /// - Spartan with M local kernels: `[θ_p (d, raw), log ℓ_local_1 (d), …, log ℓ_local_M (d),
 ///   log ℓ_global (d)]`, i.e. (M + 2)·d values; 3d for the default M = 1.

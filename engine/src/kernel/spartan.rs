@@ -1,7 +1,7 @@
 //! Spartan weights λ_j(x) = sqrt(ω_j(x) / Σ_p ω_p(x)) over M local kernels and one global
-//! kernel (DESIGN.md §4, algorithm.md §2.1), with ω_j(x) = Π_i φ((x_i − c_j,i)/s_j).
+//! kernel (docs/design.md §4.2), with ω_j(x) = Π_i φ((x_i − c_j,i)/s_j).
 //!
-//! Departure from the paper (algorithm.md §13 Q4): by default ω_j is the authors' code's
+//! Departure from the paper (docs/design.md §7, Q4): by default ω_j is the authors' code's
 //! *un-normalized* bump, with no 1/s_j factor, so every ω_j peaks at φ(0)^d; the paper's
 //! literal normalized densities are [`WeightForm::NormalizedDensity`]. The weights are
 //! computed in log space and normalized by the largest log weight, so they stay finite and
@@ -24,7 +24,7 @@ pub enum WeightForm {
 }
 
 /// The fixed structure of a Spartan kernel. The local kernels share one learned centre θ_p;
-/// each has its own window width (the "funnel" of algorithm.md §2.2 when M > 1).
+/// each has its own window width (the "funnel" of docs/design.md §4.2 when M > 1).
 #[derive(Debug, Clone, PartialEq)]
 pub struct SpartanSpec {
     /// Bump or density weights.
@@ -114,7 +114,7 @@ mod tests {
         let spec = SpartanSpec::default();
         let mut lambda = [0.0; 2];
         spec.weights(&[0.5], &[0.5], &mut lambda);
-        // The spec's 0.70711 is 1/√2: equal weights at the centre.
+        // docs/design.md §8's 0.70711 is 1/√2: equal weights at the centre.
         assert_relative_eq!(lambda[0], std::f64::consts::FRAC_1_SQRT_2, epsilon = 1e-12);
         assert_relative_eq!(lambda[1], std::f64::consts::FRAC_1_SQRT_2, epsilon = 1e-12);
         spec.weights(&[0.5], &[0.6], &mut lambda);

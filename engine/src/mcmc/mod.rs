@@ -1,5 +1,5 @@
 //! Markov chain Monte Carlo for the GP hyperparameters: univariate slice sampling with
-//! step-out (Neal 2003), as the authors' code runs it (algorithm.md §5).
+//! step-out (Neal 2003), as the authors' code runs it (docs/design.md §4.4).
 //!
 //! The sampler sees its target through [`CoordinateTarget`]: it only ever changes one
 //! coordinate at a time, and the accepted point of each coordinate update is the last point

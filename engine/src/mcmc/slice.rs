@@ -1,4 +1,4 @@
-//! Univariate slice sampling with step-out and shrinkage (Neal 2003, §4; algorithm.md §5).
+//! Univariate slice sampling with step-out and shrinkage (Neal 2003, §4; docs/design.md §4.4).
 //!
 //! One sweep visits every coordinate once, in a fresh uniformly random order. For coordinate
 //! i at state x with log density f(x):
@@ -42,7 +42,7 @@ pub trait CoordinateTarget {
     fn accept(&mut self);
 }
 
-/// The tuning constants of the sampler; the defaults are the authors' (algorithm.md §5).
+/// The tuning constants of the sampler; the defaults are the authors' (docs/design.md §4.4).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SliceSettings {
     /// Initial bracket width w, in the units of every coordinate.

@@ -1,4 +1,4 @@
-//! Boltzmann selection: draws from p(x) ∝ exp(ln p(x)) on [0, 1]^d (algorithm.md §8.2).
+//! Boltzmann selection: draws from p(x) ∝ exp(ln p(x)) on [0, 1]^d (docs/design.md §4.9).
 //!
 //! Two samplers of the same density:
 //! - [`metropolis_hastings_draw`], the paper's sampler exactly: one chain started at the

@@ -1,6 +1,6 @@
-//! Greedy selection: global maximization of a log target on [0, 1]^d (algorithm.md §8.1).
+//! Greedy selection: global maximization of a log target on [0, 1]^d (docs/design.md §4.8).
 //!
-//! The authors run DIRECT-L for 90 % of a 1200·d budget and BOBYQA for the rest. The spec
+//! The authors run DIRECT-L for 90 % of a 1200·d budget and BOBYQA for the rest. The design
 //! allows any solid global search plus local refinement; robopt uses, within the same kind
 //! of budget ([`GreedySettings::evaluations_per_dim`] · d evaluations):
 //! 1. a global batch: a Sobol point set with a random Cranley–Patterson shift (space-filling

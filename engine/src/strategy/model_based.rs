@@ -1,4 +1,4 @@
-//! The model-based strategies BO, UBO and UBO_BOLTZ (DESIGN.md §4, algorithm.md §10).
+//! The model-based strategies BO, UBO and UBO_BOLTZ (docs/design.md §4.12).
 //!
 //! All three fit the same GP ensemble ([`fit_ensemble`]) and differ in the acquisition, the
 //! incumbent, the selection rule and the recommendation:
@@ -66,8 +66,8 @@ pub struct SelectionSettings {
     /// How many of the best observed points anchor the greedy search and centre the
     /// resampler's mixture.
     pub anchors: usize,
-    /// The authors' `force_jump` for greedy strategies (algorithm.md §8.1, implemented as
-    /// the spec recommends rather than as their buggy code): when the greedy pick repeats
+    /// The authors' `force_jump` for greedy strategies (docs/design.md §4.8, implemented as
+    /// that section recommends rather than as their buggy code): when the greedy pick repeats
     /// each of the last `force_jump` observations, a uniform random point is proposed
     /// instead. With input noise, UEI keeps a floor of w₀·(ρ̃ − μ(x̃)) > 0 at a sharp
     /// incumbent however often it is sampled, so without this the greedy search can replay
@@ -144,7 +144,7 @@ impl ModelStrategy {
         if settings.input_noise.len() != dim {
             return Err(EngineError::DimensionMismatch { expected: dim, got: settings.input_noise.len() });
         }
-        // BO ignores input noise: plain EI, best observed (algorithm.md §12, `default`).
+        // BO ignores input noise: plain EI, best observed (docs/design.md §6.4, `default`).
         let transform = match kind {
             StrategyKind::Bo => UnscentedTransform::identity(dim),
             _ => UnscentedTransform::from_settings(settings)?,

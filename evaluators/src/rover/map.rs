@@ -1,4 +1,4 @@
-//! State cost c(p) of the rover domains (spec/benchmarks.md §2.1, §2.3): obstacles and
+//! State cost c(p) of the rover domains (docs/design.md §5.9, §5.10): obstacles and
 //! out-of-bounds cost 20 (once, as a union), every point costs 0.05, and the hill map's slopes
 //! add 1. Boxes are half-open, `l ≤ p < h`, with bounds computed in f64 exactly as the
 //! original code computes them, because the cost is discontinuous at their edges.

@@ -1,4 +1,4 @@
-//! Rover trajectory planning (spec/benchmarks.md §2): a B-spline path through via-points,
+//! Rover trajectory planning (docs/design.md §5.9–5.10): a B-spline path through via-points,
 //! scored by the line integral of a state cost along it.
 //!
 //! Three domains share [`Rover`]:
@@ -41,7 +41,7 @@ enum Fit {
     /// `splprep(k, s = 0)`: interpolation, knots at midpoints for even k.
     Interpolate { degree: usize },
     /// `splprep(k = 3)` with scipy's default smoothing, which for rover60 is always the
-    /// least-squares polynomial of degree `degree` (proof in spec/benchmarks.md §2.2).
+    /// least-squares polynomial of degree `degree` (proof in docs/design.md §5.10).
     LeastSquaresPolynomial { degree: usize },
 }
 
@@ -363,8 +363,8 @@ mod tests {
         let rover = Rover::rover4().unwrap();
         let cost = rover.evaluate(&[0.2652, 0.4407, 0.1450, 0.5485]).unwrap();
         assert_relative_eq!(cost, 0.2392, epsilon = 5e-5);
-        // The spec's narrow route (cost 0.069 at its unrounded optimum) is so unstable that
-        // its 3-decimal rounding costs 0.099; it still beats the safe route.
+        // The narrow route of docs/design.md §5.10 (cost 0.069 at its unrounded optimum) is so
+        // unstable that its 3-decimal rounding costs 0.099; it still beats the safe route.
         let narrow = rover.evaluate(&[0.548, 0.219, 0.794, 0.654]).unwrap();
         assert!(narrow > 0.069 - 1e-3 && narrow < cost, "narrow route costs {narrow}");
     }

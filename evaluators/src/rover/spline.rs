@@ -1,6 +1,6 @@
 //! The parametric B-spline machinery of scipy's `splprep`/`splev` as the rover uses it,
 //! following FITPACK (Dierckx) step by step so the sampled trajectory agrees with the
-//! original to rounding (spec/benchmarks.md §2.1–2.3):
+//! original to rounding (docs/design.md §5.9–5.10):
 //!
 //! - [`chord_length_parameters`]: FITPACK `parcur` with `ipar = 0`;
 //! - [`interpolation_knots`]: `fppara`'s knots for `s = 0` (midpoints for even degree);

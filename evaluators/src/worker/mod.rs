@@ -1,5 +1,5 @@
-//! The worker pull loop behind `robopt-worker run` (DESIGN.md §5): K concurrent loops, each
-//! with its own worker id, doing Suggest → evaluate → Report against a robopt study.
+//! The worker pull loop behind `robopt-worker run` (docs/design.md §5.1): K concurrent loops,
+//! each with its own worker id, doing Suggest → evaluate → Report against a robopt study.
 //!
 //! # How a loop runs
 //! 1. If `max_trials` is set, stop once the study's COMPLETED trials plus the trials this run's

@@ -1,6 +1,6 @@
 //! Simulated input noise, as the paper runs its experiments: the robot is told x but
 //! executes x + ε, ε ~ N(0, σ²I) in unit-cube units of the evaluator's bounds, not clipped
-//! (DESIGN.md §5). The trial is reported for x, with x + ε as its `executed_parameters`.
+//! (docs/design.md §5.1). The trial is reported for x, with x + ε as its `executed_parameters`.
 
 use crate::evaluator::{EvalError, Parameter};
 use rand::{Rng, SeedableRng};

@@ -1,5 +1,5 @@
 //! Every native evaluator against the values its original code computed
-//! (`tests/reference/*.json`, copied from the project's shared reference set), through the
+//! (`tests/reference/*.json`; docs/design.md §0), through the
 //! public registry, so a registered name is checked end to end.
 
 use robopt_evaluators::get;

@@ -26,7 +26,7 @@
 //! Not ported, because the push task never reaches them:
 //! * **Continuous collision (TOI).** Box2D runs it only for bullets and for pairs with a
 //!   static or kinematic body, and the push task's only static body collides with nothing
-//!   (benchmarks.md §1.7). A world with static–dynamic contacts would differ from Box2D here.
+//!   (docs/design.md §5.8). A world with static–dynamic contacts would differ from Box2D here.
 //! * **The dynamic tree.** Pairs are found by scanning all proxies, with the same fat boxes;
 //!   only the order of several contacts created in one step can differ.
 //! * **Other shape pairs.** Only polygon–circle has a collide function, so other pairs never

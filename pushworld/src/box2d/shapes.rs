@@ -179,7 +179,7 @@ mod tests {
 
     #[test]
     fn hand_box_mass_data_matches_box2d_bits() {
-        // benchmarks.md §1.1, values read from pybox2d: m_h = 0.12000000476837158,
+        // docs/design.md §5.6, values read from pybox2d: m_h = 0.12000000476837158,
         // I_h = 0.04360000044107437, centred.
         let mass = PolygonShape::new_box(0.3, 1.0).compute_mass(0.1);
         assert_eq!(mass.mass as f64, 0.12000000476837158);
@@ -201,7 +201,7 @@ mod tests {
 
     #[test]
     fn object_circle_mass_data_matches_box2d_bits() {
-        // benchmarks.md §1.1: m_o = 0.15707963705062866, I_o = 0.07853981852531433.
+        // docs/design.md §5.6: m_o = 0.15707963705062866, I_o = 0.07853981852531433.
         let mass = CircleShape::new(1.0).compute_mass(0.05);
         assert_eq!(mass.mass as f64, 0.15707963705062866);
         assert_eq!(mass.inertia as f64, 0.07853981852531433);

@@ -1,4 +1,4 @@
-//! `robopt experiment`: the paper's experiments through the real service (DESIGN §6).
+//! `robopt experiment`: the paper's experiments through the real service (docs/design.md §6).
 //!
 //! For every repetition and method it creates a study, lets real workers (the `robopt-worker`
 //! library, over gRPC) optimize it with input noise on the executed parameters, asks for the

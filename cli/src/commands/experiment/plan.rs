@@ -147,7 +147,8 @@ pub fn parse_methods(text: &str) -> Result<Vec<Method>, String> {
     Ok(methods)
 }
 
-/// The paper's settings for a problem (DESIGN §6): input noise σ and initial Sobol trials.
+/// The paper's settings for a problem (docs/design.md §6.1): input noise σ and initial Sobol
+/// trials.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ProblemDefaults {
     /// σ of the input noise, unit-cube units.
@@ -156,7 +157,8 @@ pub struct ProblemDefaults {
     pub initial: Option<u32>,
 }
 
-/// The DESIGN §6 table; problems outside it get σ = 0.02 and the server's initial design.
+/// The docs/design.md §6.1 table; problems outside it get σ = 0.02 and the server's initial
+/// design.
 /// rover4 is run at σ = 0.015 and 0.02 in the paper; 0.02 is its default here.
 pub fn problem_defaults(problem: &str) -> ProblemDefaults {
     let (sigma, initial) = match problem {
