@@ -1,9 +1,9 @@
 //! `robopt`: the command line for people and scripts.
 //!
 //! It only parses flags and prints: every RPC goes through the typed client in
-//! `robopt-client`, and every spec rule lives there too (STYLE §9.1). Results go to stdout —
+//! `robopt-client`, and every spec rule lives there too. Results go to stdout —
 //! an aligned table by default, JSON with `--json`, CSV for `trials --csv` — and errors go to
-//! stderr as one line, `robopt: CODE: message`, with exit code 2 (STYLE §9.2).
+//! stderr as one line, `robopt: CODE: message`, with exit code 2.
 //!
 //! # Layout
 //! - this file: global flags, the subcommand tree, exit codes.

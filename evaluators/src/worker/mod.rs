@@ -215,7 +215,7 @@ pub enum WorkerEvent {
     },
 }
 
-/// Receives [`WorkerEvent`]s (STYLE §9.3): the binary draws them as a progress bar on a
+/// Receives [`WorkerEvent`]s: the binary draws them as a progress bar on a
 /// terminal and as log lines otherwise.
 pub trait Observer: Send + Sync {
     /// Called from the loop that produced the event; keep it quick.
