@@ -180,6 +180,32 @@ fn accumulate_log_sum(max: &mut f64, sum: &mut f64, term: f64) {
     }
 }
 
+/// (d, number of hyperparameter samples), after checking that `posterior` and `transform`
+/// agree on d and that there is a sample to average.
+fn checked_sizes(
+    posterior: &dyn Posterior,
+    transform: &UnscentedTransform,
+) -> Result<(usize, usize), EngineError> {
+    let dim = transform.dim();
+    if posterior.dim() != dim {
+        return Err(EngineError::DimensionMismatch { expected: posterior.dim(), got: dim });
+    }
+    let n_samples = posterior.n_samples();
+    if n_samples == 0 {
+        return Err(EngineError::Numerical("the posterior has no hyperparameter samples".into()));
+    }
+    Ok((dim, n_samples))
+}
+
+/// Observed points as one row-major `m × d` array, checking that each has d coordinates.
+fn flatten_points(transform: &UnscentedTransform, observed: &[UnitPoint]) -> Result<Vec<f64>, EngineError> {
+    let dim = transform.dim();
+    if let Some(bad) = observed.iter().find(|x| x.0.len() != dim) {
+        return Err(EngineError::DimensionMismatch { expected: dim, got: bad.0.len() });
+    }
+    Ok(observed.iter().flat_map(|x| x.0.iter().copied()).collect())
+}
+
 /// The unscented outcome ĝ(x) = Σ_k w_k μ̄(X_k) at each row of `xs` (`m × d` row-major), μ̄ the
 /// posterior mean averaged over hyperparameter samples (docs/design.md §4.7 and §4.4: all
 /// samples, not the authors' particle 0). With the identity transform it is μ̄ itself.
@@ -190,14 +216,7 @@ pub fn unscented_outcome(
     out: &mut [f64],
     ws: &mut AcquisitionWorkspace,
 ) -> Result<(), EngineError> {
-    let dim = transform.dim();
-    if posterior.dim() != dim {
-        return Err(EngineError::DimensionMismatch { expected: posterior.dim(), got: dim });
-    }
-    let n_samples = posterior.n_samples();
-    if n_samples == 0 {
-        return Err(EngineError::Numerical("the posterior has no hyperparameter samples".into()));
-    }
+    let (dim, n_samples) = checked_sizes(posterior, transform)?;
     let n_points = transform.n_points();
     let n_rows = xs.len() / dim;
     for chunk_start in (0..n_rows).step_by(CANDIDATES_PER_CALL) {
@@ -237,14 +256,7 @@ pub fn unscented_spread(
     xs: &[f64],
     out: &mut [f64],
 ) -> Result<(), EngineError> {
-    let dim = transform.dim();
-    if posterior.dim() != dim {
-        return Err(EngineError::DimensionMismatch { expected: posterior.dim(), got: dim });
-    }
-    let n_samples = posterior.n_samples();
-    if n_samples == 0 {
-        return Err(EngineError::Numerical("the posterior has no hyperparameter samples".into()));
-    }
+    let (dim, n_samples) = checked_sizes(posterior, transform)?;
     let k = transform.n_points();
     let weights = transform.point_weights();
     let mut points = vec![0.0; k * dim];
@@ -295,11 +307,7 @@ pub fn robust_choice(
     observed: &[UnitPoint],
     kappa: f64,
 ) -> Result<Option<RobustChoice>, EngineError> {
-    let dim = transform.dim();
-    if let Some(bad) = observed.iter().find(|x| x.0.len() != dim) {
-        return Err(EngineError::DimensionMismatch { expected: dim, got: bad.0.len() });
-    }
-    let flat: Vec<f64> = observed.iter().flat_map(|x| x.0.iter().copied()).collect();
+    let flat = flatten_points(transform, observed)?;
     let mut outcome = vec![0.0; observed.len()];
     unscented_outcome(posterior, transform, &flat, &mut outcome, &mut AcquisitionWorkspace::default())?;
     let mut spread = vec![0.0; observed.len()];
@@ -328,11 +336,7 @@ pub fn unscented_incumbent(
     transform: &UnscentedTransform,
     observed: &[UnitPoint],
 ) -> Result<Option<Incumbent>, EngineError> {
-    let dim = transform.dim();
-    if let Some(bad) = observed.iter().find(|x| x.0.len() != dim) {
-        return Err(EngineError::DimensionMismatch { expected: dim, got: bad.0.len() });
-    }
-    let flat: Vec<f64> = observed.iter().flat_map(|x| x.0.iter().copied()).collect();
+    let flat = flatten_points(transform, observed)?;
     let mut outcome = vec![0.0; observed.len()];
     unscented_outcome(posterior, transform, &flat, &mut outcome, &mut AcquisitionWorkspace::default())?;
     Ok(outcome

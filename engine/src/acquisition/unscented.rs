@@ -333,39 +333,59 @@ mod tests {
         all
     }
 
+    /// A random polynomial of total degree ≤ `degree` in `dim` variables and a random
+    /// Gaussian N(mean, diag σ²) to integrate it under.
+    struct RandomCase {
+        terms: Vec<Vec<u32>>,
+        coefficients: Vec<f64>,
+        mean: Vec<f64>,
+        sigma: Vec<f64>,
+    }
+
+    impl RandomCase {
+        fn draw(rng: &mut rand_chacha::ChaCha8Rng, dim: usize, degree: u32) -> RandomCase {
+            let terms = monomials(dim, degree);
+            let coefficients = terms.iter().map(|_| rng.random_range(-2.0..2.0)).collect();
+            let mean = (0..dim).map(|_| rng.random_range(0.0..1.0)).collect();
+            let sigma = (0..dim).map(|_| rng.random_range(0.0..0.2)).collect();
+            RandomCase { terms, coefficients, mean, sigma }
+        }
+
+        /// Asserts that `rule` integrates the polynomial exactly (against the closed-form
+        /// Gaussian moments).
+        fn assert_exact(&self, rule: &UnscentedTransform) {
+            let polynomial = |x: &[f64]| {
+                self.terms
+                    .iter()
+                    .zip(&self.coefficients)
+                    .map(|(a, c)| c * a.iter().zip(x).map(|(&p, &v)| v.powi(p as i32)).product::<f64>())
+                    .sum::<f64>()
+            };
+            let exact: f64 = self
+                .terms
+                .iter()
+                .zip(&self.coefficients)
+                .map(|(a, c)| c * gaussian_monomial_moment(a, &self.mean, &self.sigma))
+                .sum();
+            assert_relative_eq!(
+                rule.integrate(&self.mean, polynomial),
+                exact,
+                epsilon = 1e-12,
+                max_relative = 1e-12
+            );
+        }
+    }
+
     #[test]
     fn sigma_points_integrate_random_cubic_polynomials_exactly() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
         for variant in [UnscentedVariant::Paper, UnscentedVariant::VanDerMerwe] {
             for dim in [1, 2, 3, 5] {
                 for _ in 0..5 {
-                    let terms = monomials(dim, 3);
-                    let coefficients: Vec<f64> = terms.iter().map(|_| rng.random_range(-2.0..2.0)).collect();
-                    let mean: Vec<f64> = (0..dim).map(|_| rng.random_range(0.0..1.0)).collect();
-                    let sigma: Vec<f64> = (0..dim).map(|_| rng.random_range(0.0..0.2)).collect();
+                    let case = RandomCase::draw(&mut rng, dim, 3);
                     let alpha = rng.random_range(0.8..1.5);
                     let kappa = rng.random_range(0.0..2.0);
-                    let ut = UnscentedTransform::new(&sigma, alpha, kappa, variant).unwrap();
-                    let polynomial = |x: &[f64]| {
-                        terms
-                            .iter()
-                            .zip(&coefficients)
-                            .map(|(a, c)| {
-                                c * a.iter().zip(x).map(|(&p, &v)| v.powi(p as i32)).product::<f64>()
-                            })
-                            .sum::<f64>()
-                    };
-                    let exact: f64 = terms
-                        .iter()
-                        .zip(&coefficients)
-                        .map(|(a, c)| c * gaussian_monomial_moment(a, &mean, &sigma))
-                        .sum();
-                    assert_relative_eq!(
-                        ut.integrate(&mean, polynomial),
-                        exact,
-                        epsilon = 1e-12,
-                        max_relative = 1e-12
-                    );
+                    case.assert_exact(&UnscentedTransform::new(&case.sigma, alpha, kappa, variant).unwrap());
                 }
             }
         }
@@ -376,30 +396,11 @@ mod tests {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(12);
         for dim in [1, 2, 3, 4, 5] {
             for _ in 0..4 {
-                let terms = monomials(dim, 5);
-                let coefficients: Vec<f64> = terms.iter().map(|_| rng.random_range(-2.0..2.0)).collect();
-                let mean: Vec<f64> = (0..dim).map(|_| rng.random_range(0.0..1.0)).collect();
-                let sigma: Vec<f64> = (0..dim).map(|_| rng.random_range(0.0..0.2)).collect();
-                let rule = UnscentedTransform::new(&sigma, 1.0, 0.0, UnscentedVariant::Cubature5).unwrap();
+                let case = RandomCase::draw(&mut rng, dim, 5);
+                let rule =
+                    UnscentedTransform::new(&case.sigma, 1.0, 0.0, UnscentedVariant::Cubature5).unwrap();
                 assert_eq!(rule.weights().len(), 2 * dim * dim + 1);
-                let polynomial = |x: &[f64]| {
-                    terms
-                        .iter()
-                        .zip(&coefficients)
-                        .map(|(a, c)| c * a.iter().zip(x).map(|(&p, &v)| v.powi(p as i32)).product::<f64>())
-                        .sum::<f64>()
-                };
-                let exact: f64 = terms
-                    .iter()
-                    .zip(&coefficients)
-                    .map(|(a, c)| c * gaussian_monomial_moment(a, &mean, &sigma))
-                    .sum();
-                assert_relative_eq!(
-                    rule.integrate(&mean, polynomial),
-                    exact,
-                    epsilon = 1e-12,
-                    max_relative = 1e-12
-                );
+                case.assert_exact(&rule);
             }
         }
         // At d = 4 the axis points carry no weight: 1 + 24 points are evaluated.
