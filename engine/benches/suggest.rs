@@ -61,16 +61,7 @@ fn cases() -> Vec<Case> {
         }
     }
     // robopt's default beside the paper's settings at the latency target's point.
-    for n in [100, 200] {
-        cases.push(Case {
-            kind: StrategyKind::UboBoltz,
-            method: HyperparameterMethod::Mcmc,
-            n,
-            dim: 4,
-            sampler: BoltzmannSampler::ImportanceResampling,
-            preset: Preset::Robust,
-        });
-    }
+    cases.extend([100, 200].map(Case::robust_default));
     cases
 }
 

@@ -97,16 +97,7 @@ fn main() {
         }
     }
     // robopt's default (robust preset) beside the paper's settings, UBO_BOLTZ/MCMC at d = 4.
-    for &n in &ns {
-        cases.push(Case {
-            kind: StrategyKind::UboBoltz,
-            method: HyperparameterMethod::Mcmc,
-            n,
-            dim: 4,
-            sampler: BoltzmannSampler::ImportanceResampling,
-            preset: Preset::Robust,
-        });
-    }
+    cases.extend(ns.iter().map(|&n| Case::robust_default(n)));
     // The paper's Metropolis–Hastings sampler, for comparison, at the targets' point only.
     for method in [HyperparameterMethod::Map, HyperparameterMethod::Mcmc] {
         cases.push(Case {

@@ -28,6 +28,19 @@ pub struct Case {
 }
 
 impl Case {
+    /// robopt's default (robust preset, UBO_BOLTZ with MCMC) at n observations in 4-D: the
+    /// case both benches set beside the paper's settings.
+    pub fn robust_default(n: usize) -> Case {
+        Case {
+            kind: StrategyKind::UboBoltz,
+            method: HyperparameterMethod::Mcmc,
+            n,
+            dim: 4,
+            sampler: BoltzmannSampler::ImportanceResampling,
+            preset: Preset::Robust,
+        }
+    }
+
     pub fn label(&self) -> String {
         let method = match self.method {
             HyperparameterMethod::Mcmc => "MCMC",

@@ -497,6 +497,19 @@ mod tests {
         (inv, det)
     }
 
+    /// K + σ_n²I at the training points, straight from the kernel's definition (σ_n² = 1e-4,
+    /// the settings' fixed nugget).
+    fn dense_training_matrix(model: &ModelSettings, hyper: &[f64], xs: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        let n = xs.len();
+        (0..n)
+            .map(|a| {
+                (0..n)
+                    .map(|b| model.kernel.eval(hyper, &xs[a], &xs[b]) + if a == b { 1e-4 } else { 0.0 })
+                    .collect()
+            })
+            .collect()
+    }
+
     #[test]
     fn the_joint_posterior_covariance_matches_a_dense_computation() {
         // Spartan (λ-weighted, so k(x, x′) between queries exercises `CrossKernel::between`).
@@ -507,13 +520,7 @@ mod tests {
         let t = ensemble.transform();
         let xs: Vec<Vec<f64>> = data.observations.iter().map(|o| o.x.0.clone()).collect();
         let n = xs.len();
-        let k: Vec<Vec<f64>> = (0..n)
-            .map(|a| {
-                (0..n)
-                    .map(|b| model.kernel.eval(&hyper, &xs[a], &xs[b]) + if a == b { 1e-4 } else { 0.0 })
-                    .collect()
-            })
-            .collect();
+        let k = dense_training_matrix(&model, &hyper, &xs);
         let (inv, _) = dense_inverse_and_det(&k);
         let queries = [[0.5, 0.5], [0.52, 0.49], [0.05, 0.93], [xs[3][0], xs[3][1]]];
         let m = queries.len();
@@ -565,13 +572,7 @@ mod tests {
         let xs: Vec<Vec<f64>> = data.observations.iter().map(|o| o.x.0.clone()).collect();
         let r: Vec<f64> = data.observations.iter().map(|o| t.to_model(o.y) - t.prior_mean).collect();
         let n = xs.len();
-        let k: Vec<Vec<f64>> = (0..n)
-            .map(|a| {
-                (0..n)
-                    .map(|b| model.kernel.eval(&hyper, &xs[a], &xs[b]) + if a == b { 1e-4 } else { 0.0 })
-                    .collect()
-            })
-            .collect();
+        let k = dense_training_matrix(&model, &hyper, &xs);
         let (inv, det) = dense_inverse_and_det(&k);
         let quad: f64 =
             (0..n).flat_map(|a| (0..n).map(move |b| (a, b))).map(|(a, b)| r[a] * inv[a][b] * r[b]).sum();
