@@ -310,9 +310,28 @@ pub fn robust_choice(
     let flat = flatten_points(transform, observed)?;
     let mut outcome = vec![0.0; observed.len()];
     unscented_outcome(posterior, transform, &flat, &mut outcome, &mut AcquisitionWorkspace::default())?;
-    let mut spread = vec![0.0; observed.len()];
-    unscented_spread(posterior, transform, &flat, &mut spread)?;
     let min_value = outcome.iter().copied().filter(|v| v.is_finite()).fold(f64::INFINITY, f64::min);
+    // s_g costs a triangular solve per point and sample: compute it only where the point can
+    // still win. The argmin of ĝ scores at most B = ĝ_min + κ·s_g there, and s_g ≥ 0, so a
+    // point with ĝ > B never beats it; those are left at +∞ (never chosen). Exact.
+    let dim = transform.dim();
+    let mut spread = vec![f64::INFINITY; observed.len()];
+    let spread_at = |i: usize, out: &mut f64| {
+        unscented_spread(posterior, transform, &flat[i * dim..(i + 1) * dim], std::slice::from_mut(out))
+    };
+    let bound = match outcome.iter().position(|&v| v == min_value) {
+        Some(best) => {
+            spread_at(best, &mut spread[best])?;
+            min_value + kappa * spread[best]
+        }
+        None => f64::INFINITY,
+    };
+    for i in 0..observed.len() {
+        let contender = !(outcome[i] > bound) || !bound.is_finite();
+        if contender && spread[i] == f64::INFINITY {
+            spread_at(i, &mut spread[i])?;
+        }
+    }
     Ok((0..observed.len())
         .filter(|&i| outcome[i].is_finite() && spread[i].is_finite())
         .min_by(|&a, &b| (outcome[a] + kappa * spread[a]).total_cmp(&(outcome[b] + kappa * spread[b])))
