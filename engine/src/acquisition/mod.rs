@@ -327,7 +327,8 @@ pub fn robust_choice(
         None => f64::INFINITY,
     };
     for i in 0..observed.len() {
-        let contender = !(outcome[i] > bound) || !bound.is_finite();
+        let contender =
+            !bound.is_finite() || outcome[i].partial_cmp(&bound) != Some(std::cmp::Ordering::Greater);
         if contender && spread[i] == f64::INFINITY {
             spread_at(i, &mut spread[i])?;
         }
