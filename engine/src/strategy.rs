@@ -149,6 +149,21 @@ pub trait FittedModel: Send + Sync {
         None
     }
 
+    /// Whether proposals starting at trial number `next_trial_index` are independent draws
+    /// given the model, so that concurrent callers may propose at the same time without
+    /// seeing each other's points (UBO_BOLTZ past its initial design). Greedy and design
+    /// proposals are not: they depend on every pending point, and two callers with the same
+    /// view would propose the same point.
+    fn independent_proposals(&self, _next_trial_index: u64) -> bool {
+        false
+    }
+
+    /// Approximate heap bytes the model holds (its factorizations dominate), so a cache can
+    /// bound its memory.
+    fn memory_bytes(&self) -> usize {
+        std::mem::size_of_val(self)
+    }
+
     /// The same model (hyperparameters fixed) conditioned on `data`, a superset of the data
     /// it was fitted to. The server uses it when reports arrive while a fit is in flight:
     /// docs/design.md §4.14 allows a stale fit to serve a Suggest only once conditioned on all

@@ -4,7 +4,10 @@
 //! # Layout
 //! - [`store`]: the durable sled store (studies, trials, schema version).
 //! - [`spec`]: validation of study specs at the edge, and their engine view.
-//! - [`service`]: the Optimizer service: trial state machine, leases, affinity, model cache.
+//! - [`service`]: the Optimizer service: trial state machine, leases, affinity.
+//! - [`model_cache`]: which model a call uses; detached single-flight refits, conditioning
+//!   for BACKGROUND studies, memory-bounded eviction.
+//! - [`points`]: parameter maps ↔ engine points, trials → the engine's dataset.
 //! - [`error`]: the one error type and its mapping to gRPC status codes.
 //! - [`run`]: wires the service, auth, limits, reflection and health into a tonic server and
 //!   runs it until a shutdown signal, then flushes the store.
@@ -13,6 +16,8 @@
 //! snapshots on a bounded CPU pool.
 
 pub mod error;
+pub mod model_cache;
+pub mod points;
 pub mod service;
 pub mod spec;
 pub mod store;

@@ -7,26 +7,36 @@
 //!   Heartbeat, AddTrials, Delete), so sled transactions never race within a study and trial
 //!   ids stay dense. It is released *before* the flush, so concurrent reports share fsyncs
 //!   (group commit) while each reply still waits for its own write to be durable.
-//! - `model` holds the cached fit. Fitting happens while holding it, so concurrent Suggests
-//!   share one fit (single flight), and it happens on the bounded CPU pool, never on the
-//!   reactor. Reports that land during a fit are folded in with
-//!   [`FittedModel::condition_on`] (hyperparameters fixed) before the model proposes.
+//! - The model comes from [`crate::model_cache`]: one detached fit per study at a time, and
+//!   for BACKGROUND studies the newest fit conditioned on the current data, so a Suggest
+//!   never waits for MCMC once a study has a fit. Reports that land after the model was
+//!   taken are folded in with [`robopt_engine::strategy::FittedModel::condition_on`] (hyperparameters fixed) before
+//!   the model proposes.
+//! - Proposals that are independent draws given the model (UBO_BOLTZ past its initial
+//!   design, BACKGROUND studies) are made *before* the mutation lock is taken, so Reports
+//!   and Heartbeats never queue behind a proposal; each draws from its own stream. Greedy
+//!   and design proposals, and SYNCHRONOUS studies, propose under the lock (they must see
+//!   every pending point; SYNCHRONOUS studies stay bit-reproducible).
+//! - A call that waited for the lock re-reads the study and checks its id: a study deleted
+//!   and re-created under the same name while the call waited is a different study.
 //!
 //! # Leases
 //! A PENDING trial whose lease has passed is STALE. Reads apply expiry on the fly; writes of
 //! the study persist it, so the stored state catches up at the next mutation.
 
 use crate::error::ServiceError;
+use crate::model_cache::{blocking, CachedModel, CpuPool, EngineParts, ModelCache};
+use crate::points::{dataset, parameters_map, pending_points, sorted, user_point};
 use crate::spec;
 use crate::store::{Store, StudyRecord};
 use robopt_engine::rng::{stage_rng, Stage};
 use robopt_engine::space::{SearchSpace, UnitPoint, UserPoint};
-use robopt_engine::strategy::{build_strategy, Dataset, FittedModel, Observation, ProposalContext, Strategy};
+use robopt_engine::strategy::ProposalContext;
 use robopt_proto::v1 as pb;
 use std::collections::{HashMap, HashSet};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
-use tokio::sync::Semaphore;
 use tonic::{Request, Response, Status};
 
 /// Limits that keep one client from exhausting the server.
@@ -40,6 +50,9 @@ pub struct Limits {
     pub max_trials_per_study: u64,
     /// Largest page of ListTrials/ListStudies.
     pub max_page_size: u32,
+    /// About how many bytes of fitted models the server keeps in memory; least recently
+    /// used studies' models are dropped beyond it (they refit, warm-started, when used).
+    pub model_cache_bytes: usize,
 }
 
 impl Default for Limits {
@@ -49,6 +62,7 @@ impl Default for Limits {
             max_studies: 10_000,
             max_trials_per_study: 100_000,
             max_page_size: 1000,
+            model_cache_bytes: 2 << 30,
         }
     }
 }
@@ -60,21 +74,12 @@ const MAX_FAILURE_REASON_BYTES: usize = 4096;
 const MAX_METADATA_ENTRIES: usize = 64;
 const MAX_METADATA_BYTES: usize = 4096;
 
-/// The cached fit of one study.
-#[derive(Clone)]
-struct CachedModel {
-    /// The study's `data_version` the model was conditioned on.
-    data_version: u64,
-    model: Arc<dyn FittedModel>,
-    /// Trial id of each observation of the dataset, in dataset order.
-    trial_ids: Vec<u64>,
-}
-
 /// Per-study coordination (see the module docs).
 #[derive(Default)]
 struct StudyState {
     mutation: tokio::sync::Mutex<()>,
-    model: tokio::sync::Mutex<Option<CachedModel>>,
+    /// Salts the streams of proposals made outside the lock, so concurrent ones differ.
+    proposals: AtomicU64,
 }
 
 /// The Optimizer service.
@@ -83,7 +88,8 @@ pub struct OptimizerService {
     store: Store,
     limits: Limits,
     /// Bounds engine work to the number of cores, whatever the number of requests.
-    cpu_slots: Arc<Semaphore>,
+    cpu: CpuPool,
+    models: Arc<ModelCache>,
     studies: Arc<Mutex<HashMap<u64, Arc<StudyState>>>>,
     /// Serializes study creation, so the name check and the limit check are atomic.
     create_lock: Arc<tokio::sync::Mutex<()>>,
@@ -107,53 +113,6 @@ fn expire(trial: &mut pb::Trial, now: SystemTime) -> bool {
         trial.state = pb::TrialState::Stale as i32;
     }
     expired
-}
-
-fn parameters_map(space: &SearchSpace, x: &UserPoint) -> HashMap<String, f64> {
-    space.parameters().iter().zip(&x.0).map(|(p, &v)| (p.name.clone(), v)).collect()
-}
-
-/// The user point of a parameter map, or what is missing/unknown.
-fn user_point(space: &SearchSpace, values: &HashMap<String, f64>) -> Result<UserPoint, String> {
-    let names: HashSet<&str> = space.parameters().iter().map(|p| p.name.as_str()).collect();
-    if let Some(unknown) = values.keys().find(|k| !names.contains(k.as_str())) {
-        return Err(format!("unknown parameter {unknown:?}; the study has {:?}", sorted(&names)));
-    }
-    let mut point = Vec::with_capacity(space.dim());
-    for parameter in space.parameters() {
-        match values.get(&parameter.name) {
-            Some(&v) => point.push(v),
-            None => return Err(format!("missing parameter {:?}", parameter.name)),
-        }
-    }
-    Ok(UserPoint(point))
-}
-
-/// Where a trial ran, in the unit cube: its reported executed parameters, the intended value
-/// for any parameter the worker left out. `None` when nothing was reported, or when a value
-/// has no place in the cube (e.g. ≤ 0 on a log scale).
-fn executed_point(
-    space: &SearchSpace,
-    intended: &UserPoint,
-    executed: &HashMap<String, f64>,
-) -> Option<UnitPoint> {
-    if executed.is_empty() {
-        return None;
-    }
-    let values = space
-        .parameters()
-        .iter()
-        .zip(&intended.0)
-        .map(|(parameter, &value)| executed.get(&parameter.name).copied().unwrap_or(value))
-        .collect();
-    let unit = space.to_unit(&UserPoint(values));
-    unit.0.iter().all(|v| v.is_finite()).then_some(unit)
-}
-
-fn sorted<'a>(names: &HashSet<&'a str>) -> Vec<&'a str> {
-    let mut names: Vec<_> = names.iter().copied().collect();
-    names.sort_unstable();
-    names
 }
 
 fn outcome_description(trial: &pb::Trial) -> String {
@@ -253,10 +212,12 @@ fn page_size(requested: u32, limits: &Limits) -> Result<usize, ServiceError> {
 impl OptimizerService {
     /// A service over `store`, running engine work on at most `cpu_slots` threads at once.
     pub fn new(store: Store, limits: Limits, cpu_slots: usize) -> Self {
+        let cpu = CpuPool::new(cpu_slots);
         Self {
+            models: ModelCache::new(store.clone(), cpu.clone(), limits.model_cache_bytes),
             store,
             limits,
-            cpu_slots: Arc::new(Semaphore::new(cpu_slots.max(1))),
+            cpu,
             studies: Arc::default(),
             create_lock: Arc::default(),
         }
@@ -264,7 +225,12 @@ impl OptimizerService {
 
     /// Stops engine work from starting: calls that need the CPU pool get UNAVAILABLE.
     pub fn close(&self) {
-        self.cpu_slots.close();
+        self.cpu.close();
+    }
+
+    /// The model cache's counters (fits, conditionings, evictions).
+    pub fn cache_stats(&self) -> &crate::model_cache::CacheStats {
+        self.models.stats()
     }
 
     fn state(&self, study_id: u64) -> Arc<StudyState> {
@@ -272,19 +238,17 @@ impl OptimizerService {
         studies.entry(study_id).or_default().clone()
     }
 
-    /// Runs CPU-bound engine work on the blocking pool, behind the CPU semaphore.
-    async fn cpu<T: Send + 'static>(
-        &self,
-        work: impl FnOnce() -> T + Send + 'static,
-    ) -> Result<T, ServiceError> {
-        let _permit = self.cpu_slots.acquire().await.map_err(|_| ServiceError::ShuttingDown)?;
-        tokio::task::spawn_blocking(work)
-            .await
-            .map_err(|err| ServiceError::Internal(format!("engine task failed: {err}")))
-    }
-
     fn load(&self, name: &str) -> Result<StudyRecord, ServiceError> {
         self.store.study(name)?.ok_or_else(|| ServiceError::StudyNotFound(name.to_string()))
+    }
+
+    /// The study again after waiting for its lock: NOT_FOUND if it was deleted meanwhile,
+    /// even if a study of the same name was created since (that one is another study).
+    fn reload(&self, name: &str, id: u64) -> Result<StudyRecord, ServiceError> {
+        self.store
+            .study(name)?
+            .filter(|record| record.id == id)
+            .ok_or_else(|| ServiceError::StudyNotFound(format!("{name} (deleted while this call waited)")))
     }
 
     fn study_message(record: &StudyRecord) -> pb::Study {
@@ -296,68 +260,6 @@ impl OptimizerService {
             create_time: record.create_time,
             completed_count: record.completed_count,
         }
-    }
-
-    fn engine_parts(
-        record: &StudyRecord,
-    ) -> Result<(SearchSpace, Arc<dyn Strategy>, u64, bool), ServiceError> {
-        let spec = record
-            .spec
-            .as_ref()
-            .ok_or_else(|| ServiceError::Internal(format!("study {:?} has no stored spec", record.name)))?;
-        let (space, settings) = spec::engine_view(spec).map_err(ServiceError::InvalidArgument)?;
-        let strategy = build_strategy(&settings, &space)?;
-        let maximize = spec.goal == pb::Goal::Maximize as i32;
-        Ok((space, strategy, settings.seed, maximize))
-    }
-
-    /// The completed data of a study as the engine sees it (minimization oriented), with the
-    /// trial id of each observation.
-    fn dataset(space: &SearchSpace, maximize: bool, trials: &[pb::Trial]) -> (Dataset, Vec<u64>) {
-        let mut data = Dataset::default();
-        let mut ids = Vec::new();
-        for trial in trials {
-            if trial.state != pb::TrialState::Completed as i32 {
-                continue;
-            }
-            let (Some(value), Ok(x)) = (trial.value, user_point(space, &trial.parameters)) else { continue };
-            data.observations.push(Observation {
-                x: space.to_unit(&x),
-                y: if maximize { -value } else { value },
-                executed: executed_point(space, &x, &trial.executed_parameters),
-            });
-            ids.push(trial.id);
-        }
-        (data, ids)
-    }
-
-    /// The study's model, fitted to its current data: from the cache if nothing changed,
-    /// else refitted (warm-started) once, however many callers ask at the same time.
-    async fn fitted_model(&self, record: &StudyRecord) -> Result<CachedModel, ServiceError> {
-        let (space, strategy, seed, maximize) = Self::engine_parts(record)?;
-        let state = self.state(record.id);
-        let mut cache = state.model.lock().await;
-        let current = self.load(&record.name)?;
-        if let Some(cached) = cache.as_ref() {
-            if cached.data_version == current.data_version {
-                return Ok(cached.clone());
-            }
-        }
-        let trials = self.store.trials(current.id)?;
-        let (data, trial_ids) = Self::dataset(&space, maximize, &trials);
-        let warm_start = cache.as_ref().and_then(|c| c.model.warm_start());
-        let n_observations = data.observations.len() as u64;
-        let span = tracing::info_span!("fit", study = %record.name, n_observations);
-        let model = self
-            .cpu(move || {
-                let _enter = span.enter();
-                let mut rng = stage_rng(seed, n_observations, Stage::Fit, 0);
-                strategy.fit(&data, warm_start.as_ref(), &mut rng)
-            })
-            .await??;
-        let fitted = CachedModel { data_version: current.data_version, model, trial_ids };
-        *cache = Some(fitted.clone());
-        Ok(fitted)
     }
 
     /// Brings a cached fit up to the study's current data with its hyperparameters fixed.
@@ -372,9 +274,9 @@ impl OptimizerService {
         if cached.data_version == record.data_version {
             return Ok(cached);
         }
-        let (data, trial_ids) = Self::dataset(space, maximize, trials);
+        let (data, trial_ids) = dataset(space, maximize, trials);
         let model = cached.model.clone();
-        let model = self.cpu(move || model.condition_on(&data)).await??;
+        let model = self.cpu.run(move || model.condition_on(&data)).await??;
         Ok(CachedModel { data_version: record.data_version, model, trial_ids })
     }
 
@@ -406,7 +308,7 @@ impl OptimizerService {
             data_version: 0,
         };
         // Refuse strategies the engine lacks now, not at the first Suggest.
-        Self::engine_parts(&record)?;
+        EngineParts::of(&record)?;
         let _guard = self.create_lock.lock().await;
         if let Some(existing) = self.store.study(&record.name)? {
             return if existing.spec == record.spec {
@@ -447,10 +349,11 @@ impl OptimizerService {
         let record = self.load(name)?;
         let state = self.state(record.id);
         let _guard = state.mutation.lock().await;
-        let record = self.load(name)?;
+        let record = self.reload(name, record.id)?;
         let deleted_trials = self.store.delete_study(&record)?;
         self.store.flush().await?;
         self.studies.lock().unwrap_or_else(|p| p.into_inner()).remove(&record.id);
+        self.models.forget(record.id);
         tracing::info!(study = %name, deleted_trials, "study deleted");
         Ok(pb::DeleteStudyResponse { deleted_trials })
     }
@@ -470,20 +373,24 @@ impl OptimizerService {
         }
         let count = request.count as usize;
         let record = self.load(&request.study)?;
-        let (space, _, seed, maximize) = Self::engine_parts(&record)?;
+        let parts = EngineParts::of(&record)?;
         let spec = record.spec.clone().unwrap_or_default();
         let lease = Duration::from_secs(u64::from(spec.lease_seconds.unwrap_or(spec::DEFAULT_LEASE_SECONDS)));
         let state = self.state(record.id);
 
-        // Affinity first: a worker that still holds trials gets them back without a fit.
-        let fitted = if self.holds_enough(&record, &request.worker_id, count)? {
+        // Affinity first: a worker that still holds trials gets them back without a model.
+        let fitted = if self.holds_enough(&record, &request.worker_id, count).await? {
             None
         } else {
-            Some(self.fitted_model(&record).await?)
+            Some(self.models.model(&record, &parts).await?)
+        };
+        let drawn = match &fitted {
+            Some(cached) => self.draw_unlocked(&record, &parts, &state, cached, count).await?,
+            None => None,
         };
 
         let guard = state.mutation.lock().await;
-        let mut record = self.load(&request.study)?;
+        let mut record = self.reload(&request.study, record.id)?;
         let mut trials = self.store.trials(record.id)?;
         let now = SystemTime::now();
         let lease_expire_time = Some(timestamp(now + lease));
@@ -515,33 +422,39 @@ impl OptimizerService {
                     self.limits.max_trials_per_study
                 )));
             }
-            let cached = match fitted {
-                Some(cached) => cached,
-                None => self.fitted_model(&record).await?,
+            let points = match drawn {
+                Some(mut points) if points.len() >= need => {
+                    points.truncate(need);
+                    points
+                }
+                _ => {
+                    let cached = match fitted {
+                        Some(cached) => cached,
+                        None => self.models.model(&record, &parts).await?,
+                    };
+                    let cached =
+                        self.condition(cached, &record, &parts.space, parts.maximize, &trials).await?;
+                    let pending = pending_points(&parts.space, &trials);
+                    let next_trial_index = record.trial_count();
+                    let model = cached.model.clone();
+                    let seed = parts.seed;
+                    self.cpu
+                        .run(move || {
+                            let ctx = ProposalContext { next_trial_index, pending: &pending };
+                            let mut rng = stage_rng(seed, next_trial_index, Stage::Propose, 0);
+                            model.propose(&ctx, need, &mut rng)
+                        })
+                        .await??
+                }
             };
-            let cached = self.condition(cached, &record, &space, maximize, &trials).await?;
-            let pending: Vec<UnitPoint> = trials
-                .iter()
-                .filter(|t| t.state == pb::TrialState::Pending as i32)
-                .filter_map(|t| user_point(&space, &t.parameters).ok())
-                .map(|x| space.to_unit(&x))
-                .collect();
-            let next_trial_index = record.trial_count();
-            let model = cached.model.clone();
-            let points = self
-                .cpu(move || {
-                    let ctx = ProposalContext { next_trial_index, pending: &pending };
-                    let mut rng = stage_rng(seed, next_trial_index, Stage::Propose, 0);
-                    model.propose(&ctx, need, &mut rng)
-                })
-                .await??;
+            let space = &parts.space;
             let create_time = Some(timestamp(now));
             for point in points {
                 let trial = pb::Trial {
                     id: record.next_trial_id,
                     study: record.name.clone(),
                     state: pb::TrialState::Pending as i32,
-                    parameters: parameters_map(&space, &space.to_user(&point)),
+                    parameters: parameters_map(space, &space.to_user(&point)),
                     worker_id: request.worker_id.clone(),
                     lease_expire_time,
                     create_time,
@@ -556,32 +469,74 @@ impl OptimizerService {
         Ok(leased)
     }
 
-    /// Whether `worker_id` already holds at least `count` unexpired PENDING trials.
-    fn holds_enough(
+    /// Whether `worker_id` already holds at least `count` unexpired PENDING trials (a scan,
+    /// on the blocking pool).
+    async fn holds_enough(
         &self,
         record: &StudyRecord,
         worker_id: &str,
         count: usize,
     ) -> Result<bool, ServiceError> {
+        let (store, study_id, worker_id) = (self.store.clone(), record.id, worker_id.to_string());
+        blocking(move || {
+            let now = SystemTime::now();
+            let mut held = 0;
+            store.trials_from(study_id, 1, |mut trial| {
+                if !expire(&mut trial, now)
+                    && trial.state == pb::TrialState::Pending as i32
+                    && trial.worker_id == worker_id
+                {
+                    held += 1;
+                }
+                held < count
+            })?;
+            Ok(held >= count)
+        })
+        .await
+    }
+
+    /// `count` proposals made before the mutation lock, when they are independent draws given
+    /// the model and the study is BACKGROUND (see the module docs); `None` otherwise. The
+    /// pending points are those of this snapshot: a concurrent call's draws may not be among
+    /// them, which independent draws tolerate by design.
+    async fn draw_unlocked(
+        &self,
+        record: &StudyRecord,
+        parts: &EngineParts,
+        state: &StudyState,
+        cached: &CachedModel,
+        count: usize,
+    ) -> Result<Option<Vec<UnitPoint>>, ServiceError> {
+        let next_trial_index = record.trial_count();
+        if parts.synchronous || !cached.model.independent_proposals(next_trial_index) {
+            return Ok(None);
+        }
+        let (store, study_id) = (self.store.clone(), record.id);
+        let mut trials = blocking(move || Ok(store.trials(study_id)?)).await?;
         let now = SystemTime::now();
-        let mut held = 0;
-        self.store.trials_from(record.id, 1, |mut trial| {
-            if !expire(&mut trial, now)
-                && trial.state == pb::TrialState::Pending as i32
-                && trial.worker_id == worker_id
-            {
-                held += 1;
-            }
-            held < count
-        })?;
-        Ok(held >= count)
+        trials.iter_mut().for_each(|trial| {
+            expire(trial, now);
+        });
+        let cached = self.condition(cached.clone(), record, &parts.space, parts.maximize, &trials).await?;
+        let pending = pending_points(&parts.space, &trials);
+        let salt = state.proposals.fetch_add(1, Ordering::Relaxed) + 1;
+        let (model, seed) = (cached.model, parts.seed);
+        let points = self
+            .cpu
+            .run(move || {
+                let ctx = ProposalContext { next_trial_index, pending: &pending };
+                let mut rng = stage_rng(seed, next_trial_index, Stage::Propose, salt);
+                model.propose(&ctx, count, &mut rng)
+            })
+            .await??;
+        Ok(Some(points))
     }
 
     async fn heartbeat(&self, request: pb::HeartbeatRequest) -> Result<pb::Trial, ServiceError> {
         let record = self.load(&request.study)?;
         let state = self.state(record.id);
         let guard = state.mutation.lock().await;
-        let record = self.load(&request.study)?;
+        let record = self.reload(&request.study, record.id)?;
         let mut trial = self.store.trial(record.id, request.trial_id)?.ok_or_else(|| {
             ServiceError::TrialNotFound { study: record.name.clone(), trial_id: request.trial_id }
         })?;
@@ -635,7 +590,7 @@ impl OptimizerService {
         }
         check_metadata(&request.metadata)?;
         let record = self.load(&request.study)?;
-        let (space, ..) = Self::engine_parts(&record)?;
+        let space = EngineParts::of(&record)?.space;
         let names: HashSet<&str> = space.parameters().iter().map(|p| p.name.as_str()).collect();
         for (name, value) in &request.executed_parameters {
             if !names.contains(name.as_str()) {
@@ -653,7 +608,7 @@ impl OptimizerService {
         check_executed_in_reach(&space, &request.executed_parameters)?;
         let state = self.state(record.id);
         let guard = state.mutation.lock().await;
-        let mut record = self.load(&request.study)?;
+        let mut record = self.reload(&request.study, record.id)?;
         let mut trial = self.store.trial(record.id, request.trial_id)?.ok_or_else(|| {
             ServiceError::TrialNotFound { study: record.name.clone(), trial_id: request.trial_id }
         })?;
@@ -696,7 +651,7 @@ impl OptimizerService {
 
     async fn add_trials(&self, request: pb::AddTrialsRequest) -> Result<Vec<pb::Trial>, ServiceError> {
         let record = self.load(&request.study)?;
-        let (space, ..) = Self::engine_parts(&record)?;
+        let space = EngineParts::of(&record)?.space;
         let mut points = Vec::with_capacity(request.trials.len());
         for (idx, trial) in request.trials.iter().enumerate() {
             let point = user_point(&space, &trial.parameters)
@@ -714,7 +669,7 @@ impl OptimizerService {
         }
         let state = self.state(record.id);
         let guard = state.mutation.lock().await;
-        let mut record = self.load(&request.study)?;
+        let mut record = self.reload(&request.study, record.id)?;
         if record.trial_count() + request.trials.len() as u64 > self.limits.max_trials_per_study {
             return Err(ServiceError::ResourceExhausted(format!(
                 "adding {} trials would exceed the limit of {} per study",
@@ -796,8 +751,9 @@ impl OptimizerService {
                 "study {name:?} has no completed trials yet; report some first"
             )));
         }
-        let (.., maximize) = Self::engine_parts(&record)?;
-        let cached = self.fitted_model(&record).await?;
+        let parts = EngineParts::of(&record)?;
+        let maximize = parts.maximize;
+        let cached = self.models.model(&record, &parts).await?;
         let recommendation = cached.model.recommend().ok_or_else(|| {
             ServiceError::FailedPrecondition(format!("study {name:?} has no completed trials yet"))
         })?;

@@ -173,6 +173,12 @@ pub fn resolve(raw: &pb::StudySpec) -> Result<pb::StudySpec, String> {
         "IMPORTANCE_RESAMPLING, METROPOLIS_HASTINGS",
         &mut violations,
     );
+    check_enum::<pb::RefitMode>(
+        algorithm.refit_mode,
+        "algorithm.refit_mode",
+        "BACKGROUND, SYNCHRONOUS",
+        &mut violations,
+    );
     if let Some(kappa) = algorithm.recommendation_kappa {
         if !(kappa.is_finite() && kappa >= 0.0) {
             violations.add("algorithm.recommendation_kappa", format!("must be finite and ≥ 0, got {kappa}"));
@@ -262,6 +268,9 @@ pub fn resolve(raw: &pb::StudySpec) -> Result<pb::StudySpec, String> {
     if algorithm.output_scaling == pb::OutputScaling::Unspecified as i32 {
         algorithm.output_scaling = pb::OutputScaling::Standardize as i32;
     }
+    if algorithm.refit_mode == pb::RefitMode::Unspecified as i32 {
+        algorithm.refit_mode = pb::RefitMode::Background as i32;
+    }
     algorithm.initial_trials.get_or_insert(default_initial_trials(space.dim()));
     algorithm.seed.get_or_insert(0);
     algorithm.unscented_alpha.get_or_insert(1.0);
@@ -285,6 +294,14 @@ pub fn resolve(raw: &pb::StudySpec) -> Result<pb::StudySpec, String> {
         algorithm: Some(algorithm),
         lease_seconds: Some(lease_seconds),
     })
+}
+
+/// Whether Suggest waits for a full refit on exactly the current data (SYNCHRONOUS) or
+/// takes the newest fit conditioned on it while one refit runs in the background (the
+/// default, also for specs stored before the option existed). A service concern: the
+/// engine only fits and conditions.
+pub fn synchronous_refit(spec: &pb::StudySpec) -> bool {
+    spec.algorithm.as_ref().is_some_and(|a| a.refit_mode == pb::RefitMode::Synchronous as i32)
 }
 
 /// The engine's view of a resolved spec: its search space and algorithm settings.

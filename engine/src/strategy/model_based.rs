@@ -585,6 +585,23 @@ impl FittedModel for ModelFit {
         self.ensemble.as_ref().map(GpEnsemble::warm_start)
     }
 
+    fn independent_proposals(&self, next_trial_index: u64) -> bool {
+        self.config.kind == StrategyKind::UboBoltz
+            && self.ensemble.is_some()
+            && next_trial_index >= u64::from(self.config.settings.initial_trials)
+    }
+
+    fn memory_bytes(&self) -> usize {
+        let f64s = std::mem::size_of::<f64>();
+        let n = self.data.observations.len();
+        let data = n * (2 * self.dim() + 1) * f64s;
+        // Each member keeps its n × n factor, α and its training points; the sampler's
+        // candidate set is small beside them.
+        let members =
+            self.ensemble.as_ref().map_or(0, |e| e.members().len() * (n * n + n * (self.dim() + 1)) * f64s);
+        std::mem::size_of::<Self>() + data + members
+    }
+
     fn condition_on(&self, data: &Dataset) -> Result<Arc<dyn FittedModel>, EngineError> {
         let dim = self.dim();
         if let Some(bad) = data.observations.iter().find(|o| o.x.0.len() != dim) {

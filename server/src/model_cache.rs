@@ -1,0 +1,419 @@
+//! The per-study model cache: which model a Suggest or GetRecommendation uses, and when the
+//! hyperparameters are re-sampled.
+//!
+//! A *fit* samples the hyperparameters (MCMC: hundreds of milliseconds at n = 100, seconds
+//! at n = 200). *Conditioning* keeps the newest fit's hyperparameter samples and refactorizes
+//! them on the current data (about a millisecond at n = 100). Per study:
+//! - **Single flight.** At most one fit runs. It is a detached task: it finishes and lands
+//!   in the cache even when every caller that wanted it is gone (cancelled, past its
+//!   deadline), so retries never start a second fit. When reports arrived while it ran, it
+//!   fits again: one fit per burst of reports, the newest data superseding the older.
+//! - **BACKGROUND studies** (the default): once a study has a fit, a Suggest on changed data
+//!   takes the newest fit conditioned on all current data and never waits for MCMC.
+//!   Concurrent callers share one conditioning per data version.
+//! - **SYNCHRONOUS studies**: a Suggest waits for a fit on the data version it saw, as the
+//!   paper ran it, so a seed and a history give the same trials.
+//! - **Memory.** Models are evicted least recently used when their total size passes a
+//!   budget. The warm start (the hyperparameter samples, a few hundred bytes) stays, so a
+//!   study that comes back refits from where its chain was.
+
+use crate::error::ServiceError;
+use crate::points::dataset;
+use crate::store::{Store, StudyRecord};
+use robopt_engine::config::StrategyKind;
+use robopt_engine::rng::{stage_rng, Stage};
+use robopt_engine::space::SearchSpace;
+use robopt_engine::strategy::{build_strategy, FittedModel, Strategy, WarmStart};
+use robopt_proto::v1 as pb;
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use tokio::sync::{Notify, Semaphore};
+
+/// A model and the data it stands for.
+#[derive(Clone)]
+pub struct CachedModel {
+    /// The study's `data_version` the model was fitted or conditioned on.
+    pub data_version: u64,
+    /// The model.
+    pub model: Arc<dyn FittedModel>,
+    /// Trial id of each observation of the dataset, in dataset order.
+    pub trial_ids: Vec<u64>,
+}
+
+/// What the engine needs to know about a study, decoded once from its stored spec.
+#[derive(Clone)]
+pub struct EngineParts {
+    /// The search space.
+    pub space: SearchSpace,
+    /// The strategy built from the spec's settings.
+    pub strategy: Arc<dyn Strategy>,
+    /// The study's seed.
+    pub seed: u64,
+    /// Whether the goal is MAXIMIZE (values are negated for the engine).
+    pub maximize: bool,
+    /// Whether a Suggest waits for a fit on exactly its data (see the module docs).
+    pub synchronous: bool,
+}
+
+impl EngineParts {
+    /// Decodes the stored spec of `record`.
+    pub fn of(record: &StudyRecord) -> Result<Self, ServiceError> {
+        let spec = record
+            .spec
+            .as_ref()
+            .ok_or_else(|| ServiceError::Internal(format!("study {:?} has no stored spec", record.name)))?;
+        let (space, settings) = crate::spec::engine_view(spec).map_err(ServiceError::InvalidArgument)?;
+        let strategy = build_strategy(&settings, &space)?;
+        // A model-free strategy's "fit" is a scan of the data: nothing to do in the background.
+        let model_free = matches!(strategy.kind(), StrategyKind::Sobol | StrategyKind::Random);
+        Ok(Self {
+            space,
+            strategy,
+            seed: settings.seed,
+            maximize: spec.goal == pb::Goal::Maximize as i32,
+            synchronous: model_free || crate::spec::synchronous_refit(spec),
+        })
+    }
+}
+
+/// Bounds engine work to the number of cores, whatever the number of requests.
+#[derive(Clone)]
+pub struct CpuPool {
+    slots: Arc<Semaphore>,
+}
+
+impl CpuPool {
+    /// A pool of `threads` slots (at least one).
+    pub fn new(threads: usize) -> Self {
+        Self { slots: Arc::new(Semaphore::new(threads.max(1))) }
+    }
+
+    /// Runs CPU-bound engine work on the blocking pool once a slot is free.
+    pub async fn run<T: Send + 'static>(
+        &self,
+        work: impl FnOnce() -> T + Send + 'static,
+    ) -> Result<T, ServiceError> {
+        let _permit = self.slots.acquire().await.map_err(|_| ServiceError::ShuttingDown)?;
+        tokio::task::spawn_blocking(work)
+            .await
+            .map_err(|err| ServiceError::Internal(format!("engine task failed: {err}")))
+    }
+
+    /// Stops new work from starting: callers get UNAVAILABLE.
+    pub fn close(&self) {
+        self.slots.close();
+    }
+}
+
+/// Runs blocking storage work (scans, decodes) off the async reactor.
+pub async fn blocking<T: Send + 'static>(
+    work: impl FnOnce() -> Result<T, ServiceError> + Send + 'static,
+) -> Result<T, ServiceError> {
+    tokio::task::spawn_blocking(work)
+        .await
+        .map_err(|err| ServiceError::Internal(format!("storage task failed: {err}")))?
+}
+
+/// Counters for tests and logs.
+#[derive(Debug, Default)]
+pub struct CacheStats {
+    /// Full fits started.
+    pub fits_started: AtomicU64,
+    /// Full fits that landed in the cache.
+    pub fits_completed: AtomicU64,
+    /// Conditionings of a fit on newer data.
+    pub conditionings: AtomicU64,
+    /// Models evicted to stay within the memory budget.
+    pub evictions: AtomicU64,
+}
+
+#[derive(Default)]
+struct SlotState {
+    /// The newest full fit.
+    fitted: Option<CachedModel>,
+    /// The newest model, fitted or conditioned; its version is ≥ `fitted`'s.
+    latest: Option<CachedModel>,
+    /// The hyperparameter samples of the newest fit; outlives eviction.
+    warm_start: Option<WarmStart>,
+    fit_running: bool,
+    /// Data version and message of the last fit that failed.
+    failure: Option<(u64, String)>,
+    last_used: u64,
+    bytes: usize,
+}
+
+impl SlotState {
+    fn install(&mut self, model: CachedModel, fitted: bool) {
+        if fitted {
+            self.warm_start = model.model.warm_start();
+            self.failure = None;
+            if self.fitted.as_ref().is_none_or(|f| f.data_version <= model.data_version) {
+                self.fitted = Some(model.clone());
+            }
+        }
+        if self.latest.as_ref().is_none_or(|l| l.data_version <= model.data_version) {
+            self.latest = Some(model);
+        }
+        self.bytes = self.fitted.as_ref().map_or(0, |m| m.model.memory_bytes())
+            + self
+                .latest
+                .as_ref()
+                .filter(|l| !self.fitted.as_ref().is_some_and(|f| Arc::ptr_eq(&f.model, &l.model)))
+                .map_or(0, |m| m.model.memory_bytes());
+    }
+}
+
+#[derive(Default)]
+struct Slot {
+    state: Mutex<SlotState>,
+    /// Woken when a fit lands or fails.
+    changed: Notify,
+    /// One conditioning at a time per study; later callers take its result.
+    conditioning: tokio::sync::Mutex<()>,
+}
+
+impl Slot {
+    fn lock(&self) -> MutexGuard<'_, SlotState> {
+        self.state.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+    }
+}
+
+/// The cache of every study's model (see the module docs).
+pub struct ModelCache {
+    store: Store,
+    cpu: CpuPool,
+    slots: Mutex<HashMap<u64, Arc<Slot>>>,
+    budget_bytes: usize,
+    clock: AtomicU64,
+    stats: CacheStats,
+}
+
+impl ModelCache {
+    /// A cache over `store` running engine work on `cpu`, holding at most about
+    /// `budget_bytes` of models.
+    pub fn new(store: Store, cpu: CpuPool, budget_bytes: usize) -> Arc<Self> {
+        Arc::new(Self {
+            store,
+            cpu,
+            slots: Mutex::default(),
+            budget_bytes,
+            clock: AtomicU64::new(0),
+            stats: CacheStats::default(),
+        })
+    }
+
+    /// The counters.
+    pub fn stats(&self) -> &CacheStats {
+        &self.stats
+    }
+
+    fn slots(&self) -> MutexGuard<'_, HashMap<u64, Arc<Slot>>> {
+        self.slots.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+    }
+
+    fn slot(&self, study_id: u64) -> Arc<Slot> {
+        self.slots().entry(study_id).or_default().clone()
+    }
+
+    /// Drops everything cached for a deleted study.
+    pub fn forget(&self, study_id: u64) {
+        self.slots().remove(&study_id);
+    }
+
+    /// The study's model for data version `record.data_version` or newer. BACKGROUND: the
+    /// newest fit conditioned on the current data (waiting only for a study's first fit);
+    /// SYNCHRONOUS: a fit on at least that version. Either way a refit is started when the
+    /// data moved and none is running.
+    pub async fn model(
+        self: &Arc<Self>,
+        record: &StudyRecord,
+        parts: &EngineParts,
+    ) -> Result<CachedModel, ServiceError> {
+        let slot = self.slot(record.id);
+        let wanted = record.data_version;
+        loop {
+            let notified = slot.changed.notified();
+            tokio::pin!(notified);
+            notified.as_mut().enable();
+            let condition_from = {
+                let mut state = slot.lock();
+                state.last_used = self.clock.fetch_add(1, Ordering::Relaxed);
+                let fitted_version = state.fitted.as_ref().map(|f| f.data_version);
+                if fitted_version.is_some_and(|v| v >= wanted)
+                    || (!parts.synchronous && fitted_version.is_some())
+                {
+                    if let Some(latest) = state.latest.as_ref().filter(|l| l.data_version >= wanted) {
+                        return Ok(latest.clone());
+                    }
+                }
+                // The same data would fail the same way (the fit's seed is a function of the
+                // data): answer with the failure instead of refitting per call.
+                let failed =
+                    state.failure.as_ref().filter(|(version, _)| *version >= wanted).map(|(_, m)| m.clone());
+                if fitted_version.is_none_or(|v| v < wanted) && !state.fit_running && failed.is_none() {
+                    state.fit_running = true;
+                    self.stats.fits_started.fetch_add(1, Ordering::Relaxed);
+                    tokio::spawn(Arc::clone(self).fit_loop(
+                        Arc::clone(&slot),
+                        record.id,
+                        record.name.clone(),
+                    ));
+                }
+                match (&state.fitted, parts.synchronous) {
+                    (Some(fitted), false) => Some(fitted.clone()),
+                    _ => match failed {
+                        Some(message) if !state.fit_running => {
+                            return Err(ServiceError::Internal(format!("the model fit failed: {message}")));
+                        }
+                        _ => None,
+                    },
+                }
+            };
+            match condition_from {
+                Some(fitted) => return self.conditioned(&slot, fitted, record, parts).await,
+                None => notified.await,
+            }
+        }
+    }
+
+    /// `fitted` conditioned on the study's data at `record.data_version` (or newer), shared
+    /// by concurrent callers.
+    async fn conditioned(
+        &self,
+        slot: &Slot,
+        fitted: CachedModel,
+        record: &StudyRecord,
+        parts: &EngineParts,
+    ) -> Result<CachedModel, ServiceError> {
+        let _single = slot.conditioning.lock().await;
+        let fitted = {
+            let state = slot.lock();
+            if let Some(latest) = state.latest.as_ref().filter(|l| l.data_version >= record.data_version) {
+                return Ok(latest.clone());
+            }
+            // A fit may have landed while this call waited: condition the newest.
+            state.fitted.clone().unwrap_or(fitted)
+        };
+        // The trials are read after the record, so they hold at least its data.
+        let (store, study_id, space, maximize) =
+            (self.store.clone(), record.id, parts.space.clone(), parts.maximize);
+        let (data, trial_ids) =
+            blocking(move || Ok(dataset(&space, maximize, &store.trials(study_id)?))).await?;
+        let model = fitted.model.clone();
+        let model = self.cpu.run(move || model.condition_on(&data)).await??;
+        self.stats.conditionings.fetch_add(1, Ordering::Relaxed);
+        let conditioned = CachedModel { data_version: record.data_version, model, trial_ids };
+        slot.lock().install(conditioned.clone(), false);
+        self.enforce_budget(record.id);
+        Ok(conditioned)
+    }
+
+    /// Fits until the fit is on the study's newest data, installing each fit as it lands.
+    /// Detached from any request (see the module docs).
+    async fn fit_loop(self: Arc<Self>, slot: Arc<Slot>, study_id: u64, name: String) {
+        loop {
+            let outcome = self.fit_once(&slot, study_id, &name).await;
+            let mut state = slot.lock();
+            match outcome {
+                Ok(Some(fitted)) => {
+                    self.stats.fits_completed.fetch_add(1, Ordering::Relaxed);
+                    state.install(fitted, true);
+                }
+                Ok(None) => {}
+                Err((version, err)) => {
+                    tracing::warn!(study = %name, data_version = version, error = %err, "refit failed");
+                    state.failure = Some((version, err.to_string()));
+                }
+            }
+            // Decided under the slot lock, so a caller that saw newer data either finds
+            // this loop still running or starts its own.
+            let current = self.store.study(&name).ok().flatten().filter(|r| r.id == study_id);
+            let behind = match (&current, &state.fitted, &state.failure) {
+                (None, ..) => false,
+                (Some(_), _, Some(_)) => false,
+                (Some(record), Some(fitted), None) => fitted.data_version < record.data_version,
+                (Some(_), None, None) => true,
+            };
+            if !behind {
+                state.fit_running = false;
+            }
+            drop(state);
+            slot.changed.notify_waiters();
+            self.enforce_budget(study_id);
+            if !behind {
+                return;
+            }
+            self.stats.fits_started.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
+    /// One fit on the study's current data. `Ok(None)`: the study is gone.
+    async fn fit_once(
+        &self,
+        slot: &Slot,
+        study_id: u64,
+        name: &str,
+    ) -> Result<Option<CachedModel>, (u64, ServiceError)> {
+        let record = match self.store.study(name) {
+            Ok(Some(record)) if record.id == study_id => record,
+            Ok(_) => return Ok(None),
+            Err(err) => return Err((0, err.into())),
+        };
+        let version = record.data_version;
+        let fail = |err: ServiceError| (version, err);
+        let parts = EngineParts::of(&record).map_err(fail)?;
+        let store = self.store.clone();
+        let (space, maximize) = (parts.space.clone(), parts.maximize);
+        let (data, trial_ids) =
+            blocking(move || Ok(dataset(&space, maximize, &store.trials(study_id)?))).await.map_err(fail)?;
+        let warm_start = slot.lock().warm_start.clone();
+        let n_observations = data.observations.len() as u64;
+        let span = tracing::info_span!("fit", study = %name, n_observations);
+        let (strategy, seed) = (parts.strategy, parts.seed);
+        let model = self
+            .cpu
+            .run(move || {
+                let _enter = span.enter();
+                let mut rng = stage_rng(seed, n_observations, Stage::Fit, 0);
+                strategy.fit(&data, warm_start.as_ref(), &mut rng)
+            })
+            .await
+            .map_err(fail)?
+            .map_err(|err| fail(err.into()))?;
+        Ok(Some(CachedModel { data_version: version, model, trial_ids }))
+    }
+
+    /// Evicts least recently used models (never `keep`'s) until the cache fits its budget.
+    fn enforce_budget(&self, keep: u64) {
+        let slots: Vec<(u64, Arc<Slot>)> =
+            self.slots().iter().map(|(id, slot)| (*id, slot.clone())).collect();
+        let mut sizes: Vec<(u64, usize, Arc<Slot>)> = slots
+            .into_iter()
+            .map(|(id, slot)| {
+                let state = slot.lock();
+                (state.last_used, if id == keep { 0 } else { state.bytes }, slot.clone())
+            })
+            .collect();
+        let keep_bytes = self.slots().get(&keep).map_or(0, |slot| slot.lock().bytes);
+        let mut total: usize = keep_bytes + sizes.iter().map(|(_, bytes, _)| bytes).sum::<usize>();
+        if total <= self.budget_bytes {
+            return;
+        }
+        sizes.sort_by_key(|(last_used, ..)| *last_used);
+        for (_, bytes, slot) in sizes {
+            if total <= self.budget_bytes {
+                break;
+            }
+            if bytes == 0 {
+                continue;
+            }
+            let mut state = slot.lock();
+            state.fitted = None;
+            state.latest = None;
+            state.bytes = 0;
+            total -= bytes;
+            self.stats.evictions.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+}

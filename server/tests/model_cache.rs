@@ -1,0 +1,169 @@
+//! The model cache under cancellation and in both refit modes, in process (the counters are
+//! not on the wire). Counts, not timings: however a machine's speed orders the events, a
+//! study's unchanged data gets one fit, and a BACKGROUND Suggest on changed data is served by
+//! conditioning while SYNCHRONOUS waits for a fit.
+
+use robopt_proto::v1 as pb;
+use robopt_proto::v1::optimizer_server::Optimizer;
+use robopt_server::service::{Limits, OptimizerService};
+use robopt_server::store::Store;
+use std::collections::HashMap;
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+use tonic::Request;
+
+const DIM: usize = 4;
+
+fn halton(index: u64) -> Vec<f64> {
+    [2u64, 3, 5, 7]
+        .iter()
+        .map(|&base| {
+            let (mut i, mut f, mut r) = (index + 1, 1.0, 0.0);
+            while i > 0 {
+                f /= base as f64;
+                r += f * (i % base) as f64;
+                i /= base;
+            }
+            r
+        })
+        .collect()
+}
+
+fn objective(x: &[f64]) -> f64 {
+    x.iter().map(|v| (v - 0.3).powi(2)).sum()
+}
+
+fn parameters(x: &[f64]) -> HashMap<String, f64> {
+    x.iter().enumerate().map(|(i, v)| (format!("x{i}"), *v)).collect()
+}
+
+/// A 4-D UBO_BOLTZ study with `n` completed trials.
+async fn seeded_study(service: &OptimizerService, name: &str, n: u64, mode: pb::RefitMode) {
+    let spec = pb::StudySpec {
+        name: name.into(),
+        parameters: (0..DIM)
+            .map(|i| pb::ParameterSpec {
+                name: format!("x{i}"),
+                kind: Some(pb::parameter_spec::Kind::Double(pb::DoubleRange {
+                    min: 0.0,
+                    max: 1.0,
+                    scale: 1,
+                })),
+            })
+            .collect(),
+        algorithm: Some(pb::AlgorithmConfig {
+            strategy: pb::Strategy::UboBoltz as i32,
+            input_noise: vec![0.02; DIM],
+            refit_mode: mode as i32,
+            ..Default::default()
+        }),
+        ..Default::default()
+    };
+    service.create_study(Request::new(pb::CreateStudyRequest { spec: Some(spec) })).await.expect("create");
+    let trials = (0..n)
+        .map(|i| {
+            let x = halton(i);
+            pb::CompletedTrial { value: objective(&x), parameters: parameters(&x), ..Default::default() }
+        })
+        .collect();
+    service.add_trials(Request::new(pb::AddTrialsRequest { study: name.into(), trials })).await.expect("add");
+}
+
+async fn suggest(service: &OptimizerService, study: &str, worker: &str) -> Result<pb::Trial, tonic::Status> {
+    let request = pb::SuggestRequest { study: study.into(), worker_id: worker.into(), count: 1 };
+    service.suggest(Request::new(request)).await.map(|r| r.into_inner().trials.remove(0))
+}
+
+fn service() -> (tempfile::TempDir, OptimizerService) {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let store = Store::open(dir.path()).expect("store");
+    (dir, OptimizerService::new(store, Limits::default(), 2))
+}
+
+/// Waits (bounded) until `done` holds.
+async fn eventually(what: &str, done: impl Fn() -> bool) {
+    let start = Instant::now();
+    while !done() {
+        assert!(start.elapsed() < Duration::from_secs(120), "timed out waiting for {what}");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cancelled_suggests_start_one_fit_and_its_result_serves_the_next_suggest() {
+    for mode in [pb::RefitMode::Background, pb::RefitMode::Synchronous] {
+        let (_dir, service) = service();
+        let name = format!("cancel-{}", mode.as_str_name().to_lowercase());
+        seeded_study(&service, &name, 60, mode).await;
+        // Callers that give up after a few milliseconds (whether or not the fit is done by then).
+        for attempt in 0..6 {
+            let _ = tokio::time::timeout(
+                Duration::from_millis(5),
+                suggest(&service, &name, &format!("impatient/{attempt}")),
+            )
+            .await;
+        }
+        let stats = service.cache_stats();
+        eventually("the fit to land", || stats.fits_completed.load(Ordering::Relaxed) == 1).await;
+        suggest(&service, &name, "patient/0").await.expect("suggest after the fit");
+        assert_eq!(stats.fits_started.load(Ordering::Relaxed), 1, "{mode:?}: one fit for one data version");
+        assert_eq!(stats.fits_completed.load(Ordering::Relaxed), 1, "{mode:?}");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_background_suggest_on_new_data_is_conditioned_and_a_synchronous_one_waits_for_a_fit() {
+    for mode in [pb::RefitMode::Background, pb::RefitMode::Synchronous] {
+        let (_dir, service) = service();
+        let name = format!("modes-{}", mode.as_str_name().to_lowercase());
+        seeded_study(&service, &name, 40, mode).await;
+        let stats = service.cache_stats();
+        let trial = suggest(&service, &name, "w/0").await.expect("first suggest");
+        assert_eq!(stats.fits_completed.load(Ordering::Relaxed), 1);
+        let x: Vec<f64> = (0..DIM).map(|i| trial.parameters[&format!("x{i}")]).collect();
+        let report = pb::ReportRequest {
+            study: name.clone(),
+            trial_id: trial.id,
+            outcome: Some(pb::report_request::Outcome::Value(objective(&x))),
+            ..Default::default()
+        };
+        service.report(Request::new(report)).await.expect("report");
+        suggest(&service, &name, "w/0").await.expect("suggest on new data");
+        assert_eq!(stats.fits_started.load(Ordering::Relaxed), 2, "{mode:?}: the new data starts one refit");
+        match mode {
+            pb::RefitMode::Background => {
+                assert!(stats.conditionings.load(Ordering::Relaxed) >= 1, "served by the conditioned fit");
+                eventually("the background refit", || stats.fits_completed.load(Ordering::Relaxed) == 2)
+                    .await;
+            }
+            _ => {
+                assert_eq!(stats.fits_completed.load(Ordering::Relaxed), 2, "waited for the refit");
+                assert_eq!(stats.conditionings.load(Ordering::Relaxed), 0);
+            }
+        }
+        // Nothing new: no further fit, whatever the mode.
+        suggest(&service, &name, "w/1").await.expect("another suggest");
+        assert_eq!(stats.fits_started.load(Ordering::Relaxed), 2);
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn models_beyond_the_memory_budget_are_evicted_and_refit_when_used_again() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let store = Store::open(dir.path()).expect("store");
+    // Room for about one 30-observation model (10 GPs × 30² doubles ≈ 72 kB).
+    let limits = Limits { model_cache_bytes: 100_000, ..Limits::default() };
+    let service = OptimizerService::new(store, limits, 2);
+    seeded_study(&service, "first", 30, pb::RefitMode::Synchronous).await;
+    seeded_study(&service, "second", 30, pb::RefitMode::Synchronous).await;
+    let stats = service.cache_stats();
+    suggest(&service, "first", "w/0").await.expect("first");
+    suggest(&service, "second", "w/0").await.expect("second");
+    assert_eq!(stats.evictions.load(Ordering::Relaxed), 1, "the older study's model made room");
+    assert_eq!(stats.fits_started.load(Ordering::Relaxed), 2);
+    // Evicted: the first study's next Suggest refits (warm-started), the second's does not.
+    suggest(&service, "second", "w/1").await.expect("second again");
+    assert_eq!(stats.fits_started.load(Ordering::Relaxed), 2);
+    suggest(&service, "first", "w/1").await.expect("first again");
+    assert_eq!(stats.fits_started.load(Ordering::Relaxed), 3);
+}

@@ -1,0 +1,178 @@
+//! Suggest latency of a model-based study through gRPC, right after a Report: the number
+//! the service issue's targets are about. A real `robopt-server` process on loopback; a 4-D
+//! UBO_BOLTZ study (paper preset with the importance-resampling sampler, i.e. the paper's
+//! density) seeded with n completed trials by AddTrials; then `rounds` times: Report the
+//! last trial, time the next Suggest.
+//!
+//! ```text
+//! cargo build --release --workspace --bins
+//! cargo run --release -p robopt-tests --example suggest_latency -- [n=100,200] [rounds=20] \
+//!     [mode=background|synchronous|both] [server=PATH-to-robopt-server] [preset=paper|robust]
+//! ```
+//! `server=` runs another build side by side (e.g. an older commit's binary; its mode option
+//! is ignored if it predates it).
+
+use robopt_proto::v1 as pb;
+use robopt_proto::v1::optimizer_client::OptimizerClient;
+use std::collections::HashMap;
+use std::io::{BufRead, BufReader};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::Instant;
+
+const DIM: usize = 4;
+
+/// Point `index` of the Halton sequence in DIM dimensions (bases 2, 3, 5, 7).
+fn halton(index: u64) -> Vec<f64> {
+    [2u64, 3, 5, 7]
+        .iter()
+        .map(|&base| {
+            let (mut i, mut f, mut r) = (index + 1, 1.0, 0.0);
+            while i > 0 {
+                f /= base as f64;
+                r += f * (i % base) as f64;
+                i /= base;
+            }
+            r
+        })
+        .collect()
+}
+
+/// A smooth multimodal 4-D objective (minimized).
+fn objective(x: &[f64]) -> f64 {
+    x.iter().enumerate().map(|(i, v)| (v - 0.3).powi(2) + 0.1 * (7.0 * v + i as f64).sin()).sum()
+}
+
+fn parameters(x: &[f64]) -> HashMap<String, f64> {
+    x.iter().enumerate().map(|(i, v)| (format!("x{i}"), *v)).collect()
+}
+
+fn start_server(
+    binary: &PathBuf,
+    data: &std::path::Path,
+) -> Result<(Child, String), Box<dyn std::error::Error>> {
+    let mut server = Command::new(binary)
+        .args(["--listen", "127.0.0.1:0", "--data-dir"])
+        .arg(data)
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::piped())
+        .spawn()?;
+    let mut line = String::new();
+    BufReader::new(server.stdout.take().ok_or("no stdout")?).read_line(&mut line)?;
+    let addr = line.trim().strip_prefix("listening on ").ok_or("bad first line")?.to_string();
+    Ok((server, addr))
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
+}
+
+#[tokio::main]
+async fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let mut options: HashMap<String, String> = HashMap::new();
+    for arg in std::env::args().skip(1) {
+        let (key, value) = arg.split_once('=').ok_or(format!("expected key=value, got {arg:?}"))?;
+        options.insert(key.to_string(), value.to_string());
+    }
+    let sizes: Vec<u64> = options
+        .get("n")
+        .map_or("100,200", String::as_str)
+        .split(',')
+        .map(str::parse)
+        .collect::<Result<_, _>>()?;
+    let rounds: usize = options.get("rounds").map_or(Ok(20), |v| v.parse())?;
+    let modes: Vec<&str> = match options.get("mode").map_or("both", String::as_str) {
+        "both" => vec!["background", "synchronous"],
+        "background" => vec!["background"],
+        "synchronous" => vec!["synchronous"],
+        other => return Err(format!("mode must be background, synchronous or both, got {other:?}").into()),
+    };
+    let preset = match options.get("preset").map_or("paper", String::as_str) {
+        "paper" => pb::Preset::Paper,
+        "robust" => pb::Preset::Robust,
+        other => return Err(format!("preset must be paper or robust, got {other:?}").into()),
+    };
+    let exe = std::env::current_exe()?;
+    let bin_dir = exe.parent().and_then(|p| p.parent()).ok_or("no target dir")?;
+    let binary = options.get("server").map_or_else(|| bin_dir.join("robopt-server"), PathBuf::from);
+    let data = tempfile::tempdir()?;
+    let (mut server, addr) = start_server(&binary, data.path())?;
+    let mut client = OptimizerClient::connect(format!("http://{addr}")).await?;
+    println!("server {} · {rounds} Suggests after a Report per cell · preset {preset:?}", binary.display());
+    println!("| mode | n | Suggest p50 ms | p90 | max | first Suggest ms |");
+    println!("|---|---|---|---|---|---|");
+    for mode in &modes {
+        for &n in &sizes {
+            let name = format!("latency-{mode}-{n}");
+            let refit_mode =
+                if *mode == "synchronous" { pb::RefitMode::Synchronous } else { pb::RefitMode::Background };
+            let spec = pb::StudySpec {
+                name: name.clone(),
+                parameters: (0..DIM)
+                    .map(|i| pb::ParameterSpec {
+                        name: format!("x{i}"),
+                        kind: Some(pb::parameter_spec::Kind::Double(pb::DoubleRange {
+                            min: 0.0,
+                            max: 1.0,
+                            scale: 1,
+                        })),
+                    })
+                    .collect(),
+                algorithm: Some(pb::AlgorithmConfig {
+                    strategy: pb::Strategy::UboBoltz as i32,
+                    preset: preset as i32,
+                    boltzmann_sampler: pb::BoltzmannSampler::ImportanceResampling as i32,
+                    input_noise: vec![0.02; DIM],
+                    refit_mode: refit_mode as i32,
+                    ..Default::default()
+                }),
+                ..Default::default()
+            };
+            client.create_study(pb::CreateStudyRequest { spec: Some(spec) }).await?;
+            let trials = (0..n)
+                .map(|i| {
+                    let x = halton(i);
+                    pb::CompletedTrial {
+                        value: objective(&x),
+                        parameters: parameters(&x),
+                        ..Default::default()
+                    }
+                })
+                .collect();
+            client.add_trials(pb::AddTrialsRequest { study: name.clone(), trials }).await?;
+            let suggest = |client: &mut OptimizerClient<tonic::transport::Channel>| {
+                let request =
+                    pb::SuggestRequest { study: name.clone(), worker_id: "bench/0".into(), count: 1 };
+                let mut client = client.clone();
+                async move { client.suggest(request).await.map(|r| r.into_inner().trials) }
+            };
+            let start = Instant::now();
+            let mut trial = suggest(&mut client).await?.remove(0);
+            let first = start.elapsed().as_secs_f64() * 1e3;
+            let mut timings = Vec::with_capacity(rounds);
+            for _ in 0..rounds {
+                let x: Vec<f64> = (0..DIM).map(|i| trial.parameters[&format!("x{i}")]).collect();
+                client
+                    .report(pb::ReportRequest {
+                        study: name.clone(),
+                        trial_id: trial.id,
+                        outcome: Some(pb::report_request::Outcome::Value(objective(&x))),
+                        ..Default::default()
+                    })
+                    .await?;
+                let start = Instant::now();
+                trial = suggest(&mut client).await?.remove(0);
+                timings.push(start.elapsed().as_secs_f64() * 1e3);
+            }
+            timings.sort_by(f64::total_cmp);
+            println!(
+                "| {mode} | {n} | {:.1} | {:.1} | {:.1} | {first:.0} |",
+                percentile(&timings, 0.5),
+                percentile(&timings, 0.9),
+                percentile(&timings, 1.0)
+            );
+        }
+    }
+    let _ = server.kill();
+    Ok(())
+}
