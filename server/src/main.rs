@@ -47,13 +47,27 @@ struct Args {
     /// Threads for optimizer work (default: the number of cores).
     #[arg(long)]
     cpu_threads: Option<usize>,
+    /// Memory for cached models, in MiB: beyond it the least recently used studies' models
+    /// are dropped (they refit, warm-started, at their next Suggest).
+    #[arg(long, default_value_t = 2048)]
+    model_cache_mib: usize,
     /// Log as JSON lines instead of text.
     #[arg(long)]
     log_json: bool,
 }
 
-#[tokio::main]
-async fn main() -> anyhow::Result<()> {
+/// A fit running on the blocking pool cannot be interrupted; once the store is flushed
+/// nothing it would produce is needed, so the process does not wait for it.
+const FIT_ABANDON_AFTER: Duration = Duration::from_millis(200);
+
+fn main() -> anyhow::Result<()> {
+    let runtime = tokio::runtime::Builder::new_multi_thread().enable_all().build()?;
+    let result = runtime.block_on(serve());
+    runtime.shutdown_timeout(FIT_ABANDON_AFTER);
+    result
+}
+
+async fn serve() -> anyhow::Result<()> {
     let args = Args::parse();
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
@@ -90,6 +104,7 @@ async fn main() -> anyhow::Result<()> {
             max_suggest_count: args.max_suggest_count,
             max_studies: args.max_studies,
             max_trials_per_study: args.max_trials_per_study,
+            model_cache_bytes: args.model_cache_mib.saturating_mul(1 << 20),
             ..Limits::default()
         },
         ..ServerConfig::default()

@@ -178,6 +178,43 @@ fn midpoint(parameter: &robopt_engine::space::Parameter) -> f64 {
     }
 }
 
+/// Trial states a ListTrials asks for, as a bit set: a constant-time check per trial,
+/// whatever the request's list length.
+#[derive(Debug, Clone, Copy)]
+struct StateFilter(u32);
+
+impl StateFilter {
+    fn admits(self, state: i32) -> bool {
+        self.0 == 0 || (0..32).contains(&state) && self.0 & (1 << state) != 0
+    }
+}
+
+/// At most this many entries in ListTrials' `states` (there are four states; repeats are
+/// harmless, thousands are not).
+const MAX_STATE_FILTERS: usize = 16;
+
+fn state_filter(states: &[i32]) -> Result<StateFilter, ServiceError> {
+    if states.len() > MAX_STATE_FILTERS {
+        return Err(ServiceError::InvalidArgument(format!(
+            "states: {} entries; at most {MAX_STATE_FILTERS} (name each state once)",
+            states.len()
+        )));
+    }
+    let mut mask = 0;
+    for &state in states {
+        match pb::TrialState::try_from(state) {
+            // UNSPECIFIED is accepted and, as documented, matches nothing.
+            Ok(_) => mask |= 1 << state,
+            _ => {
+                return Err(ServiceError::InvalidArgument(format!(
+                    "states: unknown state {state}; use PENDING, COMPLETED, FAILED or STALE"
+                )))
+            }
+        }
+    }
+    Ok(StateFilter(mask))
+}
+
 fn decode_page_token(token: &str) -> Result<Option<String>, ServiceError> {
     if token.is_empty() {
         return Ok(None);
@@ -701,38 +738,39 @@ impl OptimizerService {
         Ok(stored)
     }
 
-    fn list_trials(&self, request: pb::ListTrialsRequest) -> Result<pb::ListTrialsResponse, ServiceError> {
+    async fn list_trials(
+        &self,
+        request: pb::ListTrialsRequest,
+    ) -> Result<pb::ListTrialsResponse, ServiceError> {
         let record = self.load(&request.study)?;
         let size = page_size(request.page_size, &self.limits)?;
-        for &state in &request.states {
-            if pb::TrialState::try_from(state).is_err() {
-                return Err(ServiceError::InvalidArgument(format!(
-                    "states: unknown state {state}; use PENDING, COMPLETED, FAILED or STALE"
-                )));
-            }
-        }
+        let wanted = state_filter(&request.states)?;
         let from_id = match decode_page_token(&request.page_token)? {
             Some(id) => id.parse::<u64>().map_err(|_| {
                 ServiceError::InvalidArgument("page_token is not a token this server issued".into())
             })?,
             None => 1,
         };
-        let now = SystemTime::now();
-        let mut trials = Vec::with_capacity(size.min(1024));
-        let mut next_page_token = String::new();
-        self.store.trials_from(record.id, from_id, |mut trial| {
-            expire(&mut trial, now);
-            if !request.states.is_empty() && !request.states.contains(&trial.state) {
-                return true;
-            }
-            if trials.len() == size {
-                next_page_token = encode_page_token(&trial.id.to_string());
-                return false;
-            }
-            trials.push(trial);
-            true
-        })?;
-        Ok(pb::ListTrialsResponse { trials, next_page_token })
+        let store = self.store.clone();
+        blocking(move || {
+            let now = SystemTime::now();
+            let mut trials = Vec::with_capacity(size.min(1024));
+            let mut next_page_token = String::new();
+            store.trials_from(record.id, from_id, |mut trial| {
+                expire(&mut trial, now);
+                if !wanted.admits(trial.state) {
+                    return true;
+                }
+                if trials.len() == size {
+                    next_page_token = encode_page_token(&trial.id.to_string());
+                    return false;
+                }
+                trials.push(trial);
+                true
+            })?;
+            Ok(pb::ListTrialsResponse { trials, next_page_token })
+        })
+        .await
     }
 
     fn get_trial(&self, request: pb::GetTrialRequest) -> Result<pb::Trial, ServiceError> {
@@ -847,7 +885,7 @@ impl pb::optimizer_server::Optimizer for OptimizerService {
         &self,
         request: Request<pb::ListTrialsRequest>,
     ) -> RpcResult<pb::ListTrialsResponse> {
-        reply(OptimizerService::list_trials(self, request.into_inner()))
+        reply(OptimizerService::list_trials(self, request.into_inner()).await)
     }
 
     #[tracing::instrument(skip_all, fields(study = %request.get_ref().study, trial = request.get_ref().trial_id))]
@@ -861,5 +899,74 @@ impl pb::optimizer_server::Optimizer for OptimizerService {
         request: Request<pb::GetRecommendationRequest>,
     ) -> RpcResult<pb::Recommendation> {
         reply(OptimizerService::recommendation(self, &request.get_ref().study).await)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pb::optimizer_server::Optimizer;
+
+    fn spec(name: &str, parameters: &[&str]) -> pb::StudySpec {
+        pb::StudySpec {
+            name: name.into(),
+            parameters: parameters
+                .iter()
+                .map(|p| pb::ParameterSpec {
+                    name: (*p).into(),
+                    kind: Some(pb::parameter_spec::Kind::Double(pb::DoubleRange {
+                        min: 0.0,
+                        max: 1.0,
+                        scale: 1,
+                    })),
+                })
+                .collect(),
+            algorithm: Some(pb::AlgorithmConfig {
+                strategy: pb::Strategy::Sobol as i32,
+                ..Default::default()
+            }),
+            ..Default::default()
+        }
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_call_parked_on_a_deleted_studys_lock_never_writes_into_its_namesake() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let service = OptimizerService::new(Store::open(dir.path()).expect("store"), Limits::default(), 2);
+        let create = |spec| service.create_study(pb::CreateStudyRequest { spec: Some(spec) });
+        create(spec("race", &["x"])).await.expect("create the old study");
+        let old = service.load("race").expect("old record");
+        // Hold the old study's lock, as a long write would, while Suggests queue behind it.
+        let state = service.state(old.id);
+        let guard = state.mutation.lock().await;
+        let parked: Vec<_> = (0..4)
+            .map(|i| {
+                let service = service.clone();
+                tokio::spawn(async move {
+                    let request =
+                        pb::SuggestRequest { study: "race".into(), worker_id: format!("w/{i}"), count: 1 };
+                    Optimizer::suggest(&service, Request::new(request)).await
+                })
+            })
+            .collect();
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        // Delete as DeleteStudy does (it would wait for the lock we hold), then re-create.
+        service.store.delete_study(&old).expect("delete");
+        service.studies.lock().unwrap_or_else(|p| p.into_inner()).remove(&old.id);
+        create(spec("race", &["a", "b"])).await.expect("create the new study");
+        drop(guard);
+        for call in parked {
+            match call.await.expect("task") {
+                Ok(_) => {}
+                Err(status) => assert_eq!(status.code(), tonic::Code::NotFound, "{status:?}"),
+            }
+        }
+        let new = service.load("race").expect("new record");
+        assert_ne!(new.id, old.id);
+        for trial in service.store.trials(new.id).expect("trials") {
+            let mut names: Vec<&str> = trial.parameters.keys().map(String::as_str).collect();
+            names.sort_unstable();
+            assert_eq!(names, ["a", "b"], "the new study holds only its own kind of trial");
+        }
     }
 }

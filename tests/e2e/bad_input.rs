@@ -160,6 +160,24 @@ async fn every_kind_of_bad_input_gets_its_status_code_and_the_server_survives() 
         .await
         .map(|_| ()),
     );
+    row(
+        "ListTrials with 10,000 state filters",
+        Code::InvalidArgument,
+        c.list_trials(pb::ListTrialsRequest {
+            study: "ok".into(),
+            states: vec![pb::TrialState::Pending as i32; 10_000],
+            ..Default::default()
+        })
+        .await
+        .map(|_| ()),
+    );
+    row(
+        "ListTrials with an unknown state",
+        Code::InvalidArgument,
+        c.list_trials(pb::ListTrialsRequest { study: "ok".into(), states: vec![9], ..Default::default() })
+            .await
+            .map(|_| ()),
+    );
     // Multi-byte UTF-8 of even byte length: once a panic inside the handler (byte slicing).
     for token in ["éé", "日本"] {
         row(

@@ -130,7 +130,10 @@ impl Runner {
     }
 
     /// The study of a run: the evaluator's box and goal, the method's strategy, the input
-    /// noise, the initial design and the repetition's seed.
+    /// noise, the initial design and the repetition's seed. One worker refits SYNCHRONOUSly,
+    /// so a run replays bit for bit from its seed (and matches the runs recorded before
+    /// background refits existed); several workers take the service's default, BACKGROUND,
+    /// whose proposals depend on timing anyway.
     fn spec(&self, name: &str, method: &Method, seeds: RepSeeds) -> anyhow::Result<pb::StudySpec> {
         let mut spec = pb::StudySpec { name: name.to_string(), ..Default::default() };
         adopt_evaluator_space(&mut spec, self.evaluator.as_ref());
@@ -142,6 +145,11 @@ impl Runner {
             glie_schedule: method.strategy.glie(),
             preset: method.strategy.preset() as i32,
             boltzmann_sampler: method.strategy.sampler() as i32,
+            refit_mode: if method.workers == 1 {
+                pb::RefitMode::Synchronous
+            } else {
+                pb::RefitMode::Background
+            } as i32,
             ..Default::default()
         });
         if let (Some(overrides), Some(algorithm)) = (&self.settings.algorithm, spec.algorithm.as_mut()) {
