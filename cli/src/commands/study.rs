@@ -64,6 +64,9 @@ pub struct CreateArgs {
     /// The defaults of the optimizer's options [default: robust].
     #[arg(long, value_enum)]
     pub preset: Option<PresetArg>,
+    /// When hyperparameters are re-sampled after new data [default: background].
+    #[arg(long, value_enum)]
+    pub refit: Option<RefitArg>,
     /// Input noise σ in unit-cube units: one value, or one per parameter (comma-separated).
     #[arg(long, value_delimiter = ',', value_name = "SIGMA")]
     pub input_noise: Vec<f64>,
@@ -116,6 +119,24 @@ impl From<PresetArg> for pb::Preset {
         match preset {
             PresetArg::Robust => pb::Preset::Robust,
             PresetArg::Paper => pb::Preset::Paper,
+        }
+    }
+}
+
+/// `--refit`.
+#[derive(Debug, Clone, Copy, ValueEnum)]
+pub enum RefitArg {
+    /// Suggest never waits for MCMC: the newest fit conditioned on all data, refit behind.
+    Background,
+    /// Suggest waits for a refit on exactly its data: reproducible from seed and history.
+    Synchronous,
+}
+
+impl From<RefitArg> for pb::RefitMode {
+    fn from(refit: RefitArg) -> pb::RefitMode {
+        match refit {
+            RefitArg::Background => pb::RefitMode::Background,
+            RefitArg::Synchronous => pb::RefitMode::Synchronous,
         }
     }
 }
@@ -238,6 +259,7 @@ pub fn build_spec(mut spec: pb::StudySpec, args: &CreateArgs) -> anyhow::Result<
     }
     let has_algorithm_flags = args.strategy.is_some()
         || args.preset.is_some()
+        || args.refit.is_some()
         || !args.input_noise.is_empty()
         || args.initial_trials.is_some()
         || args.seed.is_some();
@@ -248,6 +270,9 @@ pub fn build_spec(mut spec: pb::StudySpec, args: &CreateArgs) -> anyhow::Result<
         }
         if let Some(preset) = args.preset {
             algorithm.preset = pb::Preset::from(preset) as i32;
+        }
+        if let Some(refit) = args.refit {
+            algorithm.refit_mode = pb::RefitMode::from(refit) as i32;
         }
         if !args.input_noise.is_empty() {
             algorithm.input_noise = args.input_noise.clone();
