@@ -94,6 +94,26 @@ impl FactorizedGp {
         })
     }
 
+    /// The training points (the model points of the dataset, in its order).
+    pub fn training_points(&self) -> &PointSet {
+        self.cross.points()
+    }
+
+    /// The prediction-side kernel at this GP's θ.
+    pub fn cross_kernel(&self) -> &CrossKernel {
+        &self.cross
+    }
+
+    /// The Cholesky factor L of K (lower triangle).
+    pub fn chol_factor(&self) -> MatRef<'_, f64> {
+        self.chol.as_ref()
+    }
+
+    /// α = K⁻¹(y − m), model units, dataset order.
+    pub fn alpha(&self) -> &[f64] {
+        &self.alpha
+    }
+
     /// Number of training points n.
     pub fn n_observations(&self) -> usize {
         self.alpha.len()

@@ -11,6 +11,8 @@
 //! - [`GpEnsemble`]: one factorized GP per hyperparameter sample (10 slice-sampled, or 1
 //!   MAP), fitted by [`fit_ensemble`] under [`ModelSettings`]; it implements
 //!   [`crate::posterior::Posterior`].
+//! - [`QueryMoments`]: an ensemble's moments at fixed query points, carried forward in
+//!   O(n·|Q|) per observation when the ensemble is conditioned on more data.
 
 pub mod cholesky;
 #[cfg(test)]
@@ -18,9 +20,11 @@ pub(crate) mod cpu_clock;
 mod ensemble;
 mod factor;
 mod fitted;
+mod moments;
 mod scaling;
 
 pub use ensemble::{fit_ensemble, GpEnsemble, ModelSettings};
 pub use factor::{zeroed_matrix, Factorization, JITTER_LADDER};
 pub use fitted::{FactorizedGp, PredictWorkspace};
+pub use moments::{MomentSet, QueryMoments};
 pub use scaling::OutputTransform;

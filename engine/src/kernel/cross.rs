@@ -54,6 +54,12 @@ impl CrossKernel {
         Self { spec, points, theta: theta.to_vec(), inv_sq_len, train_lambda }
     }
 
+    /// The same kernel (spec and θ) against another point set: e.g. a fixed set of query
+    /// points, to evaluate k(queries, x) for new training points x.
+    pub fn with_points(&self, points: PointSet) -> Self {
+        Self::new(self.spec.clone(), points, &self.theta)
+    }
+
     /// Buffers sized for this kernel.
     pub fn scratch(&self) -> CrossScratch {
         CrossScratch { distances: vec![0.0; self.points.len()], weights: vec![0.0; self.spec.n_components()] }
