@@ -149,6 +149,13 @@ pub trait FittedModel: Send + Sync {
         None
     }
 
+    /// Computes now the state every proposal of this model shares (incumbent, sampler
+    /// candidate set, and for UBO_BOLTZ the moments at the candidates that models
+    /// conditioned on it inherit), so a caller can pay for it off the request path.
+    /// This model's proposals are the same whether or not it was called; models conditioned
+    /// on it afterwards re-score its candidate set instead of building their own.
+    fn prepare(&self) {}
+
     /// Whether proposals starting at trial number `next_trial_index` are independent draws
     /// given the model, so that concurrent callers may propose at the same time without
     /// seeing each other's points (UBO_BOLTZ past its initial design). Greedy and design

@@ -371,12 +371,20 @@ impl ModelCache {
         let n_observations = data.observations.len() as u64;
         let span = tracing::info_span!("fit", study = %name, n_observations);
         let (strategy, seed) = (parts.strategy, parts.seed);
+        // BACKGROUND fits also build what every proposal of the fit shares, off the request
+        // path, so models conditioned on it re-score its candidates instead of building
+        // their own. SYNCHRONOUS fits leave that to their first Suggest, as before.
+        let prepare = !parts.synchronous;
         let model = self
             .cpu
             .run(move || {
                 let _enter = span.enter();
                 let mut rng = stage_rng(seed, n_observations, Stage::Fit, 0);
-                strategy.fit(&data, warm_start.as_ref(), &mut rng)
+                let model = strategy.fit(&data, warm_start.as_ref(), &mut rng)?;
+                if prepare {
+                    model.prepare();
+                }
+                Ok::<_, robopt_engine::EngineError>(model)
             })
             .await
             .map_err(fail)?

@@ -107,7 +107,6 @@ impl<'p> EiAcquisition<'p> {
         debug_assert_eq!(out.len(), n_candidates);
         let n_points = self.transform.n_points();
         let n_samples = self.posterior.n_samples();
-        let linear = self.transform.has_negative_weights();
         for chunk_start in (0..n_candidates).step_by(CANDIDATES_PER_CALL) {
             let chunk_len = CANDIDATES_PER_CALL.min(n_candidates - chunk_start);
             let rows = chunk_len * n_points;
@@ -123,37 +122,71 @@ impl<'p> EiAcquisition<'p> {
             let xs = MatRef::from_row_major_slice(&ws.points[..rows * dim], rows, dim);
             for sample in 0..n_samples {
                 self.posterior.predict_sample(sample, xs, &mut ws.mean[..rows], &mut ws.variance[..rows]);
-                for i in 0..chunk_len {
-                    for k in 0..n_points {
-                        let row = i * n_points + k;
-                        let std_dev = ws.variance[row].max(0.0).sqrt();
-                        if linear {
-                            let value = ei::expected_improvement(ws.mean[row], std_dev, self.incumbent);
-                            if value.is_finite() {
-                                ws.running_sum[i] += self.transform.point_weights()[k] * value;
-                            }
-                        } else {
-                            let term = self.log_weights[k]
-                                + ei::log_expected_improvement(ws.mean[row], std_dev, self.incumbent);
-                            accumulate_log_sum(&mut ws.running_max[i], &mut ws.running_sum[i], term);
-                        }
+                self.absorb(&ws.mean[..rows], &ws.variance[..rows], &mut ws.running_max, &mut ws.running_sum);
+            }
+            self.finish(&ws.running_max[..chunk_len], &ws.running_sum[..chunk_len], &mut out[chunk_start..]);
+        }
+    }
+
+    /// ln A at `n_candidates` candidates from per-sample moments already known at their sigma
+    /// points (`means[s][c·P + k]`: sample s, candidate c, sigma point k of P), e.g. carried
+    /// forward by [`crate::gp::QueryMoments`]. The same sum as [`Self::log_values`].
+    pub fn log_values_from_moments(&self, means: &[Vec<f64>], variances: &[Vec<f64>], out: &mut [f64]) {
+        let n_candidates = out.len();
+        let rows = n_candidates * self.transform.n_points();
+        let mut running_max = vec![f64::NEG_INFINITY; n_candidates];
+        let mut running_sum = vec![0.0; n_candidates];
+        for (mean, variance) in means.iter().zip(variances) {
+            if mean.len() < rows || variance.len() < rows {
+                out.fill(f64::NAN);
+                return;
+            }
+            self.absorb(&mean[..rows], &variance[..rows], &mut running_max, &mut running_sum);
+        }
+        self.finish(&running_max, &running_sum, out);
+    }
+
+    /// Adds one sample's EI terms at the sigma points of consecutive candidates (rows
+    /// `c·P + k`) to the running sums.
+    fn absorb(&self, mean: &[f64], variance: &[f64], running_max: &mut [f64], running_sum: &mut [f64]) {
+        let n_points = self.transform.n_points();
+        let linear = self.transform.has_negative_weights();
+        for (i, (means, variances)) in
+            mean.chunks_exact(n_points).zip(variance.chunks_exact(n_points)).enumerate()
+        {
+            for k in 0..n_points {
+                let std_dev = variances[k].max(0.0).sqrt();
+                if linear {
+                    let value = ei::expected_improvement(means[k], std_dev, self.incumbent);
+                    if value.is_finite() {
+                        running_sum[i] += self.transform.point_weights()[k] * value;
                     }
+                } else {
+                    let term =
+                        self.log_weights[k] + ei::log_expected_improvement(means[k], std_dev, self.incumbent);
+                    accumulate_log_sum(&mut running_max[i], &mut running_sum[i], term);
                 }
             }
-            for i in 0..chunk_len {
-                out[chunk_start + i] = if linear {
-                    let value = ws.running_sum[i] / n_samples as f64;
-                    if value > 0.0 {
-                        value.ln()
-                    } else {
-                        f64::NEG_INFINITY
-                    }
-                } else if ws.running_max[i] == f64::NEG_INFINITY {
-                    f64::NEG_INFINITY
+        }
+    }
+
+    /// ln A per candidate from the running sums.
+    fn finish(&self, running_max: &[f64], running_sum: &[f64], out: &mut [f64]) {
+        let n_samples = self.posterior.n_samples() as f64;
+        let linear = self.transform.has_negative_weights();
+        for ((slot, &max), &sum) in out.iter_mut().zip(running_max).zip(running_sum) {
+            *slot = if linear {
+                let value = sum / n_samples;
+                if value > 0.0 {
+                    value.ln()
                 } else {
-                    ws.running_max[i] + ws.running_sum[i].ln()
-                };
-            }
+                    f64::NEG_INFINITY
+                }
+            } else if max == f64::NEG_INFINITY {
+                f64::NEG_INFINITY
+            } else {
+                max + sum.ln()
+            };
         }
     }
 

@@ -73,7 +73,7 @@ impl QueryMoments {
     pub fn build(ensemble: &GpEnsemble, queries: &[f64]) -> Option<Self> {
         let dim = ensemble.dim();
         let first = ensemble.members().first()?;
-        if dim == 0 || queries.len() % dim != 0 {
+        if dim == 0 || !queries.len().is_multiple_of(dim) {
             return None;
         }
         let n_queries = queries.len() / dim;
@@ -178,7 +178,7 @@ impl QueryMoments {
                     l[i] = (kernel_column[row_order[i]] - partial) / row[i];
                 }
                 let pivot_sq = self_covariance + member.diagonal_add - l.iter().map(|v| v * v).sum::<f64>();
-                if !(pivot_sq > 0.0) {
+                if pivot_sq.is_nan() || pivot_sq <= 0.0 {
                     return None;
                 }
                 let pivot = pivot_sq.sqrt();

@@ -148,6 +148,10 @@ pub struct ImportanceResampler {
     candidates: Vec<f64>,
     /// ln p at each candidate (the move steps start from it).
     log_values: Vec<f64>,
+    /// ln q, the density of the proposal each candidate was drawn from (0 for stage 1).
+    log_proposal: Vec<f64>,
+    /// How many leading candidates are stage-1 (uniform) points.
+    n_uniform: usize,
     /// Cumulative normalized weights, last entry 1.
     cumulative: Vec<f64>,
     /// The best point seen while building (polished): an estimate of the mode of p.
@@ -247,11 +251,22 @@ impl ImportanceResampler {
         candidates.extend_from_slice(&mixture);
         let mut log_values = uniform_logs.clone();
         log_values.extend_from_slice(&mixture_logs);
-        let log_weights: Vec<f64> = uniform_logs
-            .iter()
-            .copied()
-            .chain(mixture_logs.iter().zip(&mixture_log_q).map(|(lp, lq)| lp - lq))
-            .collect();
+        let mut log_proposal = vec![0.0; n_uniform];
+        log_proposal.extend_from_slice(&mixture_log_q);
+        Self::weighted(dim, candidates, log_values, log_proposal, n_uniform, mode, settings.move_steps)
+    }
+
+    /// The set with weights p/q from its candidates' target and proposal log densities.
+    fn weighted(
+        dim: usize,
+        candidates: Vec<f64>,
+        log_values: Vec<f64>,
+        log_proposal: Vec<f64>,
+        n_uniform: usize,
+        mode: Vec<f64>,
+        move_steps: usize,
+    ) -> Result<Self, EngineError> {
+        let log_weights: Vec<f64> = log_values.iter().zip(&log_proposal).map(|(lp, lq)| lp - lq).collect();
         let cumulative = cumulative_weights(&log_weights).ok_or_else(|| {
             EngineError::Numerical("the Boltzmann density is zero at every candidate".into())
         })?;
@@ -262,11 +277,50 @@ impl ImportanceResampler {
             dim,
             candidates,
             log_values,
+            log_proposal,
+            n_uniform,
             cumulative,
             mode,
             effective_size: sum * sum / sum_sq,
-            move_steps: settings.move_steps,
+            move_steps,
         })
+    }
+
+    /// The same candidates weighted for another target p′ whose ln p′ at each candidate is
+    /// `log_values`: still an importance sample of p′, because the weights p′/q use the
+    /// proposal each candidate was actually drawn from (the uniform component keeps them
+    /// bounded). This is how a model conditioned on one more report re-scores its parent's
+    /// set instead of building one. The mode estimate becomes the best candidate.
+    pub fn reweighted(&self, log_values: Vec<f64>) -> Result<Self, EngineError> {
+        if log_values.len() != self.len() {
+            return Err(EngineError::DimensionMismatch { expected: self.len(), got: log_values.len() });
+        }
+        let best = log_values.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map_or(0, |(i, _)| i);
+        let mode = self.candidates[best * self.dim..(best + 1) * self.dim].to_vec();
+        Self::weighted(
+            self.dim,
+            self.candidates.clone(),
+            log_values,
+            self.log_proposal.clone(),
+            self.n_uniform,
+            mode,
+            self.move_steps,
+        )
+    }
+
+    /// The candidates (`len × d`, row-major); the first [`Self::n_uniform`] are uniform.
+    pub fn candidates(&self) -> &[f64] {
+        &self.candidates
+    }
+
+    /// ln p at each candidate.
+    pub fn log_values(&self) -> &[f64] {
+        &self.log_values
+    }
+
+    /// How many leading candidates are the uniform stage-1 points.
+    pub fn n_uniform(&self) -> usize {
+        self.n_uniform
     }
 
     /// Number of candidates in the set.

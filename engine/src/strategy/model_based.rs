@@ -35,7 +35,7 @@ use crate::acquisition::{
     UnscentedTransform,
 };
 use crate::config::{AlgorithmSettings, BoltzmannForm, BoltzmannSampler, StrategyKind};
-use crate::gp::{fit_ensemble, GpEnsemble, ModelSettings};
+use crate::gp::{fit_ensemble, GpEnsemble, ModelSettings, QueryMoments};
 use crate::rng::EngineRng;
 use crate::selection::boltzmann::{self, ImportanceResampler, ResamplerSettings, PAPER_STEPS_PER_DIM};
 use crate::selection::greedy::{self, GreedySettings};
@@ -192,6 +192,18 @@ struct ModelFit {
     lazy_seed: u64,
     incumbent: OnceLock<Option<Incumbent>>,
     boltzmann: OnceLock<Result<BoltzmannState, String>>,
+    /// The parent's candidate set and its moments, when this model is the parent conditioned
+    /// on more data and the parent was prepared (see [`FittedModel::prepare`]).
+    inherited: Option<Arc<Inheritance>>,
+}
+
+/// What a conditioned model takes from its parent's sampler state: the weighted candidate
+/// set, and the GP moments at its sigma points, carried forward by
+/// [`QueryMoments::extended`] so re-scoring the set costs O(n·|Q|) instead of a fresh
+/// prediction at every sigma point.
+struct Inheritance {
+    resampler: ImportanceResampler,
+    moments: Arc<QueryMoments>,
 }
 
 /// The incumbent ρ and the recommended observation.
@@ -216,6 +228,9 @@ struct BoltzmannState {
     separation: Vec<f64>,
     /// The weighted candidate set (importance resampling only).
     resampler: Option<ImportanceResampler>,
+    /// The ensemble's moments at the candidates' sigma points, once someone prepared them
+    /// (for conditioned children to inherit).
+    moments: OnceLock<Option<Arc<QueryMoments>>>,
 }
 
 /// Lazily built state uses its own streams, derived from the fit-time seed.
@@ -229,7 +244,69 @@ enum LazyStream {
 
 impl ModelFit {
     fn new(config: Arc<Config>, data: Dataset, ensemble: Option<GpEnsemble>, lazy_seed: u64) -> Self {
-        Self { config, data, ensemble, lazy_seed, incumbent: OnceLock::new(), boltzmann: OnceLock::new() }
+        Self {
+            config,
+            data,
+            ensemble,
+            lazy_seed,
+            incumbent: OnceLock::new(),
+            boltzmann: OnceLock::new(),
+            inherited: None,
+        }
+    }
+
+    /// The sigma points of every candidate of `resampler`, in the layout
+    /// [`EiAcquisition::log_values_from_moments`] reads.
+    fn sigma_rows(&self, resampler: &ImportanceResampler) -> Vec<f64> {
+        let (dim, transform) = (self.dim(), &self.config.transform);
+        let per_candidate = transform.n_points() * dim;
+        let mut rows = vec![0.0; resampler.len() * per_candidate];
+        for (centre, out) in
+            resampler.candidates().chunks_exact(dim).zip(rows.chunks_exact_mut(per_candidate))
+        {
+            transform.write_points(centre, out);
+        }
+        rows
+    }
+
+    /// The sampler state re-scored from the parent's candidate set (see [`Inheritance`]), or
+    /// `None` when the parent's moments do not carry to this ensemble.
+    fn inherited_state(
+        &self,
+        inheritance: &Inheritance,
+        ensemble: &GpEnsemble,
+        acquisition: &EiAcquisition<'_>,
+        density: BoltzmannDensity,
+        separation: Vec<f64>,
+    ) -> Option<BoltzmannState> {
+        let moments = inheritance.moments.extended(ensemble)?;
+        let set = moments.moments(ensemble);
+        let mut log_values = vec![0.0; inheritance.resampler.len()];
+        acquisition.log_values_from_moments(&set.means, &set.variances, &mut log_values);
+        let density = match (self.config.settings.boltzmann, density) {
+            // β from the set's uniform stage: the same kind and size of set the full build
+            // draws for it.
+            (
+                BoltzmannForm::Adaptive { ess_share_per_axis, .. },
+                BoltzmannDensity::Power { beta: min_beta },
+            ) => {
+                let ess_share = crate::config::adaptive_ess_share(ess_share_per_axis, self.dim());
+                let uniform = &log_values[..inheritance.resampler.n_uniform()];
+                BoltzmannDensity::Power { beta: boltzmann::adaptive_beta(uniform, ess_share, min_beta) }
+            }
+            _ => density,
+        };
+        let log_density: Vec<f64> = log_values.iter().map(|&value| density.log_density(value)).collect();
+        let resampler = inheritance.resampler.reweighted(log_density).ok()?;
+        let state = BoltzmannState {
+            density,
+            start: resampler.mode().to_vec(),
+            separation,
+            resampler: Some(resampler),
+            moments: OnceLock::new(),
+        };
+        let _ = state.moments.set(Some(Arc::new(moments)));
+        Some(state)
     }
 
     fn lazy_rng(&self, stream: LazyStream) -> EngineRng {
@@ -409,6 +486,18 @@ impl ModelFit {
                 )
                 .map_err(|e| e.to_string())?;
                 let selection = &self.config.selection;
+                let separation: Vec<f64> = if settings.separate_draws {
+                    settings.input_noise.iter().map(|&sigma| sigma.max(MIN_SEPARATION)).collect()
+                } else {
+                    Vec::new()
+                };
+                if let Some(inheritance) = &self.inherited {
+                    if let Some(state) =
+                        self.inherited_state(inheritance, ensemble, acquisition, density, separation.clone())
+                    {
+                        return Ok(state);
+                    }
+                }
                 let density = match settings.boltzmann {
                     BoltzmannForm::Adaptive { ess_share_per_axis, .. } => {
                         let ess_share = crate::config::adaptive_ess_share(ess_share_per_axis, self.dim());
@@ -421,11 +510,6 @@ impl ModelFit {
                 };
                 let mut target = AcquisitionTarget::new(acquisition, TargetScale::Boltzmann(density));
                 let anchors = self.anchor_points(self.incumbent().as_ref());
-                let separation = if settings.separate_draws {
-                    settings.input_noise.iter().map(|&sigma| sigma.max(MIN_SEPARATION)).collect()
-                } else {
-                    Vec::new()
-                };
                 let (start, resampler) = match settings.boltzmann_sampler {
                     // The paper starts its chain at the full greedy maximizer.
                     BoltzmannSampler::MetropolisHastings => {
@@ -452,7 +536,7 @@ impl ModelFit {
                         (resampler.mode().to_vec(), Some(resampler))
                     }
                 };
-                Ok(BoltzmannState { density, start, separation, resampler })
+                Ok(BoltzmannState { density, start, separation, resampler, moments: OnceLock::new() })
             })
             .as_ref()
             .map_err(|message| EngineError::Numerical(message.clone()))
@@ -585,6 +669,27 @@ impl FittedModel for ModelFit {
         self.ensemble.as_ref().map(GpEnsemble::warm_start)
     }
 
+    fn prepare(&self) {
+        let (Some(ensemble), StrategyKind::UboBoltz) = (self.ensemble.as_ref(), self.config.kind) else {
+            return;
+        };
+        if self.config.settings.boltzmann_sampler != BoltzmannSampler::ImportanceResampling {
+            return;
+        }
+        let Some(incumbent) = self.incumbent() else { return };
+        let Ok(acquisition) = EiAcquisition::new(ensemble, self.config.transform.clone(), incumbent.value)
+        else {
+            return;
+        };
+        if let Ok(state) = self.boltzmann_state(ensemble, &acquisition) {
+            if let Some(resampler) = &state.resampler {
+                state
+                    .moments
+                    .get_or_init(|| QueryMoments::build(ensemble, &self.sigma_rows(resampler)).map(Arc::new));
+            }
+        }
+    }
+
     fn independent_proposals(&self, next_trial_index: u64) -> bool {
         self.config.kind == StrategyKind::UboBoltz
             && self.ensemble.is_some()
@@ -599,10 +704,22 @@ impl FittedModel for ModelFit {
         // candidate set is small beside them.
         let members =
             self.ensemble.as_ref().map_or(0, |e| e.members().len() * (n * n + n * (self.dim() + 1)) * f64s);
-        std::mem::size_of::<Self>() + data + members
+        let moments = |state: &BoltzmannState| {
+            state.moments.get().and_then(Option::as_ref).map_or(0, |m| m.memory_bytes())
+        };
+        let own = self.boltzmann.get().and_then(|s| s.as_ref().ok()).map_or(0, moments);
+        let inherited = self.inherited.as_ref().map_or(0, |i| i.moments.memory_bytes());
+        std::mem::size_of::<Self>() + data + members + own + inherited
     }
 
     fn condition_on(&self, data: &Dataset) -> Result<Arc<dyn FittedModel>, EngineError> {
+        Ok(Arc::new(self.conditioned(data)?))
+    }
+}
+
+impl ModelFit {
+    /// [`FittedModel::condition_on`], concretely typed.
+    fn conditioned(&self, data: &Dataset) -> Result<ModelFit, EngineError> {
         let dim = self.dim();
         if let Some(bad) = data.observations.iter().find(|o| o.x.0.len() != dim) {
             return Err(EngineError::DimensionMismatch { expected: dim, got: bad.x.0.len() });
@@ -618,7 +735,18 @@ impl FittedModel for ModelFit {
             }
         };
         let lazy_seed = self.lazy_seed ^ (data.observations.len() as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-        Ok(Arc::new(ModelFit::new(Arc::clone(&self.config), data.clone(), ensemble, lazy_seed)))
+        let mut child = ModelFit::new(Arc::clone(&self.config), data.clone(), ensemble, lazy_seed);
+        // A prepared parent hands its candidate set and moments down; otherwise the child
+        // builds its own, exactly as before preparation existed.
+        if let Some(Ok(state)) = self.boltzmann.get() {
+            if let (Some(resampler), Some(Some(moments))) = (&state.resampler, state.moments.get()) {
+                child.inherited = Some(Arc::new(Inheritance {
+                    resampler: resampler.clone(),
+                    moments: Arc::clone(moments),
+                }));
+            }
+        }
+        Ok(child)
     }
 }
 
@@ -665,6 +793,72 @@ mod tests {
             ..SelectionSettings::default()
         };
         ModelStrategy::with_model(&settings, 1, model, selection).unwrap()
+    }
+
+    /// The model of `strategy` fitted to `data`, concretely typed.
+    fn fit_concrete(strategy: &ModelStrategy, data: &Dataset, seed: u64) -> ModelFit {
+        let mut rng = stage_rng(seed, data.observations.len() as u64, Stage::Fit, 0);
+        let ensemble = fit_ensemble(data, 1, &strategy.config.model, None, &mut rng).unwrap();
+        ModelFit::new(Arc::clone(&strategy.config), data.clone(), Some(ensemble), 7)
+    }
+
+    #[test]
+    fn a_child_of_a_prepared_model_rescores_its_parents_candidates_exactly() {
+        for kind in [StrategyKind::UboBoltz] {
+            for robust in [false, true] {
+                let mut settings = settings(kind, 0.02);
+                if robust {
+                    settings = AlgorithmSettings::robust_defaults(kind, 1);
+                    settings.input_noise = vec![0.02];
+                    settings.initial_trials = 5;
+                }
+                let mut model = ModelSettings::from_algorithm(&settings);
+                (model.burn_in_sweeps, model.n_samples) = (10, 3);
+                let strategy =
+                    ModelStrategy::with_model(&settings, 1, model, SelectionSettings::default()).unwrap();
+                let data = dataset(15);
+                let parent = fit_concrete(&strategy, &data, 1);
+                let unprepared_child = parent.conditioned(&data).unwrap();
+                assert!(unprepared_child.inherited.is_none(), "nothing to inherit before preparing");
+                parent.prepare();
+                // Two new reports, one of them earlier in trial order than the last old one.
+                let mut grown = data.clone();
+                grown.observations.push(Observation {
+                    x: UnitPoint(vec![0.79]),
+                    y: objective(0.79),
+                    executed: None,
+                });
+                grown
+                    .observations
+                    .insert(4, Observation { x: UnitPoint(vec![0.33]), y: objective(0.33), executed: None });
+                let child = parent.conditioned(&grown).unwrap();
+                assert!(child.inherited.is_some(), "a prepared parent hands its set down");
+                let ensemble = child.ensemble.as_ref().unwrap();
+                let incumbent = child.incumbent().unwrap();
+                let acquisition =
+                    EiAcquisition::new(ensemble, child.config.transform.clone(), incumbent.value).unwrap();
+                let state = child.boltzmann_state(ensemble, &acquisition).unwrap();
+                let resampler = state.resampler.as_ref().unwrap();
+                assert!(matches!(state.moments.get(), Some(Some(_))), "grandchildren can inherit too");
+                // The inherited ln p at every candidate is the child's own density there.
+                let mut fresh = vec![0.0; resampler.len()];
+                AcquisitionTarget::new(&acquisition, TargetScale::Boltzmann(state.density))
+                    .log_values(resampler.candidates(), &mut fresh);
+                for (carried, direct) in resampler.log_values().iter().zip(&fresh) {
+                    if direct.is_finite() {
+                        assert!(
+                            (carried - direct).abs() <= 1e-7 * (1.0 + direct.abs()),
+                            "{carried} vs {direct}"
+                        );
+                    } else {
+                        assert!(!carried.is_finite() || *carried < -700.0, "{carried} vs {direct}");
+                    }
+                }
+                let ctx = ProposalContext { next_trial_index: 20, pending: &[] };
+                let points = child.propose(&ctx, 3, &mut stage_rng(3, 20, Stage::Propose, 0)).unwrap();
+                assert!(points.iter().all(|p| p.0.len() == 1 && (0.0..=1.0).contains(&p.0[0])));
+            }
+        }
     }
 
     fn fit(strategy: &ModelStrategy, data: &Dataset, seed: u64) -> Arc<dyn FittedModel> {
