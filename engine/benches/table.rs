@@ -14,6 +14,10 @@
 //! time is the number to compare. "Suggest" is `propose(count = 1)` on a model just conditioned on the data, so it includes
 //! the work the first Suggest after a refit does (the unscented incumbent and, for
 //! UBO_BOLTZ, the sampler's candidate set); later Suggests of the same fit are cheaper.
+//! "BACKGROUND Suggest after a report" is what a BACKGROUND study's Suggest costs right after
+//! a report: the prepared fit at n − 1 conditioned on the data at n, its incumbent, and its
+//! first proposal (for UBO_BOLTZ with importance resampling, a re-scoring of the fit's
+//! candidate set); "of which the incumbent" is the incumbent alone.
 
 mod common;
 
@@ -76,8 +80,10 @@ fn main() {
     let only = std::env::var("ROBOPT_BENCH_ONLY").unwrap_or_default();
     let (ns, dims): (Vec<usize>, Vec<usize>) =
         if grid == "quick" { (vec![100], vec![4]) } else { (vec![25, 50, 100, 200], vec![1, 2, 4]) };
-    println!("| strategy | hyperparameters | n | d | Suggest p50 ms wall (CPU) | later Suggest | refit |");
-    println!("|---|---|---|---|---|---|---|");
+    println!(
+        "| strategy | hyperparameters | n | d | Suggest p50 ms wall (CPU) | later Suggest | refit | BACKGROUND Suggest after a report | of which the incumbent |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|");
     let mut cases = Vec::new();
     for kind in [StrategyKind::Bo, StrategyKind::Ubo, StrategyKind::UboBoltz] {
         for method in [HyperparameterMethod::Map, HyperparameterMethod::Mcmc] {
@@ -122,7 +128,21 @@ fn main() {
             }
         };
         let (mut first, mut later, mut refits) = (Samples::default(), Samples::default(), Samples::default());
+        let (mut background, mut incumbent) = (Samples::default(), Samples::default());
         for rep in 0..reps {
+            // A BACKGROUND server's Suggest right after a report: the prepared fit at n − 1
+            // conditioned on the data at n, then its first proposal.
+            let mut child = None;
+            let conditioning =
+                timed(|| child = Some(prepared.previous.condition_on(&prepared.data).expect("condition")));
+            let child = child.expect("conditioned");
+            let recommending = timed(|| child.recommend());
+            let proposing = timed(|| suggest(child.as_ref(), n, 200 + rep as u64).expect("suggest"));
+            background.push((
+                conditioning.0 + recommending.0 + proposing.0,
+                conditioning.1 + recommending.1 + proposing.1,
+            ));
+            incumbent.push(recommending);
             let model = fresh(&prepared).expect("condition");
             first.push(timed(|| suggest(model.as_ref(), n, rep as u64).expect("suggest")));
             later.push(timed(|| suggest(model.as_ref(), n, 100 + rep as u64).expect("suggest")));
@@ -134,14 +154,16 @@ fn main() {
         }
         let method_name = if case.method == HyperparameterMethod::Mcmc { "MCMC" } else { "MAP" };
         println!(
-            "| {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             case.label().split('/').next().unwrap_or_default(),
             method_name,
             n,
             case.dim,
             first.cell(),
             later.cell(),
-            refits.cell()
+            refits.cell(),
+            background.cell(),
+            incumbent.cell()
         );
     }
 }

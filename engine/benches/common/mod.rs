@@ -106,17 +106,23 @@ pub struct Prepared {
     pub data: Dataset,
     pub warm: Option<WarmStart>,
     pub fitted: Arc<dyn FittedModel>,
+    /// The fit at n − 1, prepared as a BACKGROUND server prepares its fits.
+    pub previous: Arc<dyn FittedModel>,
 }
 
 pub fn prepare(case: Case) -> Result<Prepared, EngineError> {
     let strategy = ModelStrategy::with_selection(&case.settings(), case.dim, SelectionSettings::default())?;
     let data = dataset(case.n, case.dim);
     let previous = Dataset { observations: data.observations[..case.n - 1].to_vec() };
-    let warm = strategy
-        .fit(&previous, None, &mut stage_rng(1, previous.observations.len() as u64, Stage::Fit, 0))?
-        .warm_start();
+    let previous = strategy.fit(
+        &previous,
+        None,
+        &mut stage_rng(1, previous.observations.len() as u64, Stage::Fit, 0),
+    )?;
+    previous.prepare();
+    let warm = previous.warm_start();
     let fitted = refit(&strategy, &data, warm.as_ref())?;
-    Ok(Prepared { case, strategy, data, warm, fitted })
+    Ok(Prepared { case, strategy, data, warm, fitted, previous })
 }
 
 /// One refit after a new observation (what the server does once per report).

@@ -343,6 +343,22 @@ pub fn robust_choice(
     let flat = flatten_points(transform, observed)?;
     let mut outcome = vec![0.0; observed.len()];
     unscented_outcome(posterior, transform, &flat, &mut outcome, &mut AcquisitionWorkspace::default())?;
+    robust_choice_given(posterior, transform, observed, kappa, &outcome)
+}
+
+/// [`robust_choice`] when ĝ at every observed point (`outcome`) is already known, e.g.
+/// carried forward from a parent model by [`crate::gp::QueryMoments`].
+pub fn robust_choice_given(
+    posterior: &dyn Posterior,
+    transform: &UnscentedTransform,
+    observed: &[UnitPoint],
+    kappa: f64,
+    outcome: &[f64],
+) -> Result<Option<RobustChoice>, EngineError> {
+    if outcome.len() != observed.len() {
+        return Err(EngineError::DimensionMismatch { expected: observed.len(), got: outcome.len() });
+    }
+    let flat = flatten_points(transform, observed)?;
     let min_value = outcome.iter().copied().filter(|v| v.is_finite()).fold(f64::INFINITY, f64::min);
     // s_g costs a triangular solve per point and sample: compute it only where the point can
     // still win. The argmin of ĝ scores at most B = ĝ_min + κ·s_g there, and s_g ≥ 0, so a

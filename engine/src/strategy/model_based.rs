@@ -31,8 +31,8 @@ use super::{
     WarmStart,
 };
 use crate::acquisition::{
-    robust_choice, unscented_outcome, unscented_spread, AcquisitionWorkspace, EiAcquisition,
-    UnscentedTransform,
+    robust_choice, robust_choice_given, unscented_outcome, unscented_spread, AcquisitionWorkspace,
+    EiAcquisition, UnscentedTransform,
 };
 use crate::config::{AlgorithmSettings, BoltzmannForm, BoltzmannSampler, StrategyKind};
 use crate::gp::{fit_ensemble, GpEnsemble, ModelSettings, QueryMoments};
@@ -195,6 +195,8 @@ struct ModelFit {
     /// The parent's candidate set and its moments, when this model is the parent conditioned
     /// on more data and the parent was prepared (see [`FittedModel::prepare`]).
     inherited: Option<Arc<Inheritance>>,
+    /// The ensemble's moments at the sigma points of the observed points, once prepared.
+    observed_moments: OnceLock<Option<Arc<QueryMoments>>>,
 }
 
 /// What a conditioned model takes from its parent's sampler state: the weighted candidate
@@ -202,8 +204,11 @@ struct ModelFit {
 /// [`QueryMoments::extended`] so re-scoring the set costs O(n·|Q|) instead of a fresh
 /// prediction at every sigma point.
 struct Inheritance {
-    resampler: ImportanceResampler,
-    moments: Arc<QueryMoments>,
+    /// The candidate set and the moments at its sigma points.
+    candidates: Option<(ImportanceResampler, Arc<QueryMoments>)>,
+    /// The parent's observed points and the moments at their sigma points, from which ĝ at
+    /// every old observation follows in O(n) per point.
+    observed: Option<(Vec<UnitPoint>, Arc<QueryMoments>)>,
 }
 
 /// The incumbent ρ and the recommended observation.
@@ -252,7 +257,63 @@ impl ModelFit {
             incumbent: OnceLock::new(),
             boltzmann: OnceLock::new(),
             inherited: None,
+            observed_moments: OnceLock::new(),
         }
+    }
+
+    /// The sigma points of the observed points, in the layout [`unscented_outcome`] reads.
+    fn observed_sigma_rows(&self) -> Vec<f64> {
+        let (dim, transform) = (self.dim(), &self.config.transform);
+        let per_point = transform.n_points() * dim;
+        let mut rows = vec![0.0; self.data.observations.len() * per_point];
+        for (observation, out) in self.data.observations.iter().zip(rows.chunks_exact_mut(per_point)) {
+            transform.write_points(&observation.x.0, out);
+        }
+        rows
+    }
+
+    /// ĝ at every observed point, from the parent's carried moments for the observations
+    /// the parent had and afresh for the new ones; `None` when the moments do not carry.
+    fn inherited_outcome(&self, ensemble: &GpEnsemble) -> Option<Vec<f64>> {
+        let (parent_points, moments) = self.inherited.as_ref()?.observed.as_ref()?;
+        let points: Vec<&UnitPoint> = self.data.observations.iter().map(|o| &o.x).collect();
+        // The parent's observations in this dataset, in order (observations only join).
+        let mut parent_index = vec![None; points.len()];
+        let mut next = 0;
+        for (k, point) in points.iter().enumerate() {
+            if parent_points.get(next) == Some(*point) {
+                parent_index[k] = Some(next);
+                next += 1;
+            }
+        }
+        if next != parent_points.len() {
+            return None;
+        }
+        let carried = moments.extended(ensemble)?.moments(ensemble);
+        let transform = &self.config.transform;
+        let (n_points, weights) = (transform.n_points(), transform.point_weights());
+        let n_samples = carried.means.len() as f64;
+        let mut outcome = vec![0.0; points.len()];
+        let mut fresh = Vec::new();
+        for (k, slot) in outcome.iter_mut().enumerate() {
+            match parent_index[k] {
+                Some(i) => {
+                    for mean in &carried.means {
+                        for (j, &weight) in weights.iter().enumerate() {
+                            *slot += weight * mean[i * n_points + j];
+                        }
+                    }
+                    *slot /= n_samples;
+                }
+                None => fresh.push(k),
+            }
+        }
+        let flat: Vec<f64> = fresh.iter().flat_map(|&k| points[k].0.iter().copied()).collect();
+        let mut values = vec![0.0; fresh.len()];
+        unscented_outcome(ensemble, transform, &flat, &mut values, &mut AcquisitionWorkspace::default())
+            .ok()?;
+        fresh.iter().zip(values).for_each(|(&k, value)| outcome[k] = value);
+        Some(outcome)
     }
 
     /// The sigma points of every candidate of `resampler`, in the layout
@@ -279,9 +340,10 @@ impl ModelFit {
         density: BoltzmannDensity,
         separation: Vec<f64>,
     ) -> Option<BoltzmannState> {
-        let moments = inheritance.moments.extended(ensemble)?;
+        let (resampler, moments) = inheritance.candidates.as_ref()?;
+        let moments = moments.extended(ensemble)?;
         let set = moments.moments(ensemble);
-        let mut log_values = vec![0.0; inheritance.resampler.len()];
+        let mut log_values = vec![0.0; resampler.len()];
         acquisition.log_values_from_moments(&set.means, &set.variances, &mut log_values);
         let density = match (self.config.settings.boltzmann, density) {
             // β from the set's uniform stage: the same kind and size of set the full build
@@ -291,13 +353,13 @@ impl ModelFit {
                 BoltzmannDensity::Power { beta: min_beta },
             ) => {
                 let ess_share = crate::config::adaptive_ess_share(ess_share_per_axis, self.dim());
-                let uniform = &log_values[..inheritance.resampler.n_uniform()];
+                let uniform = &log_values[..resampler.n_uniform()];
                 BoltzmannDensity::Power { beta: boltzmann::adaptive_beta(uniform, ess_share, min_beta) }
             }
             _ => density,
         };
         let log_density: Vec<f64> = log_values.iter().map(|&value| density.log_density(value)).collect();
-        let resampler = inheritance.resampler.reweighted(log_density).ok()?;
+        let resampler = resampler.reweighted(log_density).ok()?;
         let state = BoltzmannState {
             density,
             start: resampler.mode().to_vec(),
@@ -342,8 +404,13 @@ impl ModelFit {
                 _ => {
                     let points: Vec<UnitPoint> = self.data.observations.iter().map(|o| o.x.clone()).collect();
                     let kappa = self.config.settings.recommendation_kappa;
-                    let found =
-                        robust_choice(ensemble, &self.config.transform, &points, kappa).ok().flatten()?;
+                    let transform = &self.config.transform;
+                    let found = match self.inherited_outcome(ensemble) {
+                        Some(outcome) => robust_choice_given(ensemble, transform, &points, kappa, &outcome),
+                        None => robust_choice(ensemble, transform, &points, kappa),
+                    }
+                    .ok()
+                    .flatten()?;
                     Some(Incumbent {
                         index: found.index,
                         value: found.min_value,
@@ -676,6 +743,8 @@ impl FittedModel for ModelFit {
         if self.config.settings.boltzmann_sampler != BoltzmannSampler::ImportanceResampling {
             return;
         }
+        self.observed_moments
+            .get_or_init(|| QueryMoments::build(ensemble, &self.observed_sigma_rows()).map(Arc::new));
         let Some(incumbent) = self.incumbent() else { return };
         let Ok(acquisition) = EiAcquisition::new(ensemble, self.config.transform.clone(), incumbent.value)
         else {
@@ -708,8 +777,12 @@ impl FittedModel for ModelFit {
             state.moments.get().and_then(Option::as_ref).map_or(0, |m| m.memory_bytes())
         };
         let own = self.boltzmann.get().and_then(|s| s.as_ref().ok()).map_or(0, moments);
-        let inherited = self.inherited.as_ref().map_or(0, |i| i.moments.memory_bytes());
-        std::mem::size_of::<Self>() + data + members + own + inherited
+        let inherited = self.inherited.as_ref().map_or(0, |i| {
+            i.candidates.as_ref().map_or(0, |(_, m)| m.memory_bytes())
+                + i.observed.as_ref().map_or(0, |(_, m)| m.memory_bytes())
+        });
+        let observed = self.observed_moments.get().and_then(Option::as_ref).map_or(0, |m| m.memory_bytes());
+        std::mem::size_of::<Self>() + data + members + own + inherited + observed
     }
 
     fn condition_on(&self, data: &Dataset) -> Result<Arc<dyn FittedModel>, EngineError> {
@@ -738,13 +811,21 @@ impl ModelFit {
         let mut child = ModelFit::new(Arc::clone(&self.config), data.clone(), ensemble, lazy_seed);
         // A prepared parent hands its candidate set and moments down; otherwise the child
         // builds its own, exactly as before preparation existed.
-        if let Some(Ok(state)) = self.boltzmann.get() {
-            if let (Some(resampler), Some(Some(moments))) = (&state.resampler, state.moments.get()) {
-                child.inherited = Some(Arc::new(Inheritance {
-                    resampler: resampler.clone(),
-                    moments: Arc::clone(moments),
-                }));
+        let candidates = match self.boltzmann.get() {
+            Some(Ok(state)) => match (&state.resampler, state.moments.get()) {
+                (Some(resampler), Some(Some(moments))) => Some((resampler.clone(), Arc::clone(moments))),
+                _ => None,
+            },
+            _ => None,
+        };
+        let observed = match self.observed_moments.get() {
+            Some(Some(moments)) => {
+                Some((self.data.observations.iter().map(|o| o.x.clone()).collect(), Arc::clone(moments)))
             }
+            _ => None,
+        };
+        if candidates.is_some() || observed.is_some() {
+            child.inherited = Some(Arc::new(Inheritance { candidates, observed }));
         }
         Ok(child)
     }
@@ -835,6 +916,15 @@ mod tests {
                 assert!(child.inherited.is_some(), "a prepared parent hands its set down");
                 let ensemble = child.ensemble.as_ref().unwrap();
                 let incumbent = child.incumbent().unwrap();
+                // The incumbent from carried moments is the one computed afresh.
+                let points: Vec<UnitPoint> = grown.observations.iter().map(|o| o.x.clone()).collect();
+                let kappa = child.config.settings.recommendation_kappa;
+                let direct =
+                    robust_choice(ensemble, &child.config.transform, &points, kappa).unwrap().unwrap();
+                assert!(child.inherited_outcome(ensemble).is_some(), "ĝ carried forward");
+                assert_eq!(incumbent.index, direct.index);
+                assert!((incumbent.value - direct.min_value).abs() <= 1e-9 * (1.0 + direct.min_value.abs()));
+                assert!((incumbent.robust_value - direct.value).abs() <= 1e-9 * (1.0 + direct.value.abs()));
                 let acquisition =
                     EiAcquisition::new(ensemble, child.config.transform.clone(), incumbent.value).unwrap();
                 let state = child.boltzmann_state(ensemble, &acquisition).unwrap();
