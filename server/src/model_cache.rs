@@ -39,6 +39,9 @@ pub struct CachedModel {
     pub model: Arc<dyn FittedModel>,
     /// Trial id of each observation of the dataset, in dataset order.
     pub trial_ids: Vec<u64>,
+    /// Which fit of the study the hyperparameters come from (conditioned models keep their
+    /// fit's): models of one fit condition from each other, carrying their shared state.
+    pub fit_generation: u64,
 }
 
 /// What the engine needs to know about a study, decoded once from its stored spec.
@@ -139,13 +142,17 @@ struct SlotState {
     fit_running: bool,
     /// Data version and message of the last fit that failed.
     failure: Option<(u64, String)>,
+    /// Fits installed so far.
+    generations: u64,
     last_used: u64,
     bytes: usize,
 }
 
 impl SlotState {
-    fn install(&mut self, model: CachedModel, fitted: bool) {
+    fn install(&mut self, mut model: CachedModel, fitted: bool) {
         if fitted {
+            self.generations += 1;
+            model.fit_generation = self.generations;
             self.warm_start = model.model.warm_start();
             self.failure = None;
             if self.fitted.as_ref().is_none_or(|f| f.data_version <= model.data_version) {
@@ -292,8 +299,14 @@ impl ModelCache {
             if let Some(latest) = state.latest.as_ref().filter(|l| l.data_version >= record.data_version) {
                 return Ok(latest.clone());
             }
-            // A fit may have landed while this call waited: condition the newest.
-            state.fitted.clone().unwrap_or(fitted)
+            // A fit may have landed while this call waited: condition the newest. The latest
+            // model of that fit is the better start: it already carries the fit's shared
+            // state (candidate set, ĝ) up to its own data, so only newer reports remain.
+            let fitted = state.fitted.clone().unwrap_or(fitted);
+            match &state.latest {
+                Some(latest) if latest.fit_generation == fitted.fit_generation => latest.clone(),
+                _ => fitted,
+            }
         };
         // The trials are read after the record, so they hold at least its data.
         let (store, study_id, space, maximize) =
@@ -303,7 +316,12 @@ impl ModelCache {
         let model = fitted.model.clone();
         let model = self.cpu.run(move || model.condition_on(&data)).await??;
         self.stats.conditionings.fetch_add(1, Ordering::Relaxed);
-        let conditioned = CachedModel { data_version: record.data_version, model, trial_ids };
+        let conditioned = CachedModel {
+            data_version: record.data_version,
+            model,
+            trial_ids,
+            fit_generation: fitted.fit_generation,
+        };
         slot.lock().install(conditioned.clone(), false);
         self.enforce_budget(record.id);
         Ok(conditioned)
@@ -389,7 +407,7 @@ impl ModelCache {
             .await
             .map_err(fail)?
             .map_err(|err| fail(err.into()))?;
-        Ok(Some(CachedModel { data_version: version, model, trial_ids }))
+        Ok(Some(CachedModel { data_version: version, model, trial_ids, fit_generation: 0 }))
     }
 
     /// Evicts least recently used models (never `keep`'s) until the cache fits its budget.

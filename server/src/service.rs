@@ -314,7 +314,12 @@ impl OptimizerService {
         let (data, trial_ids) = dataset(space, maximize, trials);
         let model = cached.model.clone();
         let model = self.cpu.run(move || model.condition_on(&data)).await??;
-        Ok(CachedModel { data_version: record.data_version, model, trial_ids })
+        Ok(CachedModel {
+            data_version: record.data_version,
+            model,
+            trial_ids,
+            fit_generation: cached.fit_generation,
+        })
     }
 
     async fn commit_and_flush(

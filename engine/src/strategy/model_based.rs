@@ -197,6 +197,9 @@ struct ModelFit {
     inherited: Option<Arc<Inheritance>>,
     /// The ensemble's moments at the sigma points of the observed points, once prepared.
     observed_moments: OnceLock<Option<Arc<QueryMoments>>>,
+    /// The inherited observed-point moments carried to this ensemble, which this model's own
+    /// children extend by their new observations only.
+    carried_observed: OnceLock<Arc<QueryMoments>>,
 }
 
 /// What a conditioned model takes from its parent's sampler state: the weighted candidate
@@ -258,6 +261,7 @@ impl ModelFit {
             boltzmann: OnceLock::new(),
             inherited: None,
             observed_moments: OnceLock::new(),
+            carried_observed: OnceLock::new(),
         }
     }
 
@@ -289,7 +293,15 @@ impl ModelFit {
         if next != parent_points.len() {
             return None;
         }
-        let carried = moments.extended(ensemble)?.moments(ensemble);
+        let extended = match self.carried_observed.get() {
+            Some(extended) => Arc::clone(extended),
+            None => {
+                let extended = Arc::new(moments.extended(ensemble)?);
+                let _ = self.carried_observed.set(Arc::clone(&extended));
+                extended
+            }
+        };
+        let carried = extended.moments(ensemble);
         let transform = &self.config.transform;
         let (n_points, weights) = (transform.n_points(), transform.point_weights());
         let n_samples = carried.means.len() as f64;
@@ -818,9 +830,14 @@ impl ModelFit {
             },
             _ => None,
         };
-        let observed = match self.observed_moments.get() {
-            Some(Some(moments)) => {
+        let observed = match (self.observed_moments.get(), self.carried_observed.get(), &self.inherited) {
+            (Some(Some(moments)), ..) => {
                 Some((self.data.observations.iter().map(|o| o.x.clone()).collect(), Arc::clone(moments)))
+            }
+            // Not prepared itself: hand down what it carried (the same query set, already
+            // brought up to this model's data).
+            (_, Some(carried), Some(inheritance)) => {
+                inheritance.observed.as_ref().map(|(points, _)| (points.clone(), Arc::clone(carried)))
             }
             _ => None,
         };
@@ -876,6 +893,37 @@ mod tests {
         ModelStrategy::with_model(&settings, 1, model, selection).unwrap()
     }
 
+    /// `model` (conditioned on `data` from a prepared ancestor) re-scores the inherited
+    /// candidates to exactly its own density, and its incumbent from carried ĝ is the one
+    /// computed afresh.
+    fn assert_inherits_exactly(model: &ModelFit, data: &Dataset) {
+        assert!(model.inherited.is_some(), "an inheritance was handed down");
+        let ensemble = model.ensemble.as_ref().unwrap();
+        let incumbent = model.incumbent().unwrap();
+        let points: Vec<UnitPoint> = data.observations.iter().map(|o| o.x.clone()).collect();
+        let kappa = model.config.settings.recommendation_kappa;
+        let direct = robust_choice(ensemble, &model.config.transform, &points, kappa).unwrap().unwrap();
+        assert!(model.inherited_outcome(ensemble).is_some(), "ĝ carried forward");
+        assert_eq!(incumbent.index, direct.index);
+        assert!((incumbent.value - direct.min_value).abs() <= 1e-9 * (1.0 + direct.min_value.abs()));
+        assert!((incumbent.robust_value - direct.value).abs() <= 1e-9 * (1.0 + direct.value.abs()));
+        let acquisition =
+            EiAcquisition::new(ensemble, model.config.transform.clone(), incumbent.value).unwrap();
+        let state = model.boltzmann_state(ensemble, &acquisition).unwrap();
+        let resampler = state.resampler.as_ref().unwrap();
+        assert!(matches!(state.moments.get(), Some(Some(_))), "its children can inherit too");
+        let mut fresh = vec![0.0; resampler.len()];
+        AcquisitionTarget::new(&acquisition, TargetScale::Boltzmann(state.density))
+            .log_values(resampler.candidates(), &mut fresh);
+        for (carried, direct) in resampler.log_values().iter().zip(&fresh) {
+            if direct.is_finite() {
+                assert!((carried - direct).abs() <= 1e-7 * (1.0 + direct.abs()), "{carried} vs {direct}");
+            } else {
+                assert!(!carried.is_finite() || *carried < -700.0, "{carried} vs {direct}");
+            }
+        }
+    }
+
     /// The model of `strategy` fitted to `data`, concretely typed.
     fn fit_concrete(strategy: &ModelStrategy, data: &Dataset, seed: u64) -> ModelFit {
         let mut rng = stage_rng(seed, data.observations.len() as u64, Stage::Fit, 0);
@@ -913,39 +961,17 @@ mod tests {
                     .observations
                     .insert(4, Observation { x: UnitPoint(vec![0.33]), y: objective(0.33), executed: None });
                 let child = parent.conditioned(&grown).unwrap();
-                assert!(child.inherited.is_some(), "a prepared parent hands its set down");
-                let ensemble = child.ensemble.as_ref().unwrap();
-                let incumbent = child.incumbent().unwrap();
-                // The incumbent from carried moments is the one computed afresh.
-                let points: Vec<UnitPoint> = grown.observations.iter().map(|o| o.x.clone()).collect();
-                let kappa = child.config.settings.recommendation_kappa;
-                let direct =
-                    robust_choice(ensemble, &child.config.transform, &points, kappa).unwrap().unwrap();
-                assert!(child.inherited_outcome(ensemble).is_some(), "ĝ carried forward");
-                assert_eq!(incumbent.index, direct.index);
-                assert!((incumbent.value - direct.min_value).abs() <= 1e-9 * (1.0 + direct.min_value.abs()));
-                assert!((incumbent.robust_value - direct.value).abs() <= 1e-9 * (1.0 + direct.value.abs()));
-                let acquisition =
-                    EiAcquisition::new(ensemble, child.config.transform.clone(), incumbent.value).unwrap();
-                let state = child.boltzmann_state(ensemble, &acquisition).unwrap();
-                let resampler = state.resampler.as_ref().unwrap();
-                assert!(matches!(state.moments.get(), Some(Some(_))), "grandchildren can inherit too");
-                // The inherited ln p at every candidate is the child's own density there.
-                let mut fresh = vec![0.0; resampler.len()];
-                AcquisitionTarget::new(&acquisition, TargetScale::Boltzmann(state.density))
-                    .log_values(resampler.candidates(), &mut fresh);
-                for (carried, direct) in resampler.log_values().iter().zip(&fresh) {
-                    if direct.is_finite() {
-                        assert!(
-                            (carried - direct).abs() <= 1e-7 * (1.0 + direct.abs()),
-                            "{carried} vs {direct}"
-                        );
-                    } else {
-                        assert!(!carried.is_finite() || *carried < -700.0, "{carried} vs {direct}");
-                    }
-                }
+                assert_inherits_exactly(&child, &grown);
+                // Its child (the server conditions the newest model) carries on from it.
+                grown.observations.push(Observation {
+                    x: UnitPoint(vec![0.55]),
+                    y: objective(0.55),
+                    executed: None,
+                });
+                let grandchild = child.conditioned(&grown).unwrap();
+                assert_inherits_exactly(&grandchild, &grown);
                 let ctx = ProposalContext { next_trial_index: 20, pending: &[] };
-                let points = child.propose(&ctx, 3, &mut stage_rng(3, 20, Stage::Propose, 0)).unwrap();
+                let points = grandchild.propose(&ctx, 3, &mut stage_rng(3, 20, Stage::Propose, 0)).unwrap();
                 assert!(points.iter().all(|p| p.0.len() == 1 && (0.0..=1.0).contains(&p.0[0])));
             }
         }
