@@ -162,12 +162,15 @@ impl SlotState {
         if self.latest.as_ref().is_none_or(|l| l.data_version <= model.data_version) {
             self.latest = Some(model);
         }
-        self.bytes = self.fitted.as_ref().map_or(0, |m| m.model.memory_bytes())
-            + self
-                .latest
-                .as_ref()
-                .filter(|l| !self.fitted.as_ref().is_some_and(|f| Arc::ptr_eq(&f.model, &l.model)))
-                .map_or(0, |m| m.model.memory_bytes());
+        // Models of one fit share their factor rows and moments, so the larger stands for
+        // both; models of different fits share nothing.
+        let fitted = self.fitted.as_ref().map_or(0, |m| m.model.memory_bytes());
+        let latest = self.latest.as_ref().map_or(0, |m| m.model.memory_bytes());
+        let same_fit = match (&self.fitted, &self.latest) {
+            (Some(f), Some(l)) => f.fit_generation == l.fit_generation,
+            _ => false,
+        };
+        self.bytes = if same_fit { fitted.max(latest) } else { fitted + latest };
     }
 }
 
