@@ -211,3 +211,61 @@ async fn a_killed_workers_trial_stays_pending_until_its_lease_expires_and_anothe
     assert!(completed.len() >= 12);
     assert!(completed.iter().all(|t| !t.worker_id.starts_with("doomed")));
 }
+
+/// The soak of the service issue, short enough for CI: 64 pull loops on one BACKGROUND
+/// UBO_BOLTZ study (rkhs, 1-D), where Suggests, Reports and background refits overlap all
+/// the time. Every trial must be accounted for: exactly the budget COMPLETED, none FAILED or
+/// STALE, no trial reported twice, and the worker exits cleanly (it retries transient
+/// errors, so a server error would show up as a missing or failed trial).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sixty_four_loops_on_one_background_ubo_boltz_study_lose_nothing() {
+    let (server, _dir) = start_server(&[]);
+    let mut client = server.client().await;
+    let mut study = unit_cube_spec("soak", &["x"], pb::Strategy::UboBoltz);
+    let algorithm = study.algorithm.as_mut().expect("algorithm");
+    algorithm.input_noise = vec![0.02];
+    algorithm.refit_mode = pb::RefitMode::Background as i32;
+    create(&mut client, study).await;
+    let command = worker(
+        &server.url(),
+        "soak",
+        &[
+            "--evaluator",
+            "rkhs",
+            "--concurrency",
+            "64",
+            "--max-trials",
+            "240",
+            "--input-noise",
+            "0.02",
+            "--seed",
+            "3",
+        ],
+    );
+    tokio::task::spawn_blocking(move || run_to_completion(command, Duration::from_secs(600)))
+        .await
+        .expect("join");
+    let all = all_trials(&mut client, "soak", &[]).await;
+    let completed: Vec<&pb::Trial> =
+        all.iter().filter(|t| t.state == pb::TrialState::Completed as i32).collect();
+    assert_eq!(completed.len(), 240, "exactly the budget completed");
+    for trial in &all {
+        assert!(
+            trial.state == pb::TrialState::Completed as i32 || trial.state == pb::TrialState::Pending as i32,
+            "trial {} is {:?}",
+            trial.id,
+            pb::TrialState::try_from(trial.state)
+        );
+    }
+    let pending = all.len() - completed.len();
+    assert!(pending <= 64, "{pending} trials left pending by 64 loops");
+    let mut ids: Vec<u64> = all.iter().map(|t| t.id).collect();
+    ids.dedup();
+    assert_eq!(ids.len(), all.len(), "trial ids are unique");
+    let rec = client
+        .get_recommendation(pb::GetRecommendationRequest { study: "soak".into() })
+        .await
+        .expect("recommendation")
+        .into_inner();
+    assert!(rec.robust_value.is_some_and(f64::is_finite));
+}
