@@ -3,6 +3,7 @@
 //!
 //! # Layout
 //! - [`store`]: the durable sled store (studies, trials, schema version).
+//! - [`group_commit`]: one fsync for every write acknowledged meanwhile, across studies.
 //! - [`spec`]: validation of study specs at the edge, and their engine view.
 //! - [`service`]: the Optimizer service: trial state machine, leases, affinity.
 //! - [`model_cache`]: which model a call uses; detached single-flight refits, conditioning
@@ -16,6 +17,7 @@
 //! snapshots on a bounded CPU pool.
 
 pub mod error;
+pub mod group_commit;
 pub mod model_cache;
 pub mod points;
 pub mod service;

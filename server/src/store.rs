@@ -92,6 +92,7 @@ pub enum StoreError {
 #[derive(Clone)]
 pub struct Store {
     db: sled::Db,
+    commits: crate::group_commit::GroupCommit,
     studies: sled::Tree,
     trials: sled::Tree,
     meta: sled::Tree,
@@ -126,7 +127,10 @@ impl Store {
     /// Opens (or creates) the store in `dir`, refusing a newer schema.
     pub fn open(dir: &Path) -> Result<Self, StoreError> {
         let db = sled::Config::new().path(dir).flush_every_ms(Some(500)).open()?;
+        let commits = crate::group_commit::GroupCommit::start(db.clone())
+            .map_err(|err| StoreError::Sled(sled::Error::Io(err)))?;
         let store = Self {
+            commits,
             studies: db.open_tree("studies")?,
             trials: db.open_tree("trials")?,
             meta: db.open_tree("meta")?,
@@ -149,15 +153,14 @@ impl Store {
 
     /// Makes every write so far durable. Call before acknowledging a mutation.
     ///
-    /// Uses the blocking `flush` on the blocking pool rather than sled 0.34's `flush_async`,
-    /// whose concurrent callers can deadlock (spacejam/sled#1308, #1241; seen here with 32
-    /// concurrent reporters). Concurrent flushes still share fsyncs inside sled.
+    /// Concurrent callers share fsyncs by group commit ([`crate::group_commit`]): one
+    /// flusher thread runs sled's blocking `flush` back to back for every caller waiting.
+    /// (sled 0.34's `flush_async` can deadlock with concurrent callers: spacejam/sled#1308,
+    /// #1241; seen here with 32 concurrent reporters.)
     pub async fn flush(&self) -> Result<(), StoreError> {
-        let db = self.db.clone();
-        tokio::task::spawn_blocking(move || db.flush()).await.map_err(|err| {
-            StoreError::Sled(sled::Error::ReportableBug(format!("flush task failed: {err}")))
-        })??;
-        Ok(())
+        self.commits.flush().await.map_err(|message| {
+            StoreError::Sled(sled::Error::Io(std::io::Error::other(format!("flush failed: {message}"))))
+        })
     }
 
     /// The study named `name`, if any.
