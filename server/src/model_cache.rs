@@ -57,6 +57,8 @@ pub struct EngineParts {
     pub maximize: bool,
     /// Whether a Suggest waits for a fit on exactly its data (see the module docs).
     pub synchronous: bool,
+    /// SOBOL or RANDOM: proposals need no data, so a Suggest needs no model.
+    pub model_free: bool,
 }
 
 impl EngineParts {
@@ -76,6 +78,7 @@ impl EngineParts {
             seed: settings.seed,
             maximize: spec.goal == pb::Goal::Maximize as i32,
             synchronous: model_free || crate::spec::synchronous_refit(spec),
+            model_free,
         })
     }
 }

@@ -424,7 +424,7 @@ impl OptimizerService {
         let fitted = if self.holds_enough(&record, &request.worker_id, count).await? {
             None
         } else {
-            Some(self.models.model(&record, &parts).await?)
+            Some(self.suggest_model(&record, &parts).await?)
         };
         let drawn = match &fitted {
             Some(cached) => self.draw_unlocked(&record, &parts, &state, cached, count).await?,
@@ -472,21 +472,28 @@ impl OptimizerService {
                 _ => {
                     let cached = match fitted {
                         Some(cached) => cached,
-                        None => self.models.model(&record, &parts).await?,
+                        None => self.suggest_model(&record, &parts).await?,
                     };
-                    let cached =
-                        self.condition(cached, &record, &parts.space, parts.maximize, &trials).await?;
-                    let pending = pending_points(&parts.space, &trials);
                     let next_trial_index = record.trial_count();
-                    let model = cached.model.clone();
                     let seed = parts.seed;
-                    self.cpu
-                        .run(move || {
-                            let ctx = ProposalContext { next_trial_index, pending: &pending };
-                            let mut rng = stage_rng(seed, next_trial_index, Stage::Propose, 0);
-                            model.propose(&ctx, need, &mut rng)
-                        })
-                        .await??
+                    if parts.model_free {
+                        // Design points: microseconds, no data; not worth a trip to the pool.
+                        let ctx = ProposalContext { next_trial_index, pending: &[] };
+                        let mut rng = stage_rng(seed, next_trial_index, Stage::Propose, 0);
+                        cached.model.propose(&ctx, need, &mut rng)?
+                    } else {
+                        let cached =
+                            self.condition(cached, &record, &parts.space, parts.maximize, &trials).await?;
+                        let pending = pending_points(&parts.space, &trials);
+                        let model = cached.model.clone();
+                        self.cpu
+                            .run(move || {
+                                let ctx = ProposalContext { next_trial_index, pending: &pending };
+                                let mut rng = stage_rng(seed, next_trial_index, Stage::Propose, 0);
+                                model.propose(&ctx, need, &mut rng)
+                            })
+                            .await??
+                    }
                 }
             };
             let space = &parts.space;
@@ -509,6 +516,22 @@ impl OptimizerService {
         }
         self.commit_and_flush(&record, &changed, guard).await?;
         Ok(leased)
+    }
+
+    /// The model a Suggest proposes from: the cache's for model-based strategies; for SOBOL
+    /// and RANDOM, whose proposals depend on the trial count alone, a model of no data (no
+    /// scan, no fit).
+    async fn suggest_model(
+        &self,
+        record: &StudyRecord,
+        parts: &EngineParts,
+    ) -> Result<CachedModel, ServiceError> {
+        if !parts.model_free {
+            return self.models.model(record, parts).await;
+        }
+        let mut rng = stage_rng(parts.seed, 0, Stage::Fit, 0);
+        let model = parts.strategy.fit(&robopt_engine::strategy::Dataset::default(), None, &mut rng)?;
+        Ok(CachedModel { data_version: record.data_version, model, trial_ids: Vec::new(), fit_generation: 0 })
     }
 
     /// Whether `worker_id` already holds at least `count` unexpired PENDING trials (a scan,

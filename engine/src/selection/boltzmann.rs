@@ -158,6 +158,8 @@ pub struct ImportanceResampler {
     mode: Vec<f64>,
     /// Effective sample size (Σw)²/Σw² of the set, a diagnostic.
     effective_size: f64,
+    /// The effective sample size when the set was built (kept through reweighting).
+    built_effective_size: f64,
     move_steps: usize,
 }
 
@@ -253,7 +255,10 @@ impl ImportanceResampler {
         log_values.extend_from_slice(&mixture_logs);
         let mut log_proposal = vec![0.0; n_uniform];
         log_proposal.extend_from_slice(&mixture_log_q);
-        Self::weighted(dim, candidates, log_values, log_proposal, n_uniform, mode, settings.move_steps)
+        let mut built =
+            Self::weighted(dim, candidates, log_values, log_proposal, n_uniform, mode, settings.move_steps)?;
+        built.built_effective_size = built.effective_size;
+        Ok(built)
     }
 
     /// The set with weights p/q from its candidates' target and proposal log densities.
@@ -282,6 +287,7 @@ impl ImportanceResampler {
             cumulative,
             mode,
             effective_size: sum * sum / sum_sq,
+            built_effective_size: f64::NAN,
             move_steps,
         })
     }
@@ -297,7 +303,7 @@ impl ImportanceResampler {
         }
         let best = log_values.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map_or(0, |(i, _)| i);
         let mode = self.candidates[best * self.dim..(best + 1) * self.dim].to_vec();
-        Self::weighted(
+        let mut reweighted = Self::weighted(
             self.dim,
             self.candidates.clone(),
             log_values,
@@ -305,7 +311,14 @@ impl ImportanceResampler {
             self.n_uniform,
             mode,
             self.move_steps,
-        )
+        )?;
+        reweighted.built_effective_size = self.built_effective_size;
+        Ok(reweighted)
+    }
+
+    /// The effective sample size the set had for the density it was built for.
+    pub fn built_effective_size(&self) -> f64 {
+        self.built_effective_size
     }
 
     /// The candidates (`len × d`, row-major); the first [`Self::n_uniform`] are uniform.

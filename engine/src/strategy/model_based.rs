@@ -202,6 +202,14 @@ struct ModelFit {
     carried_observed: OnceLock<Arc<QueryMoments>>,
 }
 
+/// A conditioned model re-scores its fit's candidate set only while the set's effective
+/// sample size under the new density stays at least this share of what it was under the
+/// fit's own; below it the set is rebuilt. One half: a set that has lost more than half its
+/// effective candidates no longer represents the density the way a fresh one would. (Chosen
+/// by the quick suite's michalewicz4 replays, BACKGROUND refits: always re-scoring was worse
+/// than rebuilding there.)
+const INHERITED_ESS_FLOOR: f64 = 0.5;
+
 /// What a conditioned model takes from its parent's sampler state: the weighted candidate
 /// set, and the GP moments at its sigma points, carried forward by
 /// [`QueryMoments::extended`] so re-scoring the set costs O(n·|Q|) instead of a fresh
@@ -371,7 +379,14 @@ impl ModelFit {
             _ => density,
         };
         let log_density: Vec<f64> = log_values.iter().map(|&value| density.log_density(value)).collect();
-        let resampler = resampler.reweighted(log_density).ok()?;
+        let reweighted = resampler.reweighted(log_density).ok()?;
+        // The set was drawn around the fit's density; once the data has moved the density
+        // away from it, few candidates carry the weight and draws would repeat them. Then
+        // build a set for this model instead (its full cost, as without inheritance).
+        if reweighted.effective_size() < INHERITED_ESS_FLOOR * resampler.built_effective_size() {
+            return None;
+        }
+        let resampler = reweighted;
         let state = BoltzmannState {
             density,
             start: resampler.mode().to_vec(),
