@@ -44,6 +44,15 @@ pub struct CachedModel {
     pub fit_generation: u64,
 }
 
+/// How many reports a BACKGROUND study's hyperparameters may lag behind its data before a
+/// Suggest waits for the running refit: one per 20 observations, at least one. A fit lagging
+/// far behind serves proposals from outdated length scales and noise; with evaluations
+/// faster than a refit (the quick suite's native problems) an unbounded lag measurably hurt
+/// push4. Evaluations slower than a refit (robots, simulators) never reach the bound.
+pub fn max_staleness(completed: u64) -> u64 {
+    (completed / 20).max(1)
+}
+
 /// What the engine needs to know about a study, decoded once from its stored spec.
 #[derive(Clone)]
 pub struct EngineParts {
@@ -243,6 +252,27 @@ impl ModelCache {
         record: &StudyRecord,
         parts: &EngineParts,
     ) -> Result<CachedModel, ServiceError> {
+        self.model_with(record, parts, parts.synchronous).await
+    }
+
+    /// The study's model fitted on at least `record.data_version`, whatever the refit mode:
+    /// for answers that must not rest on stale hyperparameters (the recommendation: a
+    /// conditioned fit keeps the old learned noise, and on fast evaluators its answer was
+    /// measurably worse), and that are asked rarely enough to wait.
+    pub async fn fitted_model(
+        self: &Arc<Self>,
+        record: &StudyRecord,
+        parts: &EngineParts,
+    ) -> Result<CachedModel, ServiceError> {
+        self.model_with(record, parts, true).await
+    }
+
+    async fn model_with(
+        self: &Arc<Self>,
+        record: &StudyRecord,
+        parts: &EngineParts,
+        synchronous: bool,
+    ) -> Result<CachedModel, ServiceError> {
         let slot = self.slot(record.id);
         let wanted = record.data_version;
         loop {
@@ -253,9 +283,9 @@ impl ModelCache {
                 let mut state = slot.lock();
                 state.last_used = self.clock.fetch_add(1, Ordering::Relaxed);
                 let fitted_version = state.fitted.as_ref().map(|f| f.data_version);
-                if fitted_version.is_some_and(|v| v >= wanted)
-                    || (!parts.synchronous && fitted_version.is_some())
-                {
+                let fresh_enough = fitted_version
+                    .is_some_and(|v| wanted.saturating_sub(v) <= max_staleness(record.completed_count));
+                if fitted_version.is_some_and(|v| v >= wanted) || (!synchronous && fresh_enough) {
                     if let Some(latest) = state.latest.as_ref().filter(|l| l.data_version >= wanted) {
                         return Ok(latest.clone());
                     }
@@ -273,8 +303,10 @@ impl ModelCache {
                         record.name.clone(),
                     ));
                 }
-                match (&state.fitted, parts.synchronous) {
-                    (Some(fitted), false) => Some(fitted.clone()),
+                match (&state.fitted, synchronous) {
+                    // Too stale: wait for the running fit, unless it failed (then the old
+                    // hyperparameters beat an error).
+                    (Some(fitted), false) if fresh_enough || failed.is_some() => Some(fitted.clone()),
                     _ => match failed {
                         Some(message) if !state.fit_running => {
                             return Err(ServiceError::Internal(format!("the model fit failed: {message}")));

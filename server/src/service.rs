@@ -354,6 +354,8 @@ impl OptimizerService {
         let _guard = self.create_lock.lock().await;
         if let Some(existing) = self.store.study(&record.name)? {
             return if existing.spec == record.spec {
+                // An identical retry: answer only once the first call's write is durable.
+                self.store.flush().await?;
                 Ok(Self::study_message(&existing))
             } else {
                 Err(ServiceError::StudyConflict(record.name))
@@ -691,6 +693,9 @@ impl OptimizerService {
                 && trial.metadata == request.metadata;
             drop(guard);
             return if identical {
+                // The first call's write may still be on its way to disk: this reply, too,
+                // promises durability.
+                self.store.flush().await?;
                 Ok(trial)
             } else {
                 Err(ServiceError::ConflictingReport {
@@ -819,7 +824,7 @@ impl OptimizerService {
         }
         let parts = EngineParts::of(&record)?;
         let maximize = parts.maximize;
-        let cached = self.models.model(&record, &parts).await?;
+        let cached = self.models.fitted_model(&record, &parts).await?;
         let recommendation = cached.model.recommend().ok_or_else(|| {
             ServiceError::FailedPrecondition(format!("study {name:?} has no completed trials yet"))
         })?;
