@@ -3,40 +3,23 @@
 //!
 //! `cargo build --release --workspace --bins && cargo run --release -p robopt-tests --example latency [N]`
 
+mod common;
+
+use common::{percentile, start_server, unit_cube};
 use robopt_proto::v1 as pb;
 use robopt_proto::v1::optimizer_client::OptimizerClient;
-use std::io::{BufRead, BufReader};
-use std::process::{Command, Stdio};
 use std::time::Instant;
 
 #[tokio::main]
 async fn main() -> Result<(), Box<dyn std::error::Error>> {
     let n: usize = std::env::args().nth(1).map(|s| s.parse()).transpose()?.unwrap_or(1000);
-    let exe = std::env::current_exe()?;
-    let bin_dir = exe.parent().and_then(|p| p.parent()).ok_or("no target dir")?;
     let data = tempfile::tempdir()?;
-    let mut server = Command::new(bin_dir.join("robopt-server"))
-        .args(["--listen", "127.0.0.1:0", "--data-dir"])
-        .arg(data.path())
-        .env("RUST_LOG", "warn")
-        .stdout(Stdio::piped())
-        .spawn()?;
-    let mut line = String::new();
-    BufReader::new(server.stdout.take().ok_or("no stdout")?).read_line(&mut line)?;
-    let addr = line.trim().strip_prefix("listening on ").ok_or("bad first line")?.to_string();
-    let mut client = OptimizerClient::connect(format!("http://{addr}")).await?;
+    let (mut server, url) =
+        start_server(&common::server_binary(&std::collections::HashMap::new())?, data.path())?;
+    let mut client = OptimizerClient::connect(url).await?;
     let spec = pb::StudySpec {
         name: "latency".into(),
-        parameters: (0..4)
-            .map(|i| pb::ParameterSpec {
-                name: format!("x{i}"),
-                kind: Some(pb::parameter_spec::Kind::Double(pb::DoubleRange {
-                    min: 0.0,
-                    max: 1.0,
-                    scale: 1,
-                })),
-            })
-            .collect(),
+        parameters: unit_cube(4),
         algorithm: Some(pb::AlgorithmConfig { strategy: pb::Strategy::Sobol as i32, ..Default::default() }),
         ..Default::default()
     };
@@ -63,7 +46,7 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let _ = server.kill();
     round_trips.sort_by(f64::total_cmp);
-    let pct = |p: f64| round_trips[((round_trips.len() - 1) as f64 * p).round() as usize];
+    let pct = |p: f64| percentile(&round_trips, p);
     println!(
         "Suggest+Report round trip, SOBOL 4-D, loopback, {n} sequential trials: p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms",
         pct(0.5),

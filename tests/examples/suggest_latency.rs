@@ -12,31 +12,15 @@
 //! `server=` runs another build side by side (e.g. an older commit's binary; its mode option
 //! is ignored if it predates it).
 
+mod common;
+
+use common::{halton, percentile, start_server, unit_cube};
 use robopt_proto::v1 as pb;
 use robopt_proto::v1::optimizer_client::OptimizerClient;
 use std::collections::HashMap;
-use std::io::{BufRead, BufReader};
-use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
 use std::time::Instant;
 
 const DIM: usize = 4;
-
-/// Point `index` of the Halton sequence in DIM dimensions (bases 2, 3, 5, 7).
-fn halton(index: u64) -> Vec<f64> {
-    [2u64, 3, 5, 7]
-        .iter()
-        .map(|&base| {
-            let (mut i, mut f, mut r) = (index + 1, 1.0, 0.0);
-            while i > 0 {
-                f /= base as f64;
-                r += f * (i % base) as f64;
-                i /= base;
-            }
-            r
-        })
-        .collect()
-}
 
 /// A smooth multimodal 4-D objective (minimized).
 fn objective(x: &[f64]) -> f64 {
@@ -47,33 +31,9 @@ fn parameters(x: &[f64]) -> HashMap<String, f64> {
     x.iter().enumerate().map(|(i, v)| (format!("x{i}"), *v)).collect()
 }
 
-fn start_server(
-    binary: &PathBuf,
-    data: &std::path::Path,
-) -> Result<(Child, String), Box<dyn std::error::Error>> {
-    let mut server = Command::new(binary)
-        .args(["--listen", "127.0.0.1:0", "--data-dir"])
-        .arg(data)
-        .env("RUST_LOG", "warn")
-        .stdout(Stdio::piped())
-        .spawn()?;
-    let mut line = String::new();
-    BufReader::new(server.stdout.take().ok_or("no stdout")?).read_line(&mut line)?;
-    let addr = line.trim().strip_prefix("listening on ").ok_or("bad first line")?.to_string();
-    Ok((server, addr))
-}
-
-fn percentile(sorted: &[f64], p: f64) -> f64 {
-    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
-}
-
 #[tokio::main]
 async fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let mut options: HashMap<String, String> = HashMap::new();
-    for arg in std::env::args().skip(1) {
-        let (key, value) = arg.split_once('=').ok_or(format!("expected key=value, got {arg:?}"))?;
-        options.insert(key.to_string(), value.to_string());
-    }
+    let options = common::options()?;
     let sizes: Vec<u64> = options
         .get("n")
         .map_or("100,200", String::as_str)
@@ -92,12 +52,10 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
         "robust" => pb::Preset::Robust,
         other => return Err(format!("preset must be paper or robust, got {other:?}").into()),
     };
-    let exe = std::env::current_exe()?;
-    let bin_dir = exe.parent().and_then(|p| p.parent()).ok_or("no target dir")?;
-    let binary = options.get("server").map_or_else(|| bin_dir.join("robopt-server"), PathBuf::from);
+    let binary = common::server_binary(&options)?;
     let data = tempfile::tempdir()?;
-    let (mut server, addr) = start_server(&binary, data.path())?;
-    let mut client = OptimizerClient::connect(format!("http://{addr}")).await?;
+    let (mut server, url) = start_server(&binary, data.path())?;
+    let mut client = OptimizerClient::connect(url).await?;
     println!("server {} · {rounds} Suggests after a Report per cell · preset {preset:?}", binary.display());
     println!("| mode | n | Suggest p50 ms | p90 | max | first Suggest ms |");
     println!("|---|---|---|---|---|---|");
@@ -108,16 +66,7 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
                 if *mode == "synchronous" { pb::RefitMode::Synchronous } else { pb::RefitMode::Background };
             let spec = pb::StudySpec {
                 name: name.clone(),
-                parameters: (0..DIM)
-                    .map(|i| pb::ParameterSpec {
-                        name: format!("x{i}"),
-                        kind: Some(pb::parameter_spec::Kind::Double(pb::DoubleRange {
-                            min: 0.0,
-                            max: 1.0,
-                            scale: 1,
-                        })),
-                    })
-                    .collect(),
+                parameters: unit_cube(DIM),
                 algorithm: Some(pb::AlgorithmConfig {
                     strategy: pb::Strategy::UboBoltz as i32,
                     preset: preset as i32,
