@@ -14,21 +14,6 @@ use tonic::Request;
 
 const DIM: usize = 4;
 
-fn halton(index: u64) -> Vec<f64> {
-    [2u64, 3, 5, 7]
-        .iter()
-        .map(|&base| {
-            let (mut i, mut f, mut r) = (index + 1, 1.0, 0.0);
-            while i > 0 {
-                f /= base as f64;
-                r += f * (i % base) as f64;
-                i /= base;
-            }
-            r
-        })
-        .collect()
-}
-
 fn objective(x: &[f64]) -> f64 {
     x.iter().map(|v| (v - 0.3).powi(2)).sum()
 }
@@ -60,10 +45,13 @@ async fn seeded_study(service: &OptimizerService, name: &str, n: u64, mode: pb::
         ..Default::default()
     };
     service.create_study(Request::new(pb::CreateStudyRequest { spec: Some(spec) })).await.expect("create");
-    let trials = (0..n)
-        .map(|i| {
-            let x = halton(i);
-            pb::CompletedTrial { value: objective(&x), parameters: parameters(&x), ..Default::default() }
+    // A space-filling design: the engine's own Sobol points.
+    let trials = robopt_engine::sobol::points(DIM, 0, n as usize)
+        .into_iter()
+        .map(|x| pb::CompletedTrial {
+            value: objective(&x.0),
+            parameters: parameters(&x.0),
+            ..Default::default()
         })
         .collect();
     service.add_trials(Request::new(pb::AddTrialsRequest { study: name.into(), trials })).await.expect("add");
