@@ -506,6 +506,10 @@ def _evaluate(x: tuple[float, ...], velocity_noise: tuple[float, float]) -> tupl
         value = _simulator.episode(x, velocity_noise).distance_to_goal
     except EpisodeError as error:
         return False, str(error)
+    except Exception as error:  # noqa: BLE001 - every request gets an answer, whatever broke
+        # E.g. x = [1, 1, -1e308]: a duration too large to count steps for. The request
+        # still gets its reply, and the connection keeps serving.
+        return False, f"the episode failed: {type(error).__name__}: {error}"
     return True, value
 
 
@@ -596,6 +600,9 @@ class PushServer:
             )
         except concurrent.futures.BrokenExecutor:
             return {"id": parsed.request_id, "error": "evaluator process died"}
+        except Exception as error:  # noqa: BLE001 - a reply is owed even on a bug
+            reason = f"evaluation failed: {type(error).__name__}: {error}"
+            return {"id": parsed.request_id, "error": reason}
         if ok:
             return {"id": parsed.request_id, "value": outcome}
         return {"id": parsed.request_id, "error": outcome}

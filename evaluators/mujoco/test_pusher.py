@@ -284,6 +284,8 @@ BAD_REQUESTS = [
     (b'{"id": 12, "x": [0.0, 0.0, 3.0]}', 12, "no push direction"),
     (b'{"id": 13, "x": [1.0, 2.0, 1e6]}', 13, "exceeds"),
     (b'{"id": 14, "x": [2.0, 1.0, 3.0], "noise": [1e300, 0.0]}', 14, "diverged"),
+    # An input the episode code never expected (once a request left unanswered).
+    (b'{"id": 15, "x": [1.0, 1.0, -1e308]}', 15, "episode failed"),
     (b'{"x": [1.0, 2.0, 3.0]}', None, "missing id"),
     (b'{"id": null, "x": [1.0, 2.0, 3.0]}', None, "missing id"),
     (b'{"id": [1], "x": [1.0, 2.0, 3.0]}', None, "id must be"),

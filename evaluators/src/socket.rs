@@ -84,6 +84,10 @@ pub struct SocketSpace {
     pub goal: Goal,
 }
 
+/// Largest `dim` a described space may have: the server's limit on a study's parameters (its
+/// Sobol design's), so a larger space could never be optimized anyway.
+const MAX_DESCRIBED_DIM: usize = 1000;
+
 /// Wire form of a `describe` reply (and of a socket spec file).
 #[derive(Debug, Deserialize)]
 struct DescribeReply {
@@ -114,11 +118,15 @@ impl TryFrom<DescribeReply> for SocketSpace {
         if let Some(message) = reply.error {
             return Err(EvalError::Config(format!("describe was refused: {message}")));
         }
-        let mut problems = Vec::new();
         let dim = reply.dim;
-        if dim == 0 {
-            problems.push("`dim` must be at least 1".to_string());
+        // Checked before anything is sized by it: a peer's `dim` of 10¹² must be an error,
+        // not an allocation.
+        if !(1..=MAX_DESCRIBED_DIM).contains(&dim) {
+            return Err(EvalError::Config(format!(
+                "describe reply: `dim` must be 1 to {MAX_DESCRIBED_DIM} (a study's parameter limit), got {dim}"
+            )));
         }
+        let mut problems = Vec::new();
         if reply.lower.len() != dim || reply.upper.len() != dim {
             problems.push(format!(
                 "`lower` and `upper` need {dim} entries each (got {} and {})",
@@ -512,6 +520,9 @@ impl Connection {
         for socket_address in addresses {
             match TcpStream::connect_timeout(&socket_address, options.connect_timeout) {
                 Ok(stream) => {
+                    // A peer that stops reading must not block a request forever: writes
+                    // time out like replies do.
+                    stream.set_write_timeout(Some(options.timeout)).map_err(|e| connection_error(e.to_string()))?;
                     let writer = stream.try_clone().map_err(|e| connection_error(e.to_string()))?;
                     // Requests are single small lines; send them at once.
                     let _ = stream.set_nodelay(true);

@@ -357,6 +357,13 @@ fn describe_reply_problems_are_all_listed_in_one_config_error() {
     let err = SocketSpace::from_json(r#"{"dim": 1, "lower": [2], "upper": [1]}"#).unwrap_err();
     assert!(err.to_string().contains("lower < upper"), "{err}");
     assert!(SocketSpace::from_json("not json").is_err());
+    // An absurd `dim` is refused before it sizes anything (no names given: they would be
+    // generated from it).
+    for dim in ["0", "1001", "1000000000000"] {
+        let reply = format!(r#"{{"dim": {dim}, "lower": [0], "upper": [1]}}"#);
+        let err = SocketSpace::from_json(&reply).unwrap_err();
+        assert!(err.to_string().contains("`dim` must be 1 to 1000"), "{err}");
+    }
     assert!(matches!(
         SocketSpace::from_json(r#"{"dim": 1, "lower": [0], "upper": [1], "error": "busy"}"#),
         Err(EvalError::Config(message)) if message.contains("busy")
