@@ -522,7 +522,9 @@ impl Connection {
                 Ok(stream) => {
                     // A peer that stops reading must not block a request forever: writes
                     // time out like replies do.
-                    stream.set_write_timeout(Some(options.timeout)).map_err(|e| connection_error(e.to_string()))?;
+                    stream
+                        .set_write_timeout(Some(options.timeout))
+                        .map_err(|e| connection_error(e.to_string()))?;
                     let writer = stream.try_clone().map_err(|e| connection_error(e.to_string()))?;
                     // Requests are single small lines; send them at once.
                     let _ = stream.set_nodelay(true);
