@@ -452,25 +452,22 @@ impl ModelCache {
     fn enforce_budget(&self, keep: u64) {
         let slots: Vec<(u64, Arc<Slot>)> =
             self.slots().iter().map(|(id, slot)| (*id, slot.clone())).collect();
-        let mut sizes: Vec<(u64, usize, Arc<Slot>)> = slots
-            .into_iter()
-            .map(|(id, slot)| {
+        let mut total = 0;
+        let mut candidates: Vec<(u64, usize, Arc<Slot>)> = Vec::new();
+        for (id, slot) in slots {
+            let (last_used, bytes) = {
                 let state = slot.lock();
-                (state.last_used, if id == keep { 0 } else { state.bytes }, slot.clone())
-            })
-            .collect();
-        let keep_bytes = self.slots().get(&keep).map_or(0, |slot| slot.lock().bytes);
-        let mut total: usize = keep_bytes + sizes.iter().map(|(_, bytes, _)| bytes).sum::<usize>();
-        if total <= self.budget_bytes {
-            return;
+                (state.last_used, state.bytes)
+            };
+            total += bytes;
+            if id != keep && bytes > 0 {
+                candidates.push((last_used, bytes, slot));
+            }
         }
-        sizes.sort_by_key(|(last_used, ..)| *last_used);
-        for (_, bytes, slot) in sizes {
+        candidates.sort_by_key(|(last_used, ..)| *last_used);
+        for (_, bytes, slot) in candidates {
             if total <= self.budget_bytes {
                 break;
-            }
-            if bytes == 0 {
-                continue;
             }
             let mut state = slot.lock();
             state.fitted = None;

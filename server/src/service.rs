@@ -308,7 +308,9 @@ impl OptimizerService {
         maximize: bool,
         trials: &[pb::Trial],
     ) -> Result<CachedModel, ServiceError> {
-        if cached.data_version == record.data_version {
+        // A model at the caller's version or newer already holds every report the caller
+        // saw: conditioning it again would redo the same work.
+        if cached.data_version >= record.data_version {
             return Ok(cached);
         }
         let (data, trial_ids) = dataset(space, maximize, trials);

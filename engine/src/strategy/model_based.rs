@@ -202,6 +202,18 @@ struct ModelFit {
     carried_observed: OnceLock<Arc<QueryMoments>>,
 }
 
+/// The sigma points of every centre of `centres` (`m × d`, row-major), consecutively: the
+/// layout [`unscented_outcome`] and [`EiAcquisition::log_values_from_moments`] read.
+fn sigma_rows(transform: &UnscentedTransform, centres: &[f64]) -> Vec<f64> {
+    let dim = transform.dim();
+    let per_centre = transform.n_points() * dim;
+    let mut rows = vec![0.0; centres.len() / dim.max(1) * per_centre];
+    for (centre, out) in centres.chunks_exact(dim).zip(rows.chunks_exact_mut(per_centre)) {
+        transform.write_points(centre, out);
+    }
+    rows
+}
+
 /// A conditioned model re-scores its fit's candidate set only while the set's effective
 /// sample size under the new density stays at least this share of what it was under the
 /// fit's own; below it the set is rebuilt. One half: a set that has lost more than half its
@@ -273,17 +285,6 @@ impl ModelFit {
         }
     }
 
-    /// The sigma points of the observed points, in the layout [`unscented_outcome`] reads.
-    fn observed_sigma_rows(&self) -> Vec<f64> {
-        let (dim, transform) = (self.dim(), &self.config.transform);
-        let per_point = transform.n_points() * dim;
-        let mut rows = vec![0.0; self.data.observations.len() * per_point];
-        for (observation, out) in self.data.observations.iter().zip(rows.chunks_exact_mut(per_point)) {
-            transform.write_points(&observation.x.0, out);
-        }
-        rows
-    }
-
     /// ĝ at every observed point, from the parent's carried moments for the observations
     /// the parent had and afresh for the new ones; `None` when the moments do not carry.
     fn inherited_outcome(&self, ensemble: &GpEnsemble) -> Option<Vec<f64>> {
@@ -334,20 +335,6 @@ impl ModelFit {
             .ok()?;
         fresh.iter().zip(values).for_each(|(&k, value)| outcome[k] = value);
         Some(outcome)
-    }
-
-    /// The sigma points of every candidate of `resampler`, in the layout
-    /// [`EiAcquisition::log_values_from_moments`] reads.
-    fn sigma_rows(&self, resampler: &ImportanceResampler) -> Vec<f64> {
-        let (dim, transform) = (self.dim(), &self.config.transform);
-        let per_candidate = transform.n_points() * dim;
-        let mut rows = vec![0.0; resampler.len() * per_candidate];
-        for (centre, out) in
-            resampler.candidates().chunks_exact(dim).zip(rows.chunks_exact_mut(per_candidate))
-        {
-            transform.write_points(centre, out);
-        }
-        rows
     }
 
     /// The sampler state re-scored from the parent's candidate set (see [`Inheritance`]), or
@@ -770,8 +757,11 @@ impl FittedModel for ModelFit {
         if self.config.settings.boltzmann_sampler != BoltzmannSampler::ImportanceResampling {
             return;
         }
-        self.observed_moments
-            .get_or_init(|| QueryMoments::build(ensemble, &self.observed_sigma_rows()).map(Arc::new));
+        self.observed_moments.get_or_init(|| {
+            let observed: Vec<f64> =
+                self.data.observations.iter().flat_map(|o| o.x.0.iter().copied()).collect();
+            QueryMoments::build(ensemble, &sigma_rows(&self.config.transform, &observed)).map(Arc::new)
+        });
         let Some(incumbent) = self.incumbent() else { return };
         let Ok(acquisition) = EiAcquisition::new(ensemble, self.config.transform.clone(), incumbent.value)
         else {
@@ -779,9 +769,10 @@ impl FittedModel for ModelFit {
         };
         if let Ok(state) = self.boltzmann_state(ensemble, &acquisition) {
             if let Some(resampler) = &state.resampler {
-                state
-                    .moments
-                    .get_or_init(|| QueryMoments::build(ensemble, &self.sigma_rows(resampler)).map(Arc::new));
+                state.moments.get_or_init(|| {
+                    QueryMoments::build(ensemble, &sigma_rows(&self.config.transform, resampler.candidates()))
+                        .map(Arc::new)
+                });
             }
         }
     }
