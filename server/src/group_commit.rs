@@ -12,7 +12,7 @@ use std::thread::JoinHandle;
 use tokio::sync::watch;
 
 /// Outcome of the newest finished flush: the highest ticket it covered, and its error.
-type Flushed = (u64, Option<String>);
+pub type Flushed = (u64, Option<String>);
 
 #[derive(Default)]
 struct Requests {
@@ -51,15 +51,23 @@ impl Drop for Flusher {
     }
 }
 
+/// What the flusher runs: sled's blocking flush, or a stand-in that fails on demand in tests.
+pub type FlushFn = Box<dyn FnMut() -> Result<(), String> + Send>;
+
 impl GroupCommit {
     /// Starts the flusher for `db`.
     pub fn start(db: sled::Db) -> std::io::Result<Self> {
+        Self::start_with(Box::new(move || db.flush().map(drop).map_err(|err| err.to_string())))
+    }
+
+    /// Starts the flusher around `flush`.
+    pub fn start_with(flush: FlushFn) -> std::io::Result<Self> {
         let (flushed, _) = watch::channel((0, None));
         let shared = Arc::new(Shared { requests: Mutex::default(), wake: Condvar::new(), flushed });
         let for_thread = Arc::clone(&shared);
         let thread = std::thread::Builder::new()
             .name("sled-flusher".into())
-            .spawn(move || flusher(&for_thread, db))?;
+            .spawn(move || flusher(&for_thread, flush))?;
         let flusher = Flusher { shared: Arc::clone(&shared), thread: Mutex::new(Some(thread)) };
         Ok(Self { shared, _thread: Arc::new(flusher) })
     }
@@ -83,9 +91,15 @@ impl GroupCommit {
             None => Ok(()),
         }
     }
+
+    /// The error of the newest finished flush (`None` once a flush succeeds again): what the
+    /// server's health reports.
+    pub fn last_error(&self) -> watch::Receiver<Flushed> {
+        self.shared.flushed.subscribe()
+    }
 }
 
-fn flusher(shared: &Shared, db: sled::Db) {
+fn flusher(shared: &Shared, mut flush: FlushFn) {
     let mut covered = 0;
     loop {
         let target = {
@@ -99,7 +113,7 @@ fn flusher(shared: &Shared, db: sled::Db) {
             requests.issued
         };
         // Every ticket up to `target` was taken after its writes: this flush covers them.
-        let error = db.flush().err().map(|err| err.to_string());
+        let error = flush().err();
         covered = target;
         shared.flushed.send_replace((covered, error));
     }

@@ -4,6 +4,7 @@
 //! # Layout
 //! - [`store`]: the durable sled store (studies, trials, schema version).
 //! - [`group_commit`]: one fsync for every write acknowledged meanwhile, across studies.
+//! - [`health`]: gRPC health that turns NOT_SERVING while the store cannot flush.
 //! - [`spec`]: validation of study specs at the edge, and their engine view.
 //! - [`service`]: the Optimizer service: trial state machine, leases, affinity.
 //! - [`model_cache`]: which model a call uses; detached single-flight refits, conditioning
@@ -18,6 +19,7 @@
 
 pub mod error;
 pub mod group_commit;
+pub mod health;
 pub mod model_cache;
 pub mod points;
 pub mod service;
@@ -110,6 +112,9 @@ fn oversize_is_resource_exhausted<B>(mut response: http::Response<B>) -> http::R
     response
 }
 
+/// How often health probes the store when nobody writes (a write and an fsync each).
+const HEALTH_PROBE_INTERVAL: Duration = Duration::from_secs(2);
+
 /// Serves on `listener` until `shutdown` completes, then finishes in-flight calls and
 /// flushes the store. Tests call this directly with an ephemeral port.
 pub async fn run(
@@ -123,9 +128,9 @@ pub async fn run(
     faer::set_global_parallelism(faer::Par::Seq);
     let service = OptimizerService::new(store.clone(), config.limits.clone(), config.cpu_threads);
     let (health_reporter, health_service) = tonic_health::server::health_reporter();
-    health_reporter
-        .set_serving::<robopt_proto::v1::optimizer_server::OptimizerServer<OptimizerService>>()
-        .await;
+    health::set_all(&health_reporter, tonic_health::ServingStatus::Serving).await;
+    let storage_health =
+        tokio::spawn(health::follow_storage(store.clone(), health_reporter.clone(), HEALTH_PROBE_INTERVAL));
     // Both reflection versions: v1 for current tools, v1alpha for grpcurl ≤ 1.8 and Python's
     // grpcio-reflection, which speak only v1alpha ("server does not support the reflection
     // API" otherwise).
@@ -155,9 +160,9 @@ pub async fn run(
         async move {
             shutdown.await;
             tracing::info!("shutdown requested: refusing new work, finishing in-flight calls");
-            health_reporter
-                .set_not_serving::<robopt_proto::v1::optimizer_server::OptimizerServer<OptimizerService>>()
-                .await;
+            // For good: the storage follower must not turn it back.
+            storage_health.abort();
+            health::set_all(&health_reporter, tonic_health::ServingStatus::NotServing).await;
         }
     };
     // Graceful shutdown waits for in-flight calls; idle client connections that never close

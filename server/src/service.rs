@@ -299,21 +299,23 @@ impl OptimizerService {
         }
     }
 
-    /// Brings a cached fit up to the study's current data with its hyperparameters fixed.
+    /// Brings a cached fit up to the study's current data with its hyperparameters fixed
+    /// (reading the completed trials, on the blocking pool, only when it is behind).
     async fn condition(
         &self,
         cached: CachedModel,
         record: &StudyRecord,
-        space: &SearchSpace,
-        maximize: bool,
-        trials: &[pb::Trial],
+        parts: &EngineParts,
     ) -> Result<CachedModel, ServiceError> {
         // A model at the caller's version or newer already holds every report the caller
         // saw: conditioning it again would redo the same work.
         if cached.data_version >= record.data_version {
             return Ok(cached);
         }
-        let (data, trial_ids) = dataset(space, maximize, trials);
+        let (store, study_id, space, maximize) =
+            (self.store.clone(), record.id, parts.space.clone(), parts.maximize);
+        let (data, trial_ids) =
+            blocking(move || Ok(dataset(&space, maximize, &store.trials(study_id)?))).await?;
         let model = cached.model.clone();
         let model = self.cpu.run(move || model.condition_on(&data)).await??;
         Ok(CachedModel {
@@ -322,6 +324,16 @@ impl OptimizerService {
             trial_ids,
             fit_generation: cached.fit_generation,
         })
+    }
+
+    /// The study's PENDING trials with lease expiry applied (expired ones come back STALE),
+    /// from the pending index.
+    fn pending_trials(&self, study_id: u64, now: SystemTime) -> Result<Vec<pb::Trial>, ServiceError> {
+        let mut trials = self.store.pending_trials(study_id)?;
+        trials.iter_mut().for_each(|trial| {
+            expire(trial, now);
+        });
+        Ok(trials)
     }
 
     async fn commit_and_flush(
@@ -437,8 +449,10 @@ impl OptimizerService {
 
         let guard = state.mutation.lock().await;
         let mut record = self.reload(&request.study, record.id)?;
-        let mut trials = self.store.trials(record.id)?;
+        // Only PENDING trials can expire, be leased again or repel a proposal: the pending
+        // index holds them, so this reads a handful of trials, not the whole study.
         let now = SystemTime::now();
+        let mut trials = self.store.pending_trials(record.id)?;
         let lease_expire_time = Some(timestamp(now + lease));
         let mut changed: Vec<pb::Trial> = Vec::new();
         for trial in &mut trials {
@@ -486,8 +500,7 @@ impl OptimizerService {
                         let mut rng = stage_rng(seed, next_trial_index, Stage::Propose, 0);
                         cached.model.propose(&ctx, need, &mut rng)?
                     } else {
-                        let cached =
-                            self.condition(cached, &record, &parts.space, parts.maximize, &trials).await?;
+                        let cached = self.condition(cached, &record, &parts).await?;
                         let pending = pending_points(&parts.space, &trials);
                         let model = cached.model.clone();
                         self.cpu
@@ -538,27 +551,21 @@ impl OptimizerService {
         Ok(CachedModel { data_version: record.data_version, model, trial_ids: Vec::new(), fit_generation: 0 })
     }
 
-    /// Whether `worker_id` already holds at least `count` unexpired PENDING trials (a scan,
-    /// on the blocking pool).
+    /// Whether `worker_id` already holds at least `count` unexpired PENDING trials (a read of
+    /// the pending index, on the blocking pool).
     async fn holds_enough(
         &self,
         record: &StudyRecord,
         worker_id: &str,
         count: usize,
     ) -> Result<bool, ServiceError> {
-        let (store, study_id, worker_id) = (self.store.clone(), record.id, worker_id.to_string());
+        let (service, study_id, worker_id) = (self.clone(), record.id, worker_id.to_string());
         blocking(move || {
-            let now = SystemTime::now();
-            let mut held = 0;
-            store.trials_from(study_id, 1, |mut trial| {
-                if !expire(&mut trial, now)
-                    && trial.state == pb::TrialState::Pending as i32
-                    && trial.worker_id == worker_id
-                {
-                    held += 1;
-                }
-                held < count
-            })?;
+            let held = service
+                .pending_trials(study_id, SystemTime::now())?
+                .iter()
+                .filter(|trial| trial.state == pb::TrialState::Pending as i32 && trial.worker_id == worker_id)
+                .count();
             Ok(held >= count)
         })
         .await
@@ -580,13 +587,10 @@ impl OptimizerService {
         if parts.synchronous || !cached.model.independent_proposals(next_trial_index) {
             return Ok(None);
         }
-        let (store, study_id) = (self.store.clone(), record.id);
-        let mut trials = blocking(move || Ok(store.trials(study_id)?)).await?;
-        let now = SystemTime::now();
-        trials.iter_mut().for_each(|trial| {
-            expire(trial, now);
-        });
-        let cached = self.condition(cached.clone(), record, &parts.space, parts.maximize, &trials).await?;
+        let cached = self.condition(cached.clone(), record, parts).await?;
+        let service = self.clone();
+        let study_id = record.id;
+        let trials = blocking(move || service.pending_trials(study_id, SystemTime::now())).await?;
         let pending = pending_points(&parts.space, &trials);
         let salt = state.proposals.fetch_add(1, Ordering::Relaxed) + 1;
         let (model, seed) = (cached.model, parts.seed);

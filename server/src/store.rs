@@ -1,22 +1,27 @@
 //! The durable store: studies and trials in sled.
 //!
 //! Trees (docs/design.md §2): `studies` (name → [`StudyRecord`]), `trials` (study id BE ‖ trial
-//! id BE → [`TrialRecord`], so a prefix scan returns one study's trials in id order), `meta`
-//! (schema version and the study-id counter). Records are versioned protobuf. Every mutation is
+//! id BE → [`TrialRecord`], so a prefix scan returns one study's trials in id order), `pending`
+//! (the same keys, empty values: the trials whose stored state is PENDING, so the calls every
+//! worker makes — Suggest's expiry and affinity, the pending points — read those few trials
+//! instead of decoding the whole study), `meta` (schema version and the study-id counter). Records are versioned protobuf. Every mutation is
 //! one sled transaction; callers flush ([`Store::flush`]) before acknowledging it, because sled
 //! only guarantees durability after a flush.
 //!
 //! The store does no locking of its own beyond sled's: the service serializes mutations of
 //! one study with a per-study lock, so transactions never race within a study.
 
+use crate::group_commit::{Flushed, GroupCommit};
 use robopt_proto::v1 as pb;
 use sled::transaction::{TransactionError, Transactional};
 use std::path::Path;
 
-/// The schema this build writes. A newer schema on disk is refused, not misread.
-pub const SCHEMA_VERSION: u32 = 1;
+/// The schema this build writes. A newer schema on disk is refused, not misread; an older
+/// one is upgraded on open (version 1 had no `pending` index: it is built from the trials).
+pub const SCHEMA_VERSION: u32 = 2;
 const SCHEMA_KEY: &[u8] = b"schema_version";
 const NEXT_STUDY_ID_KEY: &[u8] = b"next_study_id";
+const PROBE_KEY: &[u8] = b"health_probe";
 
 /// A stored study: its spec with defaults resolved, and its counters.
 #[derive(Clone, PartialEq, prost::Message)]
@@ -92,9 +97,10 @@ pub enum StoreError {
 #[derive(Clone)]
 pub struct Store {
     db: sled::Db,
-    commits: crate::group_commit::GroupCommit,
+    commits: GroupCommit,
     studies: sled::Tree,
     trials: sled::Tree,
+    pending: sled::Tree,
     meta: sled::Tree,
 }
 
@@ -126,29 +132,61 @@ fn encode_trial(trial: &pb::Trial) -> Vec<u8> {
 impl Store {
     /// Opens (or creates) the store in `dir`, refusing a newer schema.
     pub fn open(dir: &Path) -> Result<Self, StoreError> {
+        Self::open_with(dir, GroupCommit::start)
+    }
+
+    /// Opens the store with its flushes run by `flush`: lets tests inject storage faults.
+    #[cfg(test)]
+    pub(crate) fn open_with_flush(
+        dir: &Path,
+        flush: crate::group_commit::FlushFn,
+    ) -> Result<Self, StoreError> {
+        Self::open_with(dir, move |_| GroupCommit::start_with(flush))
+    }
+
+    fn open_with(
+        dir: &Path,
+        start_commits: impl FnOnce(sled::Db) -> std::io::Result<GroupCommit>,
+    ) -> Result<Self, StoreError> {
         let db = sled::Config::new().path(dir).flush_every_ms(Some(500)).open()?;
-        let commits = crate::group_commit::GroupCommit::start(db.clone())
-            .map_err(|err| StoreError::Sled(sled::Error::Io(err)))?;
+        let commits = start_commits(db.clone()).map_err(|err| StoreError::Sled(sled::Error::Io(err)))?;
         let store = Self {
             commits,
             studies: db.open_tree("studies")?,
             trials: db.open_tree("trials")?,
+            pending: db.open_tree("pending")?,
             meta: db.open_tree("meta")?,
             db,
         };
-        match store.meta.get(SCHEMA_KEY)? {
-            Some(bytes) => {
-                let found = bytes.as_ref().try_into().map(u32::from_be_bytes).unwrap_or(u32::MAX);
-                if found > SCHEMA_VERSION {
-                    return Err(StoreError::NewerSchema { found });
-                }
-            }
-            None => {
-                store.meta.insert(SCHEMA_KEY, &SCHEMA_VERSION.to_be_bytes())?;
-                store.db.flush()?;
-            }
+        let stored = store
+            .meta
+            .get(SCHEMA_KEY)?
+            .map(|bytes| bytes.as_ref().try_into().map(u32::from_be_bytes).unwrap_or(u32::MAX));
+        match stored {
+            Some(found) if found > SCHEMA_VERSION => return Err(StoreError::NewerSchema { found }),
+            Some(found) if found < 2 => store.build_pending_index()?,
+            _ => {}
+        }
+        if stored != Some(SCHEMA_VERSION) {
+            store.meta.insert(SCHEMA_KEY, &SCHEMA_VERSION.to_be_bytes())?;
+            store.db.flush()?;
         }
         Ok(store)
+    }
+
+    /// Upgrade from schema 1: index every trial stored as PENDING.
+    fn build_pending_index(&self) -> Result<(), StoreError> {
+        let mut indexed = 0;
+        for entry in self.trials.iter() {
+            let (key, value) = entry?;
+            let record: TrialRecord = decode(&key, &value)?;
+            if record.trial.is_some_and(|t| t.state == pb::TrialState::Pending as i32) {
+                self.pending.insert(key, &[])?;
+                indexed += 1;
+            }
+        }
+        tracing::info!(indexed, "store upgraded to schema {SCHEMA_VERSION}: pending-trial index built");
+        Ok(())
     }
 
     /// Makes every write so far durable. Call before acknowledging a mutation.
@@ -161,6 +199,20 @@ impl Store {
         self.commits.flush().await.map_err(|message| {
             StoreError::Sled(sled::Error::Io(std::io::Error::other(format!("flush failed: {message}"))))
         })
+    }
+
+    /// A write and a flush of a probe key: whether the store can make writes durable right
+    /// now, even when no client is writing (the server's health check runs it).
+    pub async fn probe(&self) -> Result<(), StoreError> {
+        let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
+        self.meta.insert(PROBE_KEY, &now.as_nanos().to_be_bytes())?;
+        self.flush().await
+    }
+
+    /// Follows the outcome of every flush (the error of the newest, `None` once one
+    /// succeeds), so health can turn NOT_SERVING on the first failed write, not the next probe.
+    pub fn flush_outcomes(&self) -> tokio::sync::watch::Receiver<Flushed> {
+        self.commits.last_error()
     }
 
     /// The study named `name`, if any.
@@ -208,20 +260,43 @@ impl Store {
         Ok(record)
     }
 
-    /// Writes a study record and some of its trials in one transaction.
+    /// Writes a study record and some of its trials in one transaction, keeping the pending
+    /// index in step with each trial's state.
     pub fn commit(&self, study: &StudyRecord, trials: &[pb::Trial]) -> Result<(), StoreError> {
         let study_bytes = prost::Message::encode_to_vec(study);
-        let trial_rows: Vec<([u8; 16], Vec<u8>)> =
-            trials.iter().map(|t| (trial_key(study.id, t.id), encode_trial(t))).collect();
-        (&self.studies, &self.trials)
-            .transaction(|(studies, trials_tree)| {
+        let trial_rows: Vec<([u8; 16], Vec<u8>, bool)> = trials
+            .iter()
+            .map(|t| (trial_key(study.id, t.id), encode_trial(t), t.state == pb::TrialState::Pending as i32))
+            .collect();
+        (&self.studies, &self.trials, &self.pending)
+            .transaction(|(studies, trials_tree, pending)| {
                 studies.insert(study.name.as_bytes(), study_bytes.as_slice())?;
-                for (key, bytes) in &trial_rows {
+                for (key, bytes, is_pending) in &trial_rows {
                     trials_tree.insert(&key[..], bytes.as_slice())?;
+                    if *is_pending {
+                        pending.insert(&key[..], &[])?;
+                    } else {
+                        pending.remove(&key[..])?;
+                    }
                 }
                 Ok(())
             })
             .map_err(flatten)
+    }
+
+    /// The trials of a study stored as PENDING (some may have expired since), in id order:
+    /// a read of the pending index and of those trials only.
+    pub fn pending_trials(&self, study_id: u64) -> Result<Vec<pb::Trial>, StoreError> {
+        let mut trials = Vec::new();
+        for key in self.pending.scan_prefix(study_id.to_be_bytes()).keys() {
+            let key = key?;
+            // A key without its trial cannot come from `commit`; skip rather than fail.
+            if let Some(bytes) = self.trials.get(&key)? {
+                let record: TrialRecord = decode(&key, &bytes)?;
+                trials.push(record.trial.unwrap_or_default());
+            }
+        }
+        Ok(trials)
     }
 
     /// Every trial of a study, in id order.
@@ -268,11 +343,12 @@ impl Store {
     pub fn delete_study(&self, study: &StudyRecord) -> Result<u64, StoreError> {
         let keys: Vec<sled::IVec> =
             self.trials.scan_prefix(study.id.to_be_bytes()).keys().collect::<Result<_, sled::Error>>()?;
-        (&self.studies, &self.trials)
-            .transaction(|(studies, trials)| {
+        (&self.studies, &self.trials, &self.pending)
+            .transaction(|(studies, trials, pending)| {
                 studies.remove(study.name.as_bytes())?;
                 for key in &keys {
                     trials.remove(key)?;
+                    pending.remove(key)?;
                 }
                 Ok(())
             })
@@ -313,6 +389,59 @@ mod tests {
         assert_eq!(store.delete_study(&a).expect("delete"), 4);
         assert!(store.study("a").expect("read").is_none());
         assert_eq!(store.trials(a.id).expect("scan").len(), 0);
+    }
+
+    fn trial(id: u64, state: pb::TrialState) -> pb::Trial {
+        pb::Trial { id, state: state as i32, ..Default::default() }
+    }
+
+    fn pending_ids(store: &Store, study_id: u64) -> Vec<u64> {
+        store.pending_trials(study_id).expect("pending").iter().map(|t| t.id).collect()
+    }
+
+    #[test]
+    fn the_pending_index_follows_every_state_change_and_deletion() {
+        use pb::TrialState::{Completed, Failed, Pending, Stale};
+        let dir = tempfile::tempdir().expect("tempdir");
+        let store = Store::open(dir.path()).expect("open");
+        let a = store.insert_study(study("a")).expect("insert");
+        let b = store.insert_study(study("b")).expect("insert");
+        let batch: Vec<_> = (1..=5).map(|id| trial(id, Pending)).collect();
+        store.commit(&a, &batch).expect("commit");
+        store.commit(&b, &[trial(1, Pending), trial(2, Completed)]).expect("commit");
+        assert_eq!(pending_ids(&store, a.id), [1, 2, 3, 4, 5]);
+        store.commit(&a, &[trial(2, Completed), trial(4, Failed), trial(5, Stale)]).expect("commit");
+        assert_eq!(pending_ids(&store, a.id), [1, 3]);
+        // A pending trial stays indexed when rewritten as pending (a renewed lease).
+        store.commit(&a, &[trial(3, Pending)]).expect("commit");
+        assert_eq!(pending_ids(&store, a.id), [1, 3]);
+        assert_eq!(pending_ids(&store, b.id), [1]);
+        store.delete_study(&a).expect("delete");
+        assert!(pending_ids(&store, a.id).is_empty());
+        assert!(store.pending.scan_prefix(a.id.to_be_bytes()).next().is_none(), "no orphaned keys");
+        assert_eq!(pending_ids(&store, b.id), [1]);
+    }
+
+    #[test]
+    fn a_schema_1_store_gets_its_pending_index_on_open() {
+        use pb::TrialState::{Completed, Pending, Stale};
+        let dir = tempfile::tempdir().expect("tempdir");
+        let id = {
+            let store = Store::open(dir.path()).expect("open");
+            let a = store.insert_study(study("a")).expect("insert");
+            store
+                .commit(&a, &[trial(1, Completed), trial(2, Pending), trial(3, Stale), trial(4, Pending)])
+                .expect("commit");
+            // What a schema-1 server left behind: the same trials, no index.
+            store.pending.clear().expect("clear");
+            store.meta.insert(SCHEMA_KEY, &1u32.to_be_bytes()).expect("write");
+            store.db.flush().expect("flush");
+            a.id
+        };
+        let store = Store::open(dir.path()).expect("reopen");
+        assert_eq!(pending_ids(&store, id), [2, 4]);
+        let version = store.meta.get(SCHEMA_KEY).expect("read").expect("present");
+        assert_eq!(version.as_ref(), SCHEMA_VERSION.to_be_bytes());
     }
 
     #[test]
