@@ -15,14 +15,39 @@ fn params() -> &'static sobol::params::JoeKuoD6 {
     PARAMS.get_or_init(sobol::params::JoeKuoD6::standard)
 }
 
+/// Bits of each coordinate (f64's significand), as the `sobol` crate's f64 sequence uses.
+const RESOLUTION: usize = 53;
+
 /// Points `start .. start + count` (0-based, after skipping the zero point) of the
 /// `dim`-dimensional sequence. Point 0 is (0.5, …, 0.5).
+///
+/// Each point is computed directly from its index (Gray-code order: point k is the XOR of the
+/// direction numbers at the set bits of k ⊕ (k ≫ 1)), so the cost is O(count·dim), whatever
+/// `start` — a study's 10 000th Sobol trial costs what its first did. Iterating the crate's
+/// sequence up to `start` would make a study's Suggests quadratic in its length.
 ///
 /// Panics if `dim` is 0 or exceeds [`MAX_DIM`]; search spaces are validated long before.
 pub fn points(dim: usize, start: u64, count: usize) -> Vec<UnitPoint> {
     assert!((1..=MAX_DIM).contains(&dim), "Sobol dimension {dim} outside 1..={MAX_DIM}");
-    let skip = usize::try_from(start).unwrap_or(usize::MAX).saturating_add(1);
-    sobol::Sobol::<f64>::new(dim, params()).skip(skip).take(count).map(UnitPoint).collect()
+    let directions = sobol::Sobol::<f64>::init_direction_vals(dim, RESOLUTION, params());
+    // The crate's sequence ends before index 2^53 − 1; so does this one.
+    let end = (1u64 << RESOLUTION) - 1;
+    let first = start.saturating_add(1);
+    (first..first.saturating_add(count as u64).min(end))
+        .map(|index| {
+            let gray = index ^ (index >> 1);
+            let coordinates = directions
+                .iter()
+                .map(|numbers| {
+                    let bits = (0..RESOLUTION)
+                        .filter(|bit| gray >> bit & 1 == 1)
+                        .fold(0u64, |value, bit| value ^ numbers[bit]);
+                    bits as f64 / 18_446_744_073_709_551_616_f64
+                })
+                .collect();
+            UnitPoint(coordinates)
+        })
+        .collect()
 }
 
 #[cfg(test)]
@@ -47,6 +72,23 @@ mod tests {
         let got = points(4, 0, expected.len());
         for (point, want) in got.iter().zip(expected) {
             assert_eq!(&point.0[..2], &want[..]);
+        }
+    }
+
+    #[test]
+    fn direct_indexing_matches_the_crates_iterated_sequence_bit_for_bit() {
+        for dim in [1, 4, 60] {
+            let iterated: Vec<Vec<f64>> =
+                sobol::Sobol::<f64>::new(dim, params()).skip(1).take(1100).collect();
+            let direct = points(dim, 0, 1100);
+            for (k, (got, want)) in direct.iter().zip(&iterated).enumerate() {
+                assert_eq!(got.0, *want, "dim {dim}, point {k}");
+            }
+            let window = points(dim, 1023, 5);
+            assert_eq!(
+                window.iter().map(|p| &p.0).collect::<Vec<_>>(),
+                iterated[1023..1028].iter().collect::<Vec<_>>()
+            );
         }
     }
 

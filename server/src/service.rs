@@ -437,7 +437,7 @@ impl OptimizerService {
         let state = self.state(record.id);
 
         // Affinity first: a worker that still holds trials gets them back without a model.
-        let fitted = if self.holds_enough(&record, &request.worker_id, count).await? {
+        let fitted = if self.holds_enough(&record, &request.worker_id, count)? {
             None
         } else {
             Some(self.suggest_model(&record, &parts).await?)
@@ -551,24 +551,21 @@ impl OptimizerService {
         Ok(CachedModel { data_version: record.data_version, model, trial_ids: Vec::new(), fit_generation: 0 })
     }
 
-    /// Whether `worker_id` already holds at least `count` unexpired PENDING trials (a read of
-    /// the pending index, on the blocking pool).
-    async fn holds_enough(
+    /// Whether `worker_id` already holds at least `count` unexpired PENDING trials. A read of
+    /// the pending index: as many trials as are leased out (about one per worker), whatever
+    /// the study's length, so it runs in place rather than on the blocking pool.
+    fn holds_enough(
         &self,
         record: &StudyRecord,
         worker_id: &str,
         count: usize,
     ) -> Result<bool, ServiceError> {
-        let (service, study_id, worker_id) = (self.clone(), record.id, worker_id.to_string());
-        blocking(move || {
-            let held = service
-                .pending_trials(study_id, SystemTime::now())?
-                .iter()
-                .filter(|trial| trial.state == pb::TrialState::Pending as i32 && trial.worker_id == worker_id)
-                .count();
-            Ok(held >= count)
-        })
-        .await
+        let held = self
+            .pending_trials(record.id, SystemTime::now())?
+            .iter()
+            .filter(|trial| trial.state == pb::TrialState::Pending as i32 && trial.worker_id == worker_id)
+            .count();
+        Ok(held >= count)
     }
 
     /// `count` proposals made before the mutation lock, when they are independent draws given
@@ -588,9 +585,7 @@ impl OptimizerService {
             return Ok(None);
         }
         let cached = self.condition(cached.clone(), record, parts).await?;
-        let service = self.clone();
-        let study_id = record.id;
-        let trials = blocking(move || service.pending_trials(study_id, SystemTime::now())).await?;
+        let trials = self.pending_trials(record.id, SystemTime::now())?;
         let pending = pending_points(&parts.space, &trials);
         let salt = state.proposals.fetch_add(1, Ordering::Relaxed) + 1;
         let (model, seed) = (cached.model, parts.seed);
