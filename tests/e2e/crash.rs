@@ -54,3 +54,91 @@ async fn sigterm_finishes_cleanly_with_exit_code_zero() {
     let mut client = server.client().await;
     assert_eq!(all_trials(&mut client, "term", &[pb::TrialState::Completed]).await.len(), 1);
 }
+
+/// A free loopback port (bound, read, released), so a restarted server can take the same
+/// address its workers keep calling.
+fn free_port() -> u16 {
+    let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+    listener.local_addr().expect("addr").port()
+}
+
+/// The trial ids of the worker log's "reported value" lines (acknowledged reports), in order.
+fn acknowledged_ids(log: &str) -> Vec<u64> {
+    log.lines()
+        .filter(|line| line.contains("reported value"))
+        .filter_map(|line| {
+            let rest = &line[line.find("trial_id=")? + "trial_id=".len()..];
+            rest.split(|c: char| !c.is_ascii_digit()).next()?.parse().ok()
+        })
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sixteen_workers_lose_no_evaluation_when_the_server_is_killed_mid_study() {
+    const BUDGET: u64 = 3000;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let listen = format!("127.0.0.1:{}", free_port());
+    // Not `ServerProcess`: it binds port 0, and this server must come back at its address.
+    let spawn_server = || {
+        std::process::Command::new(bin("robopt-server"))
+            .args(["--listen", &listen, "--data-dir"])
+            .arg(dir.path())
+            .env("RUST_LOG", "warn")
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .expect("spawn robopt-server")
+    };
+    let mut server = spawn_server();
+    let url = format!("http://{listen}");
+    let mut client = connect(&url).await;
+    create(&mut client, spec("k9", pb::Strategy::Sobol, vec![double("x", 0.0, 1.0)])).await;
+    let log_path = dir.path().join("worker.log");
+    let log = std::fs::File::create(&log_path).expect("log file");
+    let mut worker = std::process::Command::new(bin("robopt-worker"))
+        .args(["run", "--server", &url, "--study", "k9", "--evaluator", "rkhs", "--concurrency", "16"])
+        .args(["--max-trials", &BUDGET.to_string(), "--seed", "5"])
+        .env("RUST_LOG", "info,robopt_evaluators::worker::retry=debug")
+        .stdout(std::process::Stdio::null())
+        .stderr(log)
+        .spawn()
+        .expect("spawn robopt-worker");
+
+    // Kill -9 once the study is well under way, with reports in flight.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    loop {
+        let study =
+            client.get_study(pb::GetStudyRequest { name: "k9".into() }).await.expect("get").into_inner();
+        if study.completed_count >= BUDGET / 3 {
+            break;
+        }
+        assert!(std::time::Instant::now() < deadline, "the study never got going");
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
+    server.kill().expect("kill -9");
+    server.wait().expect("reap");
+    // Workers see the address refuse connections for a while, then the same store back.
+    tokio::time::sleep(std::time::Duration::from_millis(500)).await;
+    let mut server = spawn_server();
+
+    let status = tokio::task::spawn_blocking(move || worker.wait()).await.expect("join").expect("wait");
+    assert!(status.success(), "worker exited with {status:?}");
+    let mut client = connect(&url).await;
+    let trials = all_trials(&mut client, "k9", &[]).await;
+    let log = std::fs::read_to_string(&log_path).expect("read log");
+    let acknowledged = acknowledged_ids(&log);
+    let mut unique = acknowledged.clone();
+    unique.sort_unstable();
+    unique.dedup();
+    assert_eq!(unique.len(), acknowledged.len(), "a trial was acknowledged twice");
+    assert!(!log.contains("report refused"), "a report was refused:\n{log}");
+    let retries = log.lines().filter(|line| line.contains("retrying")).count();
+    assert!(retries > 0, "the workers never saw the outage, so nothing was tested");
+    let completed: Vec<&pb::Trial> =
+        trials.iter().filter(|t| t.state == pb::TrialState::Completed as i32).collect();
+    assert_eq!(completed.len() as u64, BUDGET, "the budget, exactly");
+    // Every evaluation the workers finished is COMPLETED, once; nothing else is.
+    let completed_ids: Vec<u64> = completed.iter().map(|t| t.id).collect();
+    assert_eq!(completed_ids, unique);
+    server.kill().expect("stop");
+    let _ = server.wait();
+}
