@@ -85,8 +85,10 @@ CONTACT_FRICTION = math.sqrt(0.1 * 0.01)
 MAX_PUSH_DURATION = 300.0
 #: Longest accepted request line, in bytes (a 60-D batch of thousands of points fits easily).
 MAX_LINE_BYTES = 1 << 20
-#: Lines one connection may have in evaluation at once; reading pauses beyond it.
-MAX_IN_FLIGHT_PER_CONNECTION = 64
+#: Episodes one connection may have queued or running at once; reading pauses beyond it. A
+#: batch line counts as its number of episodes (a batch larger than this runs alone), so a
+#: client cannot queue 64 lines of thousands of episodes each.
+MAX_EPISODES_IN_FLIGHT_PER_CONNECTION = 64
 
 
 @dataclasses.dataclass(frozen=True)
@@ -376,6 +378,14 @@ class ErrorReply:
 Parsed = EvalRequest | DescribeRequest | ErrorReply
 
 
+def line_weight(parsed: Parsed | list[Parsed]) -> int:
+    """How many in-flight units a parsed line takes: one per request of a batch, at least
+    one, at most the whole per-connection allowance (so a large batch waits to run alone
+    rather than forever)."""
+    count = len(parsed) if isinstance(parsed, list) else 1
+    return max(1, min(count, MAX_EPISODES_IN_FLIGHT_PER_CONNECTION))
+
+
 def _is_number(value: Any) -> bool:
     """True for JSON numbers; JSON booleans arrive as Python bools, which are ints too."""
     return isinstance(value, (int, float)) and not isinstance(value, bool)
@@ -541,9 +551,10 @@ async def _linger(reader: asyncio.StreamReader, writer: asyncio.StreamWriter) ->
 class PushServer:
     """The TCP front end: frames lines, validates them and runs episodes on an executor.
 
-    Each connection reads lines as they come and evaluates up to
-    :data:`MAX_IN_FLIGHT_PER_CONNECTION` of them at once, writing each reply when it is
-    ready; several connections share the executor.
+    Each connection reads lines as they come and keeps up to
+    :data:`MAX_EPISODES_IN_FLIGHT_PER_CONNECTION` episodes in evaluation at once (a batch counts
+    as its episodes), writing each reply when it is ready; several connections share the
+    executor.
     """
 
     def __init__(self, variant_key: str, substeps: int = 1, workers: int = 1) -> None:
@@ -607,9 +618,8 @@ class PushServer:
             return {"id": parsed.request_id, "value": outcome}
         return {"id": parsed.request_id, "error": outcome}
 
-    async def _answer_line(self, line: bytes) -> bytes:
-        """The reply line for one request line (a batch is answered as one array)."""
-        parsed = parse_line(line, self.variant)
+    async def _answer_line(self, parsed: Parsed | list[Parsed]) -> bytes:
+        """The reply line for one parsed request line (a batch is answered as one array)."""
         if isinstance(parsed, list):
             replies = await asyncio.gather(*(self._reply_to(item) for item in parsed))
             return encode_reply(list(replies))
@@ -621,21 +631,30 @@ class PushServer:
         """Serve one client until it closes, or until it sends an over-long line."""
         self._open_writers.add(writer)
         write_lock = asyncio.Lock()
-        in_flight = asyncio.Semaphore(MAX_IN_FLIGHT_PER_CONNECTION)
+        in_flight = asyncio.Semaphore(MAX_EPISODES_IN_FLIGHT_PER_CONNECTION)
         tasks: set[asyncio.Task[None]] = set()
+
+        async def admit(line: bytes) -> tuple[Parsed | list[Parsed], int]:
+            """Parse a line and wait until its episodes fit the connection's allowance."""
+            parsed = parse_line(line, self.variant)
+            weight = line_weight(parsed)
+            for _ in range(weight):
+                await in_flight.acquire()
+            return parsed, weight
 
         async def send(data: bytes) -> None:
             async with write_lock:
                 writer.write(data)
                 await writer.drain()
 
-        async def answer(line: bytes) -> None:
+        async def answer(parsed: Parsed | list[Parsed], weight: int) -> None:
             try:
-                await send(await self._answer_line(line))
+                await send(await self._answer_line(parsed))
             except (ConnectionError, OSError):
                 pass  # the client left; its other replies fail the same way
             finally:
-                in_flight.release()
+                for _ in range(weight):
+                    in_flight.release()
 
         try:
             while True:
@@ -644,8 +663,7 @@ class PushServer:
                 except asyncio.IncompleteReadError as eof:
                     line = eof.partial  # a last line without its newline still counts
                     if line.strip():
-                        await in_flight.acquire()
-                        await answer(line)
+                        await answer(*await admit(line))
                     break
                 except asyncio.LimitOverrunError:
                     # The rest of the line is unread, so no later byte can be framed: say
@@ -660,8 +678,7 @@ class PushServer:
                     break
                 if not line.strip():
                     continue  # blank lines are keep-alives, not requests
-                await in_flight.acquire()
-                task = asyncio.create_task(answer(line))
+                task = asyncio.create_task(answer(*await admit(line)))
                 tasks.add(task)
                 task.add_done_callback(tasks.discard)
             await asyncio.gather(*tasks)

@@ -336,6 +336,33 @@ def test_a_batch_is_answered_in_order_with_the_single_request_values(push3):
     assert push3.ask([]) == []
 
 
+def test_a_batch_line_counts_as_its_episodes_against_the_connection_allowance():
+    limit = pusher.MAX_EPISODES_IN_FLIGHT_PER_CONNECTION
+    request = pusher.EvalRequest(1, (0.0, 0.0, 1.0), (0.0, 0.0))
+    assert pusher.line_weight(request) == 1
+    assert pusher.line_weight([request] * 3) == 3
+    assert pusher.line_weight([]) == 1
+    # A batch beyond the allowance takes all of it (it runs alone) rather than waiting forever.
+    assert pusher.line_weight([request] * (10 * limit)) == limit
+
+
+def test_a_batch_larger_than_the_allowance_is_answered_while_other_lines_wait(push3_server):
+    limit = pusher.MAX_EPISODES_IN_FLIGHT_PER_CONNECTION
+    connection = push3_server.connect()
+    big = [{"id": i, "x": [2.0, -1.0, 1.0 + i % 7]} for i in range(limit + 6)]
+    connection.send_line(json.dumps(big).encode())
+    connection.send_line(json.dumps({"id": "after", "x": [2.0, -1.0, 2.0]}).encode())
+    first, second = connection.read_reply(), connection.read_reply()
+    replies = {"batch": first, "single": second} if isinstance(first, list) else {
+        "batch": second,
+        "single": first,
+    }
+    assert [r["id"] for r in replies["batch"]] == list(range(limit + 6))
+    assert all(isinstance(r["value"], float) for r in replies["batch"])
+    assert replies["single"]["id"] == "after"
+    connection.close()
+
+
 def test_noise_field_is_optional_and_zero_noise_is_no_noise(push3):
     plain = push3.ask({"id": 1, "x": REFERENCE_PUSH3_X})["value"]
     zero = push3.ask({"id": 2, "x": REFERENCE_PUSH3_X, "noise": [0.0, 0.0]})["value"]
