@@ -6,9 +6,13 @@
 //! - [`group_commit`]: one fsync for every write acknowledged meanwhile, across studies.
 //! - [`health`]: gRPC health that turns NOT_SERVING while the store cannot flush.
 //! - [`spec`]: validation of study specs at the edge, and their engine view.
-//! - [`service`]: the Optimizer service: trial state machine, leases, affinity.
+//! - [`service`]: the Optimizer service: validation, locking, the store and the model around
+//!   each call.
+//! - [`trials`]: the trial state machine (leases, affinity, reports, heartbeats) as pure
+//!   functions.
 //! - [`model_cache`]: which model a call uses; detached single-flight refits, conditioning
 //!   for BACKGROUND studies, memory-bounded eviction.
+//! - [`paging`]: page tokens, page sizes and ListTrials' state filter.
 //! - [`points`]: parameter maps ↔ engine points, trials → the engine's dataset.
 //! - [`error`]: the one error type and its mapping to gRPC status codes.
 //! - [`run`]: wires the service, auth, limits, reflection and health into a tonic server and
@@ -21,10 +25,12 @@ pub mod error;
 pub mod group_commit;
 pub mod health;
 pub mod model_cache;
+pub mod paging;
 pub mod points;
 pub mod service;
 pub mod spec;
 pub mod store;
+pub mod trials;
 
 use service::{Limits, OptimizerService};
 use std::future::Future;

@@ -26,9 +26,11 @@
 
 use crate::error::ServiceError;
 use crate::model_cache::{blocking, CachedModel, CpuPool, EngineParts, ModelCache};
+use crate::paging::{decode_page_token, encode_page_token, page_size, state_filter};
 use crate::points::{dataset, parameters_map, pending_points, sorted, user_point};
 use crate::spec;
 use crate::store::{Store, StudyRecord};
+use crate::trials::{self, expire, timestamp, HeartbeatEffect, ReportEffect};
 use robopt_engine::rng::{stage_rng, Stage};
 use robopt_engine::space::{SearchSpace, UnitPoint, UserPoint};
 use robopt_engine::strategy::ProposalContext;
@@ -36,7 +38,7 @@ use robopt_proto::v1 as pb;
 use std::collections::{HashMap, HashSet};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, SystemTime};
 use tonic::{Request, Response, Status};
 
 /// Limits that keep one client from exhausting the server.
@@ -67,7 +69,6 @@ impl Default for Limits {
     }
 }
 
-const DEFAULT_PAGE_SIZE: u32 = 100;
 const MAX_WORKER_ID_BYTES: usize = 256;
 /// Longest failure reason a report may carry: a message, not a log.
 const MAX_FAILURE_REASON_BYTES: usize = 4096;
@@ -95,33 +96,10 @@ pub struct OptimizerService {
     create_lock: Arc<tokio::sync::Mutex<()>>,
 }
 
-/// Current time as a protobuf timestamp.
-fn timestamp(time: SystemTime) -> prost_types::Timestamp {
-    let since = time.duration_since(UNIX_EPOCH).unwrap_or_default();
-    prost_types::Timestamp { seconds: since.as_secs() as i64, nanos: since.subsec_nanos() as i32 }
-}
-
-fn to_system_time(ts: &prost_types::Timestamp) -> SystemTime {
-    UNIX_EPOCH + Duration::new(ts.seconds.max(0) as u64, ts.nanos.clamp(0, 999_999_999) as u32)
-}
-
-/// Applies lease expiry: a PENDING trial past its lease is STALE. Returns whether it changed.
-fn expire(trial: &mut pb::Trial, now: SystemTime) -> bool {
-    let expired = trial.state == pb::TrialState::Pending as i32
-        && trial.lease_expire_time.as_ref().is_some_and(|ts| to_system_time(ts) <= now);
-    if expired {
-        trial.state = pb::TrialState::Stale as i32;
-    }
-    expired
-}
-
-fn outcome_description(trial: &pb::Trial) -> String {
-    match trial.value {
-        Some(value) if trial.state == pb::TrialState::Completed as i32 => {
-            format!("COMPLETED with value {value}")
-        }
-        _ => format!("FAILED with reason {:?}", trial.failure_reason),
-    }
+/// How long a trial's lease lasts in this study (Suggest and Heartbeat grant it).
+fn lease(record: &StudyRecord) -> Duration {
+    let seconds = record.spec.as_ref().and_then(|s| s.lease_seconds).unwrap_or(spec::DEFAULT_LEASE_SECONDS);
+    Duration::from_secs(u64::from(seconds))
 }
 
 fn check_metadata(metadata: &HashMap<String, String>) -> Result<(), ServiceError> {
@@ -176,74 +154,6 @@ fn midpoint(parameter: &robopt_engine::space::Parameter) -> f64 {
         ParameterKind::Double { min, max, .. } => 0.5 * (min + max),
         ParameterKind::Integer { min, max } => 0.5 * (min + max) as f64,
     }
-}
-
-/// Trial states a ListTrials asks for, as a bit set: a constant-time check per trial,
-/// whatever the request's list length.
-#[derive(Debug, Clone, Copy)]
-struct StateFilter(u32);
-
-impl StateFilter {
-    fn admits(self, state: i32) -> bool {
-        self.0 == 0 || (0..32).contains(&state) && self.0 & (1 << state) != 0
-    }
-}
-
-/// At most this many entries in ListTrials' `states` (there are four states; repeats are
-/// harmless, thousands are not).
-const MAX_STATE_FILTERS: usize = 16;
-
-fn state_filter(states: &[i32]) -> Result<StateFilter, ServiceError> {
-    if states.len() > MAX_STATE_FILTERS {
-        return Err(ServiceError::InvalidArgument(format!(
-            "states: {} entries; at most {MAX_STATE_FILTERS} (name each state once)",
-            states.len()
-        )));
-    }
-    let mut mask = 0;
-    for &state in states {
-        match pb::TrialState::try_from(state) {
-            // UNSPECIFIED is accepted and, as documented, matches nothing.
-            Ok(_) => mask |= 1 << state,
-            _ => {
-                return Err(ServiceError::InvalidArgument(format!(
-                    "states: unknown state {state}; use PENDING, COMPLETED, FAILED or STALE"
-                )))
-            }
-        }
-    }
-    Ok(StateFilter(mask))
-}
-
-fn decode_page_token(token: &str) -> Result<Option<String>, ServiceError> {
-    if token.is_empty() {
-        return Ok(None);
-    }
-    let invalid = || {
-        ServiceError::InvalidArgument(format!("page_token {token:?} is not a token this server issued; pass the previous response's next_page_token, or empty for the first page"))
-    };
-    // Tokens are hex: anything else (multi-byte UTF-8 above all, which byte slicing would
-    // split inside a character) is refused before it is sliced.
-    if !token.len().is_multiple_of(2) || !token.bytes().all(|b| b.is_ascii_hexdigit()) {
-        return Err(invalid());
-    }
-    let bytes: Result<Vec<u8>, _> =
-        (0..token.len()).step_by(2).map(|i| u8::from_str_radix(&token[i..i + 2], 16)).collect();
-    String::from_utf8(bytes.map_err(|_| invalid())?).map(Some).map_err(|_| invalid())
-}
-
-fn encode_page_token(value: &str) -> String {
-    value.bytes().map(|b| format!("{b:02x}")).collect()
-}
-
-fn page_size(requested: u32, limits: &Limits) -> Result<usize, ServiceError> {
-    if requested > limits.max_page_size {
-        return Err(ServiceError::InvalidArgument(format!(
-            "page_size {requested} exceeds the limit {}",
-            limits.max_page_size
-        )));
-    }
-    Ok(if requested == 0 { DEFAULT_PAGE_SIZE } else { requested } as usize)
 }
 
 impl OptimizerService {
@@ -432,8 +342,7 @@ impl OptimizerService {
         let count = request.count as usize;
         let record = self.load(&request.study)?;
         let parts = EngineParts::of(&record)?;
-        let spec = record.spec.clone().unwrap_or_default();
-        let lease = Duration::from_secs(u64::from(spec.lease_seconds.unwrap_or(spec::DEFAULT_LEASE_SECONDS)));
+        let lease = lease(&record);
         let state = self.state(record.id);
 
         // Affinity first: a worker that still holds trials gets them back without a model.
@@ -453,25 +362,8 @@ impl OptimizerService {
         // index holds them, so this reads a handful of trials, not the whole study.
         let now = SystemTime::now();
         let mut trials = self.store.pending_trials(record.id)?;
-        let lease_expire_time = Some(timestamp(now + lease));
-        let mut changed: Vec<pb::Trial> = Vec::new();
-        for trial in &mut trials {
-            if expire(trial, now) {
-                changed.push(trial.clone());
-            }
-        }
-        let mut leased: Vec<pb::Trial> = Vec::new();
-        for trial in &mut trials {
-            if leased.len() < count
-                && trial.state == pb::TrialState::Pending as i32
-                && trial.worker_id == request.worker_id
-            {
-                trial.lease_expire_time = lease_expire_time;
-                leased.push(trial.clone());
-            }
-        }
-        changed.retain(|t| !leased.iter().any(|l| l.id == t.id));
-        changed.extend(leased.iter().cloned());
+        let trials::Renewal { mut leased, mut changed } =
+            trials::expire_and_renew(&mut trials, &request.worker_id, count, now, lease);
         let need = count - leased.len();
         if need > 0 {
             if record.trial_count() + need as u64 > self.limits.max_trials_per_study {
@@ -514,18 +406,16 @@ impl OptimizerService {
                 }
             };
             let space = &parts.space;
-            let create_time = Some(timestamp(now));
             for point in points {
-                let trial = pb::Trial {
-                    id: record.next_trial_id,
-                    study: record.name.clone(),
-                    state: pb::TrialState::Pending as i32,
-                    parameters: parameters_map(space, &space.to_user(&point)),
-                    worker_id: request.worker_id.clone(),
-                    lease_expire_time,
-                    create_time,
-                    ..Default::default()
-                };
+                let parameters = parameters_map(space, &space.to_user(&point));
+                let trial = trials::new_pending(
+                    record.next_trial_id,
+                    &record.name,
+                    parameters,
+                    &request.worker_id,
+                    now,
+                    lease,
+                );
                 record.next_trial_id += 1;
                 leased.push(trial.clone());
                 changed.push(trial);
@@ -605,35 +495,19 @@ impl OptimizerService {
         let state = self.state(record.id);
         let guard = state.mutation.lock().await;
         let record = self.reload(&request.study, record.id)?;
-        let mut trial = self.store.trial(record.id, request.trial_id)?.ok_or_else(|| {
+        let trial = self.store.trial(record.id, request.trial_id)?.ok_or_else(|| {
             ServiceError::TrialNotFound { study: record.name.clone(), trial_id: request.trial_id }
         })?;
-        let now = SystemTime::now();
-        if expire(&mut trial, now) {
-            self.commit_and_flush(&record, std::slice::from_ref(&trial), guard).await?;
-            return Err(ServiceError::FailedPrecondition(format!(
-                "trial {} lease expired (it is STALE); report its result anyway, or ask Suggest for a new trial",
-                trial.id
-            )));
+        match trials::heartbeat(&trial, &request.worker_id, SystemTime::now(), lease(&record))? {
+            HeartbeatEffect::Renewed(trial) => {
+                self.commit_and_flush(&record, std::slice::from_ref(&trial), guard).await?;
+                Ok(trial)
+            }
+            HeartbeatEffect::Expired(stale, refusal) => {
+                self.commit_and_flush(&record, std::slice::from_ref(&stale), guard).await?;
+                Err(refusal)
+            }
         }
-        if trial.state != pb::TrialState::Pending as i32 {
-            return Err(ServiceError::FailedPrecondition(format!(
-                "trial {} is {}, not PENDING; only pending trials have leases",
-                trial.id,
-                pb::TrialState::try_from(trial.state).map(|s| s.as_str_name()).unwrap_or("UNKNOWN")
-            )));
-        }
-        if trial.worker_id != request.worker_id {
-            return Err(ServiceError::FailedPrecondition(format!(
-                "trial {} is leased to worker {:?}, not {:?}",
-                trial.id, trial.worker_id, request.worker_id
-            )));
-        }
-        let lease_seconds =
-            record.spec.as_ref().and_then(|s| s.lease_seconds).unwrap_or(spec::DEFAULT_LEASE_SECONDS);
-        trial.lease_expire_time = Some(timestamp(now + Duration::from_secs(u64::from(lease_seconds))));
-        self.commit_and_flush(&record, std::slice::from_ref(&trial), guard).await?;
-        Ok(trial)
     }
 
     async fn report(&self, request: pb::ReportRequest) -> Result<pb::Trial, ServiceError> {
@@ -677,47 +551,34 @@ impl OptimizerService {
         let state = self.state(record.id);
         let guard = state.mutation.lock().await;
         let mut record = self.reload(&request.study, record.id)?;
-        let mut trial = self.store.trial(record.id, request.trial_id)?.ok_or_else(|| {
+        let trial = self.store.trial(record.id, request.trial_id)?.ok_or_else(|| {
             ServiceError::TrialNotFound { study: record.name.clone(), trial_id: request.trial_id }
         })?;
-        let (state_after, value, failure_reason) = match &outcome {
-            pb::report_request::Outcome::Value(v) => (pb::TrialState::Completed, Some(*v), String::new()),
-            pb::report_request::Outcome::Failure(f) => (pb::TrialState::Failed, None, f.reason.clone()),
-        };
-        let finished =
-            trial.state == pb::TrialState::Completed as i32 || trial.state == pb::TrialState::Failed as i32;
-        if finished {
-            let identical = trial.state == state_after as i32
-                && trial.value.map(f64::to_bits) == value.map(f64::to_bits)
-                && trial.failure_reason == failure_reason
-                && trial.executed_parameters == request.executed_parameters
-                && trial.metadata == request.metadata;
-            drop(guard);
-            return if identical {
+        let effect = trials::report(
+            &trial,
+            &outcome,
+            &request.executed_parameters,
+            &request.metadata,
+            SystemTime::now(),
+        );
+        match effect {
+            Ok(ReportEffect::Finish { trial, completes }) => {
+                if completes {
+                    record.completed_count += 1;
+                    record.data_version += 1;
+                }
+                self.commit_and_flush(&record, std::slice::from_ref(&trial), guard).await?;
+                Ok(trial)
+            }
+            Ok(ReportEffect::Retry(trial)) => {
+                drop(guard);
                 // The first call's write may still be on its way to disk: this reply, too,
                 // promises durability.
                 self.store.flush().await?;
                 Ok(trial)
-            } else {
-                Err(ServiceError::ConflictingReport {
-                    study: record.name.clone(),
-                    trial_id: trial.id,
-                    stored: outcome_description(&trial),
-                })
-            };
+            }
+            Err(conflict) => Err(conflict),
         }
-        trial.state = state_after as i32;
-        trial.value = value;
-        trial.failure_reason = failure_reason;
-        trial.executed_parameters = request.executed_parameters;
-        trial.metadata = request.metadata;
-        trial.complete_time = Some(timestamp(SystemTime::now()));
-        if value.is_some() {
-            record.completed_count += 1;
-            record.data_version += 1;
-        }
-        self.commit_and_flush(&record, std::slice::from_ref(&trial), guard).await?;
-        Ok(trial)
     }
 
     async fn add_trials(&self, request: pb::AddTrialsRequest) -> Result<Vec<pb::Trial>, ServiceError> {
