@@ -54,7 +54,79 @@ impl Dataset {
     pub fn best_index(&self) -> Option<usize> {
         self.observations.iter().enumerate().min_by(|a, b| a.1.y.total_cmp(&b.1.y)).map(|(idx, _)| idx)
     }
+
+    /// The observations a model of this data is fitted to, as indices in trial order: all of
+    /// them up to [`MODEL_MAX_OBSERVATIONS`]. Beyond it, the data is cut into epochs of
+    /// [`MODEL_SUBSET_SLACK`] trials: at each epoch's start the first n₀ observations are
+    /// reduced to [`MODEL_SUBSET_BASE`] by [`Dataset::model_subset`], and every later
+    /// observation joins until the next epoch. So the model sees 200–299 points whatever n,
+    /// and within an epoch new data only joins, which keeps conditioning a fitted model on a
+    /// report, and carrying its moments forward, as cheap as for a small study.
+    ///
+    /// Why a subset and not all points: a GP costs O(n³) per hyperparameter sample to fit and
+    /// O(n²) per prediction, and robopt keeps moments of n × (candidates × sigma points); at
+    /// n = 1 000 a slice-sampled refit takes minutes and a study's moments a gigabyte.
+    pub fn model_observations(&self) -> Vec<usize> {
+        let n = self.observations.len();
+        if n < MODEL_MAX_OBSERVATIONS {
+            return (0..n).collect();
+        }
+        let epoch_start =
+            MODEL_MAX_OBSERVATIONS + (n - MODEL_MAX_OBSERVATIONS) / MODEL_SUBSET_SLACK * MODEL_SUBSET_SLACK;
+        let head = Dataset { observations: self.observations[..epoch_start].to_vec() };
+        let mut kept = head.model_subset(MODEL_SUBSET_BASE);
+        kept.extend(epoch_start..n);
+        kept
+    }
+
+    /// `max` of the observations, as indices in trial order: the best half of `max` by value
+    /// (where the incumbent, the recommendation and the acquisition's interest lie) and the
+    /// other half spread over the rest of the domain by farthest-point selection (so the model
+    /// still knows where it is bad). Deterministic: the same data gives the same subset.
+    pub fn model_subset(&self, max: usize) -> Vec<usize> {
+        let n = self.observations.len();
+        if n <= max {
+            return (0..n).collect();
+        }
+        let mut by_value: Vec<usize> = (0..n).collect();
+        by_value.sort_by(|&a, &b| self.observations[a].y.total_cmp(&self.observations[b].y).then(a.cmp(&b)));
+        let best = max / 2;
+        let mut chosen = vec![false; n];
+        let mut nearest = vec![f64::INFINITY; n];
+        let take = |index: usize, chosen: &mut [bool], nearest: &mut [f64]| {
+            chosen[index] = true;
+            let centre = &self.observations[index].x.0;
+            for (other, distance) in nearest.iter_mut().enumerate() {
+                let d2: f64 =
+                    self.observations[other].x.0.iter().zip(centre).map(|(a, b)| (a - b) * (a - b)).sum();
+                *distance = distance.min(d2);
+            }
+        };
+        for &index in &by_value[..best] {
+            take(index, &mut chosen, &mut nearest);
+        }
+        for _ in best..max {
+            // The unchosen point farthest from everything chosen (ties: the earlier trial).
+            let far = (0..n)
+                .filter(|&i| !chosen[i])
+                .max_by(|&a, &b| nearest[a].total_cmp(&nearest[b]).then(b.cmp(&a)))
+                .expect("fewer chosen than observations");
+            take(far, &mut chosen, &mut nearest);
+        }
+        (0..n).filter(|&i| chosen[i]).collect()
+    }
 }
+
+/// Studies with fewer completed trials are modelled whole; larger ones by
+/// [`Dataset::model_observations`], which never gives the model this many. 300 (d = 4, this
+/// repository's 2-core machine): a slice-sampled refit on ≤ 300 points takes seconds in the
+/// background and a Suggest stays near its n = 200 cost; chosen by the latency measurements
+/// in docs/performance.md, not by quality on any benchmark.
+pub const MODEL_MAX_OBSERVATIONS: usize = 300;
+/// What a large study's data is reduced to at the start of each epoch.
+pub const MODEL_SUBSET_BASE: usize = 200;
+/// Trials per epoch: observations that join the subset before it is chosen again.
+pub const MODEL_SUBSET_SLACK: usize = MODEL_MAX_OBSERVATIONS - MODEL_SUBSET_BASE;
 
 /// What a proposal must know beyond the fitted data.
 #[derive(Debug, Clone, Copy)]
@@ -293,6 +365,69 @@ pub fn uniform_point(dim: usize, rng: &mut EngineRng) -> UnitPoint {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn dataset(points: &[(Vec<f64>, f64)]) -> Dataset {
+        Dataset {
+            observations: points
+                .iter()
+                .map(|(x, y)| Observation { x: UnitPoint(x.clone()), y: *y, executed: None })
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn a_small_study_is_modelled_whole_and_a_large_one_by_its_best_and_a_spread() {
+        let small = dataset(&[(vec![0.1], 3.0), (vec![0.5], 1.0)]);
+        assert_eq!(small.model_subset(2), [0, 1]);
+        // 500 good points packed near 0.2, then 10 poor ones spread over the rest.
+        let mut points: Vec<(Vec<f64>, f64)> =
+            (0..500).map(|i| (vec![0.2 + 1e-4 * i as f64, 0.2], -(i as f64))).collect();
+        points.extend((0..10).map(|k| (vec![0.5 + 0.05 * k as f64, 0.9 - 0.08 * k as f64], 10.0 + k as f64)));
+        let data = dataset(&points);
+        let subset = data.model_subset(40);
+        assert_eq!(subset.len(), 40);
+        assert!(subset.windows(2).all(|w| w[0] < w[1]), "trial order, no repeats");
+        // The best 20 by value (the last 20 of the cluster) are all in.
+        assert!((480..500).all(|i| subset.contains(&i)));
+        // Farthest-point selection finds every far point before more of the cluster.
+        assert!((500..510).all(|i| subset.contains(&i)), "{subset:?}");
+        assert_eq!(data.model_subset(40), subset, "deterministic");
+    }
+
+    #[test]
+    fn a_large_study_is_reduced_once_per_epoch_and_new_data_only_joins_within_one() {
+        let points: Vec<(Vec<f64>, f64)> = crate::sobol::points(2, 0, 700)
+            .into_iter()
+            .map(|p| {
+                let y = (p.0[0] - 0.3).powi(2) + (p.0[1] - 0.6).powi(2);
+                (p.0, y)
+            })
+            .collect();
+        let data = dataset(&points);
+        let upto = |n: usize| Dataset { observations: data.observations[..n].to_vec() }.model_observations();
+        assert_eq!(upto(MODEL_MAX_OBSERVATIONS - 1), (0..MODEL_MAX_OBSERVATIONS - 1).collect::<Vec<_>>());
+        let mut previous = upto(MODEL_MAX_OBSERVATIONS);
+        assert_eq!(previous.len(), MODEL_SUBSET_BASE);
+        for n in MODEL_MAX_OBSERVATIONS + 1..=700 {
+            let kept = upto(n);
+            assert!(
+                (MODEL_SUBSET_BASE..MODEL_MAX_OBSERVATIONS).contains(&kept.len()),
+                "n = {n}: {}",
+                kept.len()
+            );
+            assert!(kept.windows(2).all(|w| w[0] < w[1]));
+            let new_epoch = (n - MODEL_MAX_OBSERVATIONS).is_multiple_of(MODEL_SUBSET_SLACK);
+            if !new_epoch {
+                assert_eq!(
+                    &kept[..previous.len()],
+                    &previous[..],
+                    "n = {n}: within an epoch data only joins"
+                );
+                assert_eq!(kept.last(), Some(&(n - 1)), "and the newest observation is in");
+            }
+            previous = kept;
+        }
+    }
     use crate::rng::{stage_rng, Stage};
     use crate::space::{Parameter, ParameterKind, Scale};
 

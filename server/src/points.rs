@@ -2,7 +2,7 @@
 //! as the engine's [`Dataset`].
 
 use robopt_engine::space::{SearchSpace, UnitPoint, UserPoint};
-use robopt_engine::strategy::{Dataset, Observation};
+use robopt_engine::strategy::{Dataset, Observation, MODEL_MAX_OBSERVATIONS};
 use robopt_proto::v1 as pb;
 use std::collections::{HashMap, HashSet};
 
@@ -55,9 +55,21 @@ pub fn sorted<'a>(names: &HashSet<&'a str>) -> Vec<&'a str> {
     names
 }
 
-/// The completed data of a study as the engine sees it (minimization oriented), with the
-/// trial id of each observation.
+/// The completed data of a study as the engine's model sees it (minimization oriented), with
+/// the trial id of each observation. From [`MODEL_MAX_OBSERVATIONS`] completed trials on that
+/// is the engine's [`Dataset::model_observations`] of them, so a 5 000-trial study costs what
+/// a 300-trial one does.
 pub fn dataset(space: &SearchSpace, maximize: bool, trials: &[pb::Trial]) -> (Dataset, Vec<u64>) {
+    let (data, ids) = all_completed(space, maximize, trials);
+    if data.observations.len() < MODEL_MAX_OBSERVATIONS {
+        return (data, ids);
+    }
+    let keep = data.model_observations();
+    let observations = keep.iter().map(|&i| data.observations[i].clone()).collect();
+    (Dataset { observations }, keep.iter().map(|&i| ids[i]).collect())
+}
+
+fn all_completed(space: &SearchSpace, maximize: bool, trials: &[pb::Trial]) -> (Dataset, Vec<u64>) {
     let mut data = Dataset::default();
     let mut ids = Vec::new();
     for trial in trials {
