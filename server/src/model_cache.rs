@@ -23,6 +23,7 @@ use crate::store::{Store, StudyRecord};
 use robopt_engine::config::StrategyKind;
 use robopt_engine::rng::{stage_rng, Stage};
 use robopt_engine::space::SearchSpace;
+use robopt_engine::strategy::MODEL_MAX_OBSERVATIONS;
 use robopt_engine::strategy::{build_strategy, FittedModel, Strategy, WarmStart};
 use robopt_proto::v1 as pb;
 use std::collections::HashMap;
@@ -49,8 +50,11 @@ pub struct CachedModel {
 /// far behind serves proposals from outdated length scales and noise; with evaluations
 /// faster than a refit (the quick suite's native problems) an unbounded lag measurably hurt
 /// push4. Evaluations slower than a refit (robots, simulators) never reach the bound.
+///
+/// The bound is relative to what the model sees: a large study's model holds at most
+/// [`MODEL_MAX_OBSERVATIONS`] of its trials, so 5 000 trials do not license 250 reports of lag.
 pub fn max_staleness(completed: u64) -> u64 {
-    (completed / 20).max(1)
+    (completed.min(MODEL_MAX_OBSERVATIONS as u64) / 20).max(1)
 }
 
 /// What the engine needs to know about a study, decoded once from its stored spec.
