@@ -12,7 +12,7 @@ use std::thread::JoinHandle;
 use tokio::sync::watch;
 
 /// Outcome of the newest finished flush: the highest ticket it covered, and its error.
-pub type Flushed = (u64, Option<String>);
+type Flushed = (u64, Option<String>);
 
 #[derive(Default)]
 struct Requests {
@@ -26,6 +26,9 @@ struct Shared {
     requests: Mutex<Requests>,
     wake: Condvar,
     flushed: watch::Sender<Flushed>,
+    /// The newest flush's error, changed only when flushes start or stop failing, so a
+    /// health watcher wakes on transitions, not on every flush.
+    failing: watch::Sender<Option<String>>,
 }
 
 /// Hands out tickets and runs the flusher thread. Dropping the last handle stops the thread
@@ -63,7 +66,8 @@ impl GroupCommit {
     /// Starts the flusher around `flush`.
     pub fn start_with(flush: FlushFn) -> std::io::Result<Self> {
         let (flushed, _) = watch::channel((0, None));
-        let shared = Arc::new(Shared { requests: Mutex::default(), wake: Condvar::new(), flushed });
+        let (failing, _) = watch::channel(None);
+        let shared = Arc::new(Shared { requests: Mutex::default(), wake: Condvar::new(), flushed, failing });
         let for_thread = Arc::clone(&shared);
         let thread = std::thread::Builder::new()
             .name("sled-flusher".into())
@@ -92,10 +96,10 @@ impl GroupCommit {
         }
     }
 
-    /// The error of the newest finished flush (`None` once a flush succeeds again): what the
-    /// server's health reports.
-    pub fn last_error(&self) -> watch::Receiver<Flushed> {
-        self.shared.flushed.subscribe()
+    /// The error of the newest finished flush (`None` once a flush succeeds again), updated
+    /// only when that changes between failing and not: what the server's health reports.
+    pub fn failing(&self) -> watch::Receiver<Option<String>> {
+        self.shared.failing.subscribe()
     }
 }
 
@@ -115,6 +119,13 @@ fn flusher(shared: &Shared, mut flush: FlushFn) {
         // Every ticket up to `target` was taken after its writes: this flush covers them.
         let error = flush().err();
         covered = target;
+        shared.failing.send_if_modified(|failing| {
+            let changed = failing.is_some() != error.is_some();
+            if changed {
+                failing.clone_from(&error);
+            }
+            changed
+        });
         shared.flushed.send_replace((covered, error));
     }
 }

@@ -28,18 +28,18 @@ pub async fn set_all(reporter: &HealthReporter, status: ServingStatus) {
 /// Follows the store's flush outcomes and probes it every `probe_every`, keeping `reporter`
 /// in step. Runs until the store's flusher stops; abort it at shutdown.
 pub async fn follow_storage(store: Store, reporter: HealthReporter, probe_every: Duration) {
-    let mut outcomes = store.flush_outcomes();
+    let mut failures = store.flush_failures();
     let mut probe = tokio::time::interval(probe_every);
     probe.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let mut serving = true;
     loop {
         let fault = tokio::select! {
             _ = probe.tick() => store.probe().await.err().map(|err| err.to_string()),
-            changed = outcomes.changed() => {
+            changed = failures.changed() => {
                 if changed.is_err() {
                     return;
                 }
-                outcomes.borrow_and_update().1.clone()
+                failures.borrow_and_update().clone()
             }
         };
         match (serving, fault) {

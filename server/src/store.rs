@@ -11,7 +11,7 @@
 //! The store does no locking of its own beyond sled's: the service serializes mutations of
 //! one study with a per-study lock, so transactions never race within a study.
 
-use crate::group_commit::{Flushed, GroupCommit};
+use crate::group_commit::GroupCommit;
 use robopt_proto::v1 as pb;
 use sled::transaction::{TransactionError, Transactional};
 use std::path::Path;
@@ -209,10 +209,10 @@ impl Store {
         self.flush().await
     }
 
-    /// Follows the outcome of every flush (the error of the newest, `None` once one
-    /// succeeds), so health can turn NOT_SERVING on the first failed write, not the next probe.
-    pub fn flush_outcomes(&self) -> tokio::sync::watch::Receiver<Flushed> {
-        self.commits.last_error()
+    /// Follows whether flushes fail (the first failure's error, `None` once one succeeds
+    /// again), so health can turn NOT_SERVING on the first failed write, not the next probe.
+    pub fn flush_failures(&self) -> tokio::sync::watch::Receiver<Option<String>> {
+        self.commits.failing()
     }
 
     /// The study named `name`, if any.
