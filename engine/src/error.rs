@@ -4,9 +4,6 @@
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum EngineError {
-    /// The study asked for a strategy this build of the engine does not provide.
-    #[error("strategy {0} is not implemented by this server yet")]
-    StrategyUnavailable(String),
     /// A point with the wrong number of coordinates reached the engine.
     #[error("point has {got} coordinates; the study has {expected}")]
     DimensionMismatch {

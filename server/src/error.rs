@@ -41,9 +41,6 @@ pub enum ServiceError {
     /// A server limit was hit.
     #[error("{0}")]
     ResourceExhausted(String),
-    /// The study asked for something this server does not implement.
-    #[error("{0}")]
-    Unimplemented(String),
     /// The server is shutting down.
     #[error("server is shutting down; retry against another server or later")]
     ShuttingDown,
@@ -60,12 +57,7 @@ pub enum ServiceError {
 
 impl From<EngineError> for ServiceError {
     fn from(err: EngineError) -> Self {
-        match err {
-            EngineError::StrategyUnavailable(name) => ServiceError::Unimplemented(format!(
-                "strategy {name} is not implemented by this server yet; use SOBOL or RANDOM, or upgrade the server"
-            )),
-            other => ServiceError::Engine(other),
-        }
+        ServiceError::Engine(err)
     }
 }
 
@@ -80,7 +72,6 @@ impl From<ServiceError> for Status {
             }
             ServiceError::FailedPrecondition(_) => Status::failed_precondition(message),
             ServiceError::ResourceExhausted(_) => Status::resource_exhausted(message),
-            ServiceError::Unimplemented(_) => Status::unimplemented(message),
             ServiceError::ShuttingDown => Status::unavailable(message),
             ServiceError::Storage(err) => {
                 tracing::error!(error = %err, "storage failure");
@@ -105,7 +96,6 @@ mod tests {
     #[test]
     fn each_error_maps_to_its_status_code() {
         let cases = [
-            (ServiceError::from(EngineError::StrategyUnavailable("UBO".into())), tonic::Code::Unimplemented),
             (ServiceError::InvalidArgument("count".into()), tonic::Code::InvalidArgument),
             (ServiceError::StudyNotFound("s".into()), tonic::Code::NotFound),
             (ServiceError::TrialNotFound { study: "s".into(), trial_id: 3 }, tonic::Code::NotFound),

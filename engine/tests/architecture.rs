@@ -1,0 +1,60 @@
+//! ARCHITECTURE.md's invariants that a manifest can show: the engine does no I/O (no network,
+//! storage or async runtime among its dependencies), only the server touches sled, and
+//! evaluators reach the server only through the client library.
+
+use std::path::Path;
+
+/// The crate names in the `[dependencies]` table of `crate_dir/Cargo.toml` (not dev- or build-).
+fn dependencies(crate_dir: &str) -> Vec<String> {
+    let manifest = Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(crate_dir).join("Cargo.toml");
+    let text = std::fs::read_to_string(&manifest).unwrap_or_else(|e| panic!("{}: {e}", manifest.display()));
+    let mut in_table = false;
+    let mut names = Vec::new();
+    for line in text.lines().map(str::trim) {
+        if line.starts_with('[') {
+            in_table = line == "[dependencies]";
+            continue;
+        }
+        if in_table && !line.is_empty() && !line.starts_with('#') {
+            let name = line.split(['=', '.', ' ']).next().unwrap_or_default();
+            names.push(name.to_string());
+        }
+    }
+    assert!(!names.is_empty() || crate_dir == "pushworld", "{crate_dir} lists no dependencies: parse error?");
+    names
+}
+
+#[test]
+fn the_engine_depends_on_no_network_storage_or_runtime_crate() {
+    let forbidden = [
+        "tonic",
+        "prost",
+        "prost-types",
+        "tokio",
+        "sled",
+        "hyper",
+        "tower",
+        "robopt-proto",
+        "robopt-server",
+        "robopt-client",
+        "tracing",
+    ];
+    let engine = dependencies("engine");
+    for name in forbidden {
+        assert!(!engine.contains(&name.to_string()), "engine depends on {name}: {engine:?}");
+    }
+}
+
+#[test]
+fn only_the_server_depends_on_sled_and_evaluators_reach_it_through_the_client() {
+    for crate_dir in ["engine", "proto", "client", "cli", "evaluators", "pushworld"] {
+        assert!(
+            !dependencies(crate_dir).contains(&"sled".to_string()),
+            "{crate_dir} depends on sled directly"
+        );
+    }
+    assert!(dependencies("server").contains(&"sled".to_string()), "the parser found the server's sled");
+    let evaluators = dependencies("evaluators");
+    assert!(!evaluators.contains(&"robopt-server".to_string()), "evaluators link the server: {evaluators:?}");
+    assert!(evaluators.contains(&"robopt-client".to_string()));
+}
