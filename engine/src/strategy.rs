@@ -73,8 +73,7 @@ impl Dataset {
         }
         let epoch_start =
             MODEL_MAX_OBSERVATIONS + (n - MODEL_MAX_OBSERVATIONS) / MODEL_SUBSET_SLACK * MODEL_SUBSET_SLACK;
-        let head = Dataset { observations: self.observations[..epoch_start].to_vec() };
-        let mut kept = head.model_subset(MODEL_SUBSET_BASE);
+        let mut kept = subset(&self.observations[..epoch_start], MODEL_SUBSET_BASE);
         kept.extend(epoch_start..n);
         kept
     }
@@ -84,37 +83,41 @@ impl Dataset {
     /// other half spread over the rest of the domain by farthest-point selection (so the model
     /// still knows where it is bad). Deterministic: the same data gives the same subset.
     pub fn model_subset(&self, max: usize) -> Vec<usize> {
-        let n = self.observations.len();
-        if n <= max {
-            return (0..n).collect();
-        }
-        let mut by_value: Vec<usize> = (0..n).collect();
-        by_value.sort_by(|&a, &b| self.observations[a].y.total_cmp(&self.observations[b].y).then(a.cmp(&b)));
-        let best = max / 2;
-        let mut chosen = vec![false; n];
-        let mut nearest = vec![f64::INFINITY; n];
-        let take = |index: usize, chosen: &mut [bool], nearest: &mut [f64]| {
-            chosen[index] = true;
-            let centre = &self.observations[index].x.0;
-            for (other, distance) in nearest.iter_mut().enumerate() {
-                let d2: f64 =
-                    self.observations[other].x.0.iter().zip(centre).map(|(a, b)| (a - b) * (a - b)).sum();
-                *distance = distance.min(d2);
-            }
-        };
-        for &index in &by_value[..best] {
-            take(index, &mut chosen, &mut nearest);
-        }
-        for _ in best..max {
-            // The unchosen point farthest from everything chosen (ties: the earlier trial).
-            let far = (0..n)
-                .filter(|&i| !chosen[i])
-                .max_by(|&a, &b| nearest[a].total_cmp(&nearest[b]).then(b.cmp(&a)))
-                .expect("fewer chosen than observations");
-            take(far, &mut chosen, &mut nearest);
-        }
-        (0..n).filter(|&i| chosen[i]).collect()
+        subset(&self.observations, max)
     }
+}
+
+/// [`Dataset::model_subset`] of a slice of observations (no copy of them).
+fn subset(observations: &[Observation], max: usize) -> Vec<usize> {
+    let n = observations.len();
+    if n <= max {
+        return (0..n).collect();
+    }
+    let mut by_value: Vec<usize> = (0..n).collect();
+    by_value.sort_by(|&a, &b| observations[a].y.total_cmp(&observations[b].y).then(a.cmp(&b)));
+    let best = max / 2;
+    let mut chosen = vec![false; n];
+    let mut nearest = vec![f64::INFINITY; n];
+    let take = |index: usize, chosen: &mut [bool], nearest: &mut [f64]| {
+        chosen[index] = true;
+        let centre = &observations[index].x.0;
+        for (other, distance) in nearest.iter_mut().enumerate() {
+            let d2: f64 = observations[other].x.0.iter().zip(centre).map(|(a, b)| (a - b) * (a - b)).sum();
+            *distance = distance.min(d2);
+        }
+    };
+    for &index in &by_value[..best] {
+        take(index, &mut chosen, &mut nearest);
+    }
+    for _ in best..max {
+        // The unchosen point farthest from everything chosen (ties: the earlier trial).
+        let far =
+            (0..n).filter(|&i| !chosen[i]).max_by(|&a, &b| nearest[a].total_cmp(&nearest[b]).then(b.cmp(&a)));
+        // There is always one: fewer than n are chosen.
+        let Some(far) = far else { break };
+        take(far, &mut chosen, &mut nearest);
+    }
+    (0..n).filter(|&i| chosen[i]).collect()
 }
 
 /// Studies with fewer completed trials are modelled whole; larger ones by

@@ -134,6 +134,17 @@ pub async fn blocking<T: Send + 'static>(
         .map_err(|err| ServiceError::Internal(format!("storage task failed: {err}")))?
 }
 
+/// The study's completed trials as the model's dataset ([`dataset`]), with their trial ids:
+/// a scan and decode of every trial, so on the blocking pool.
+pub async fn read_dataset(
+    store: &Store,
+    study_id: u64,
+    parts: &EngineParts,
+) -> Result<(robopt_engine::strategy::Dataset, Vec<u64>), ServiceError> {
+    let (store, space, maximize) = (store.clone(), parts.space.clone(), parts.maximize);
+    blocking(move || Ok(dataset(&space, maximize, &store.trials(study_id)?))).await
+}
+
 /// Counters for tests and logs.
 #[derive(Debug, Default)]
 pub struct CacheStats {
@@ -351,10 +362,7 @@ impl ModelCache {
             }
         };
         // The trials are read after the record, so they hold at least its data.
-        let (store, study_id, space, maximize) =
-            (self.store.clone(), record.id, parts.space.clone(), parts.maximize);
-        let (data, trial_ids) =
-            blocking(move || Ok(dataset(&space, maximize, &store.trials(study_id)?))).await?;
+        let (data, trial_ids) = read_dataset(&self.store, record.id, parts).await?;
         let model = fitted.model.clone();
         let model = self.cpu.run(move || model.condition_on(&data)).await??;
         self.stats.conditionings.fetch_add(1, Ordering::Relaxed);
@@ -423,10 +431,7 @@ impl ModelCache {
         let version = record.data_version;
         let fail = |err: ServiceError| (version, err);
         let parts = EngineParts::of(&record).map_err(fail)?;
-        let store = self.store.clone();
-        let (space, maximize) = (parts.space.clone(), parts.maximize);
-        let (data, trial_ids) =
-            blocking(move || Ok(dataset(&space, maximize, &store.trials(study_id)?))).await.map_err(fail)?;
+        let (data, trial_ids) = read_dataset(&self.store, study_id, &parts).await.map_err(fail)?;
         let warm_start = slot.lock().warm_start.clone();
         let n_observations = data.observations.len() as u64;
         let span = tracing::info_span!("fit", study = %name, n_observations);

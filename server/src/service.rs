@@ -25,9 +25,9 @@
 //! the study persist it, so the stored state catches up at the next mutation.
 
 use crate::error::ServiceError;
-use crate::model_cache::{blocking, CachedModel, CpuPool, EngineParts, ModelCache};
+use crate::model_cache::{blocking, read_dataset, CachedModel, CpuPool, EngineParts, ModelCache};
 use crate::paging::{decode_page_token, encode_page_token, page_size, state_filter};
-use crate::points::{dataset, parameters_map, pending_points, sorted, user_point};
+use crate::points::{parameters_map, pending_points, sorted, user_point};
 use crate::spec;
 use crate::store::{Store, StudyRecord};
 use crate::trials::{self, expire, timestamp, HeartbeatEffect, ReportEffect};
@@ -222,10 +222,7 @@ impl OptimizerService {
         if cached.data_version >= record.data_version {
             return Ok(cached);
         }
-        let (store, study_id, space, maximize) =
-            (self.store.clone(), record.id, parts.space.clone(), parts.maximize);
-        let (data, trial_ids) =
-            blocking(move || Ok(dataset(&space, maximize, &store.trials(study_id)?))).await?;
+        let (data, trial_ids) = read_dataset(&self.store, record.id, parts).await?;
         let model = cached.model.clone();
         let model = self.cpu.run(move || model.condition_on(&data)).await??;
         Ok(CachedModel {
