@@ -167,7 +167,7 @@ mod tests {
         let spec_error = robopt_client::spec::parse_parameter("x=double:1:0").unwrap_err();
         assert_eq!(
             one_line(&anyhow::Error::new(spec_error), SERVER),
-            "INVALID_ARGUMENT: parameter \"x=double:1:0\": min 1 must be less than max 0"
+            "INVALID_ARGUMENT: parameter \"x=double:1:0\": min must be less than max, got [1, 0]"
         );
         assert_eq!(
             one_line(&usage("--value must be finite"), SERVER),

@@ -227,6 +227,14 @@ pub fn study_details(study: &pb::Study) -> String {
             Some(parameter_spec::Kind::Integer(range)) => {
                 vec!["int".to_string(), human_number(range.min), human_number(range.max), String::new()]
             }
+            Some(parameter_spec::Kind::Categorical(categorical)) => {
+                vec![
+                    format!("cat:{}", categorical.values.join(",")),
+                    String::new(),
+                    String::new(),
+                    String::new(),
+                ]
+            }
             None => vec!["?".to_string()],
         };
         table.push(std::iter::once(parameter.name.clone()).chain(row).collect());
@@ -258,7 +266,7 @@ pub fn trials_table(trials: &[pb::Trial], order: &[String]) -> String {
             trial.value.map(human_number).unwrap_or_default(),
         ];
         row.extend(
-            order.iter().map(|name| trial.parameters.get(name).map(|v| human_number(*v)).unwrap_or_default()),
+            order.iter().map(|name| parameter_cell(&trial.parameters, &trial.categories, name, human_number)),
         );
         row.push(trial.worker_id.clone());
         if any_pending {
@@ -309,7 +317,9 @@ pub fn trials_csv(trials: &[pb::Trial], order: &[String]) -> anyhow::Result<Stri
             timestamp(trial.lease_expire_time.as_ref(), true),
         ];
         record.extend(
-            order.iter().map(|name| trial.parameters.get(name).map(f64::to_string).unwrap_or_default()),
+            order
+                .iter()
+                .map(|name| parameter_cell(&trial.parameters, &trial.categories, name, |v| v.to_string())),
         );
         record.extend(
             executed_order
@@ -334,11 +344,25 @@ pub fn recommendation_details(recommendation: &pb::Recommendation, order: &[Stri
         ),
     ];
     for name in order {
-        if let Some(value) = recommendation.parameters.get(name) {
-            pairs.push((name.as_str(), human_number(*value)));
+        if recommendation.parameters.contains_key(name) || recommendation.categories.contains_key(name) {
+            pairs.push((
+                name.as_str(),
+                parameter_cell(&recommendation.parameters, &recommendation.categories, name, human_number),
+            ));
         }
     }
     key_values(&pairs)
+}
+
+/// A parameter's cell: its number, formatted by `format`, or its categorical value; empty when
+/// the trial has neither.
+fn parameter_cell(
+    parameters: &HashMap<String, f64>,
+    categories: &HashMap<String, String>,
+    name: &str,
+    format: impl Fn(f64) -> String,
+) -> String {
+    parameters.get(name).map(|v| format(*v)).or_else(|| categories.get(name).cloned()).unwrap_or_default()
 }
 
 #[cfg(test)]
@@ -468,6 +492,7 @@ id,state,value,failure_reason,worker_id,create_time,complete_time,lease_expire_t
                 "parameters": {"x": 0.125, "n": 10.0},
                 "failureReason": "robot fell over, twice",
                 "workerId": "w2",
+                "categories": {},
                 "executedParameters": {},
                 "metadata": {},
             }])
@@ -553,6 +578,7 @@ arm   UBO_BOLTZ  MAXIMIZE    2      12         10  2023-11-14T22:13:20Z
             observed_value: 0.1,
             method: "robust_incumbent".into(),
             robust_std_dev: Some(0.02),
+            categories: HashMap::new(),
         };
         let expected = "\
 trial:           7

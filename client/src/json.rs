@@ -252,6 +252,7 @@ mod tests {
                 "completeTime": "2023-11-14T22:13:20Z",
                 "executedParameters": {"x": 0.26},
                 "metadata": {},
+                "categories": {},
             })
         );
     }

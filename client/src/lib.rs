@@ -31,3 +31,7 @@ pub use error::ClientError;
 
 /// The generated API types, re-exported so callers need no direct `robopt-proto` dependency.
 pub use robopt_proto::v1 as pb;
+
+/// The fields an `INVALID_ARGUMENT` status names in its `google.rpc.BadRequest` details, so
+/// a caller can point at what to fix; and the type they come as.
+pub use robopt_proto::validate::{field_violations, FieldViolation};

@@ -1,31 +1,29 @@
 //! Building a [`StudySpec`] from what people type: `--param` strings, `k=v` lists and JSON
 //! spec files, with messages that say what to fix.
 //!
-//! The server validates every spec again and is the authority; these checks mirror the
-//! rules written in `optimizer.proto` so a typo is reported before any connection is made,
-//! and all at once ([`validate`] collects every violation, as the server does).
+//! [`validate`] runs the server's own checks (`robopt_proto::validate`, on the shared rules
+//! of robopt-rules), so a typo is reported before any connection is made, all at once and
+//! in the words the server would use.
 //!
 //! Parameter syntax (one dimension of the search space):
 //! ```text
 //! NAME=double:MIN:MAX          continuous, linear scale
 //! NAME=double:MIN:MAX:log      continuous, log scale (MIN > 0)
 //! NAME=int:MIN:MAX             integer, both bounds included
+//! NAME=cat:A,B,C               categorical: one of the listed values
 //! ```
 
-use std::collections::{HashMap, HashSet};
+use std::collections::HashMap;
 
 use robopt_proto::v1::{
-    parameter_spec, CreateStudyRequest, DoubleRange, IntegerRange, ParameterSpec, Scale, StudySpec,
+    parameter_spec, CategoricalSpec, CreateStudyRequest, DoubleRange, IntegerRange, ParameterSpec, Scale,
+    StudySpec,
 };
 
 use crate::json::{self, JsonError};
 
 /// The `--param` grammar, quoted in error messages.
-pub const PARAMETER_SYNTAX: &str = "NAME=double:MIN:MAX[:log] or NAME=int:MIN:MAX";
-
-/// Largest magnitude an integer bound may have: beyond 2⁵³ not every integer is a double,
-/// and trial parameters travel as doubles.
-const MAX_EXACT_INTEGER: f64 = 9_007_199_254_740_992.0;
+pub const PARAMETER_SYNTAX: &str = "NAME=double:MIN:MAX[:log], NAME=int:MIN:MAX or NAME=cat:A,B,C";
 
 /// What is wrong with a spec or a typed value. Every variant keeps the offending text.
 #[derive(Debug, thiserror::Error)]
@@ -50,9 +48,10 @@ pub enum SpecError {
     /// A JSON spec does not parse as a `StudySpec` (or a `CreateStudyRequest`).
     #[error("not a valid StudySpec in proto3 JSON")]
     Json(#[source] JsonError),
-    /// The spec parses but breaks the rules of `optimizer.proto`; every violation is listed.
-    #[error("invalid study spec: {}", .0.join("; "))]
-    Invalid(Vec<String>),
+    /// The spec parses but breaks the rules of `optimizer.proto`; every violation is listed
+    /// with the field to fix.
+    #[error("invalid study spec: {}", robopt_rules::describe(.0))]
+    Invalid(Vec<robopt_rules::FieldViolation>),
 }
 
 /// Parses one parameter in the `--param` syntax ([`PARAMETER_SYNTAX`]) and checks its range.
@@ -61,7 +60,18 @@ pub fn parse_parameter(input: &str) -> Result<ParameterSpec, SpecError> {
     let (name, definition) =
         input.split_once('=').ok_or_else(|| fail(format!("expected {PARAMETER_SYNTAX}")))?;
     let name = name.trim();
-    check_parameter_name(name).map_err(fail)?;
+    robopt_rules::parameter_name(name).map_err(fail)?;
+    if let Some((kind, list)) = definition.split_once(':') {
+        if is_categorical(kind.trim()) {
+            let values: Vec<String> = list.split(',').map(|v| v.trim().to_string()).collect();
+            let parameter = ParameterSpec {
+                name: name.to_string(),
+                kind: Some(parameter_spec::Kind::Categorical(CategoricalSpec { values })),
+            };
+            check_parameter_range(&parameter).map_err(fail)?;
+            return Ok(parameter);
+        }
+    }
     let fields: Vec<&str> = definition.split(':').map(str::trim).collect();
     let kind = match fields.as_slice() {
         [kind, min, max, rest @ ..] if is_double(kind) => {
@@ -87,7 +97,7 @@ pub fn parse_parameter(input: &str) -> Result<ParameterSpec, SpecError> {
             return Err(fail("int parameters take no scale; expected NAME=int:MIN:MAX".to_string()));
         }
         [kind, ..] if !is_double(kind) && !is_integer(kind) => {
-            return Err(fail(format!("unknown kind {kind:?}; use double or int ({PARAMETER_SYNTAX})")));
+            return Err(fail(format!("unknown kind {kind:?}; use double, int or cat ({PARAMETER_SYNTAX})")));
         }
         _ => return Err(fail(format!("expected {PARAMETER_SYNTAX}"))),
     };
@@ -98,6 +108,10 @@ pub fn parse_parameter(input: &str) -> Result<ParameterSpec, SpecError> {
 
 fn is_double(kind: &str) -> bool {
     kind.eq_ignore_ascii_case("double") || kind.eq_ignore_ascii_case("float")
+}
+
+fn is_categorical(kind: &str) -> bool {
+    kind.eq_ignore_ascii_case("cat") || kind.eq_ignore_ascii_case("categorical")
 }
 
 fn is_integer(kind: &str) -> bool {
@@ -113,109 +127,18 @@ fn parse_bound(which: &str, text: &str) -> Result<f64, String> {
     }
 }
 
-/// Checks a parameter name against the rule in `optimizer.proto`:
-/// `[A-Za-z_][A-Za-z0-9_.-]{0,63}`.
-pub fn check_parameter_name(name: &str) -> Result<(), String> {
-    let mut chars = name.chars();
-    let first_ok = chars.next().is_some_and(|c| c.is_ascii_alphabetic() || c == '_');
-    let rest_ok = chars.all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '.' | '-'));
-    if first_ok && rest_ok && name.len() <= 64 {
-        Ok(())
-    } else {
-        Err(format!(
-            "parameter name {name:?} must start with a letter or '_', continue with letters, digits, '_', '.' or '-', \
-             and have at most 64 characters"
-        ))
-    }
-}
-
-/// Checks a study name against the rule in `optimizer.proto`: `[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}`.
-pub fn check_study_name(name: &str) -> Result<(), String> {
-    let mut chars = name.chars();
-    let first_ok = chars.next().is_some_and(|c| c.is_ascii_alphanumeric() || c == '_');
-    let rest_ok = chars.all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '.' | '-'));
-    if name.is_empty() {
-        Err("the study needs a name".to_string())
-    } else if first_ok && rest_ok && name.len() <= 128 {
-        Ok(())
-    } else {
-        Err(format!(
-            "study name {name:?} must start with a letter, digit or '_', continue with letters, digits, '_', '.' or '-', \
-             and have at most 128 characters"
-        ))
-    }
-}
-
-/// Checks a parameter's kind and bounds: double `min < max`, both finite, LOG needs
-/// `min > 0`; integer bounds integral (within ±2⁵³) and `min <= max`.
+/// Checks a parameter's kind and bounds by the shared rules.
 fn check_parameter_range(parameter: &ParameterSpec) -> Result<(), String> {
-    match &parameter.kind {
-        None => Err(format!("parameter {:?} needs a kind: \"double\" or \"integer\"", parameter.name)),
-        Some(parameter_spec::Kind::Double(range)) => {
-            if !range.min.is_finite() || !range.max.is_finite() {
-                return Err(format!("bounds must be finite (got {}..{})", range.min, range.max));
-            }
-            if range.min >= range.max {
-                return Err(format!("min {} must be less than max {}", range.min, range.max));
-            }
-            match Scale::try_from(range.scale) {
-                Ok(Scale::Log) if range.min <= 0.0 => {
-                    Err(format!("a log scale needs min > 0 (got min {})", range.min))
-                }
-                Ok(_) => Ok(()),
-                Err(_) => Err(format!("unknown scale number {}", range.scale)),
-            }
-        }
-        Some(parameter_spec::Kind::Integer(range)) => {
-            for bound in [range.min, range.max] {
-                if !bound.is_finite() || bound.fract() != 0.0 || bound.abs() > MAX_EXACT_INTEGER {
-                    return Err(format!("integer bounds must be whole numbers within ±2^53 (got {bound})"));
-                }
-            }
-            if range.min > range.max {
-                return Err(format!("min {} must not exceed max {}", range.min, range.max));
-            }
-            Ok(())
-        }
-    }
+    let kind = robopt_proto::validate::parameter_view(parameter)
+        .kind
+        .ok_or_else(|| "set its kind: double, int or cat".to_string())?;
+    robopt_rules::bounds(&kind).map_err(|(_, reason)| reason)
 }
 
-/// Checks `spec` against the rules of `optimizer.proto` and lists every violation: study
-/// name, at least one parameter, unique valid parameter names, valid ranges, and
-/// `input_noise` with one value or one per parameter, each finite and ≥ 0.
+/// Checks `spec` by the server's own rules (`robopt_proto::validate::study_spec`) and lists
+/// every violation with the field to fix.
 pub fn validate(spec: &StudySpec) -> Result<(), SpecError> {
-    let mut violations = Vec::new();
-    if let Err(reason) = check_study_name(&spec.name) {
-        violations.push(reason);
-    }
-    if spec.parameters.is_empty() {
-        violations.push("the study needs at least one parameter".to_string());
-    }
-    let mut seen = HashSet::new();
-    for parameter in &spec.parameters {
-        if let Err(reason) = check_parameter_name(&parameter.name) {
-            violations.push(reason);
-        }
-        if !seen.insert(parameter.name.as_str()) {
-            violations.push(format!("parameter {:?} is defined twice", parameter.name));
-        }
-        if let Err(reason) = check_parameter_range(parameter) {
-            violations.push(format!("parameter {:?}: {reason}", parameter.name));
-        }
-    }
-    if let Some(algorithm) = &spec.algorithm {
-        let noise = &algorithm.input_noise;
-        if noise.len() > 1 && noise.len() != spec.parameters.len() {
-            violations.push(format!(
-                "input_noise has {} values; give one for all parameters or one per parameter ({})",
-                noise.len(),
-                spec.parameters.len()
-            ));
-        }
-        if let Some(bad) = noise.iter().find(|sigma| !sigma.is_finite() || **sigma < 0.0) {
-            violations.push(format!("input_noise values must be finite and >= 0 (got {bad})"));
-        }
-    }
+    let violations = robopt_proto::validate::study_spec(spec);
     if violations.is_empty() {
         Ok(())
     } else {
@@ -249,7 +172,7 @@ pub fn parse_assignments(input: &str) -> Result<HashMap<String, f64>, SpecError>
         let (name, value) =
             item.split_once('=').ok_or_else(|| fail(format!("{item:?} is not NAME=VALUE")))?;
         let (name, value) = (name.trim(), value.trim());
-        check_parameter_name(name).map_err(fail)?;
+        robopt_rules::parameter_name(name).map_err(fail)?;
         let number: f64 =
             value.parse().map_err(|_| fail(format!("value {value:?} of {name:?} is not a number")))?;
         if !number.is_finite() {
@@ -296,8 +219,18 @@ mod tests {
             double("x", 0.0, 1.0, Scale::Linear)
         );
         assert_eq!(parse_parameter("lr=double:1e-5:1e-1:log").unwrap(), double("lr", 1e-5, 0.1, Scale::Log));
-        assert!(parse_parameter("kp=FLOAT:0:10:LOG").unwrap_err().to_string().contains("log scale"));
+        assert!(parse_parameter("kp=FLOAT:0:10:LOG").unwrap_err().to_string().contains("LOG scale"));
         assert_eq!(parse_parameter("kp=FLOAT:0.5:10:LOG").unwrap(), double("kp", 0.5, 10.0, Scale::Log));
+    }
+
+    #[test]
+    fn categorical_parameters_parse_their_values() {
+        let parameter = parse_parameter("color=cat: red, green ,blue").unwrap();
+        let Some(parameter_spec::Kind::Categorical(spec)) = parameter.kind else { panic!("{parameter:?}") };
+        assert_eq!(spec.values, ["red", "green", "blue"]);
+        assert!(parse_parameter("gait=categorical:walk").is_ok());
+        assert!(reason_of("c=cat:a,a").contains("listed twice"));
+        assert!(reason_of("c=cat:a,,b").contains("1 to 128 bytes"));
     }
 
     #[test]
@@ -321,9 +254,9 @@ mod tests {
 
     #[test]
     fn impossible_ranges_are_rejected() {
-        assert!(reason_of("x=double:1:0").contains("min 1 must be less than max 0"));
+        assert!(reason_of("x=double:1:0").contains("min must be less than max, got [1, 0]"));
         assert!(reason_of("x=double:1:1").contains("less than"));
-        assert!(reason_of("x=double:0:1:log").contains("log scale needs min > 0"));
+        assert!(reason_of("x=double:0:1:log").contains("LOG scale needs min > 0"));
         assert!(reason_of("n=int:5:4").contains("must not exceed"));
         assert!(reason_of("n=int:0.5:4").contains("whole numbers"));
         assert!(reason_of("n=int:0:1e300").contains("whole numbers"));
@@ -332,9 +265,9 @@ mod tests {
     #[test]
     fn parameter_names_follow_the_proto_rule() {
         assert!(parse_parameter("_a.b-c9=double:0:1").is_ok());
-        assert!(reason_of("9x=double:0:1").contains("must start with a letter"));
-        assert!(reason_of("=double:0:1").contains("must start with a letter"));
-        assert!(reason_of("a b=double:0:1").contains("must start with a letter"));
+        assert!(reason_of("9x=double:0:1").contains("a letter or '_'"));
+        assert!(reason_of("=double:0:1").contains("a letter or '_'"));
+        assert!(reason_of("a b=double:0:1").contains("a letter or '_'"));
         let long = format!("{}=double:0:1", "a".repeat(65));
         assert!(reason_of(&long).contains("at most 64"));
         assert!(parse_parameter(&format!("{}=double:0:1", "a".repeat(64))).is_ok());
@@ -343,7 +276,7 @@ mod tests {
     #[test]
     fn the_error_message_quotes_the_input() {
         let message = parse_parameter("x=double:1:0").unwrap_err().to_string();
-        assert_eq!(message, "parameter \"x=double:1:0\": min 1 must be less than max 0");
+        assert_eq!(message, "parameter \"x=double:1:0\": min must be less than max, got [1, 0]");
     }
 
     fn valid_spec() -> StudySpec {
@@ -368,11 +301,12 @@ mod tests {
         spec.parameters.push(double("kp", 1.0, 0.0, Scale::Linear));
         spec.algorithm = Some(AlgorithmConfig { input_noise: vec![0.1, 0.1], ..Default::default() });
         let Err(SpecError::Invalid(violations)) = validate(&spec) else { panic!("spec should be invalid") };
-        assert_eq!(violations.len(), 4, "{violations:?}");
-        assert!(violations[0].contains("study name \"bad name\""));
-        assert!(violations[1].contains("\"kp\" is defined twice"));
-        assert!(violations[2].contains("min 1 must be less than max 0"));
-        assert!(violations[3].contains("input_noise has 2 values"));
+        let fields: Vec<&str> = violations.iter().map(|v| v.field.as_str()).collect();
+        assert_eq!(fields, ["name", "parameters[2].name", "parameters[2].double", "algorithm.input_noise"]);
+        assert!(violations[0].description.contains("study name \"bad name\""));
+        assert!(violations[1].description.contains("\"kp\" is defined twice"));
+        assert!(violations[2].description.contains("min must be less than max, got [1, 0]"));
+        assert!(violations[3].description.contains("one per parameter (3), got 2"));
     }
 
     #[test]
@@ -382,20 +316,21 @@ mod tests {
             ..Default::default()
         };
         let Err(SpecError::Invalid(violations)) = validate(&spec) else { panic!("spec should be invalid") };
-        assert_eq!(
-            violations,
-            [
-                "the study needs a name",
-                "the study needs at least one parameter",
-                "input_noise values must be finite and >= 0 (got -0.1)"
-            ]
-        );
+        let fields: Vec<&str> = violations.iter().map(|v| v.field.as_str()).collect();
+        assert_eq!(fields, ["name", "parameters", "algorithm.input_noise[0]"]);
+        assert!(violations[0].description.contains("needs a name"));
+        // The server's limit: noise is a fraction of the range, so at most 1.
+        let too_noisy = StudySpec {
+            algorithm: Some(AlgorithmConfig { input_noise: vec![1.5], ..Default::default() }),
+            ..valid_spec()
+        };
+        assert!(validate(&too_noisy).unwrap_err().to_string().contains("must be in [0, 1]"));
         let no_kind = StudySpec {
             name: "s".into(),
             parameters: vec![ParameterSpec { name: "x".into(), kind: None }],
             ..Default::default()
         };
-        assert!(validate(&no_kind).unwrap_err().to_string().contains("needs a kind"));
+        assert!(validate(&no_kind).unwrap_err().to_string().contains("set its kind"));
     }
 
     const SPEC_JSON: &str = r#"{
@@ -457,6 +392,6 @@ mod tests {
         assert!(message("x=abc").contains("value \"abc\" of \"x\" is not a number"));
         assert!(message("x=1,x=2").contains("given twice"));
         assert!(message("x=NaN").contains("finite"));
-        assert!(message("1x=3").contains("must start with a letter"));
+        assert!(message("1x=3").contains("a letter or '_'"));
     }
 }

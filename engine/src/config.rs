@@ -171,6 +171,10 @@ pub struct AlgorithmSettings {
     /// Whether the GP is fitted at the executed parameters workers report (a model of f,
     /// integrated over the noise) rather than at the intended ones (a noisy model of g).
     pub use_executed_parameters: bool,
+    /// The unit-cube axes of each categorical parameter (see `space`), whose proposals are
+    /// evaluated at one-hot vertices. Set from the search space by
+    /// [`crate::strategy::build_strategy`]; empty for all-numeric spaces.
+    pub categorical_blocks: Vec<std::ops::Range<usize>>,
 }
 
 /// Per-axis ESS share of the robust preset's adaptive Boltzmann density, 10^(−1/2): β is
@@ -180,6 +184,17 @@ pub struct AlgorithmSettings {
 /// 1% made the 1-D search greedy (rkhs stuck on the sharp peak); per axis, one constant
 /// serves both. `10^(-1/2)`⁴ is exactly 0.01 in f64 (`config::tests`).
 pub const ROBUST_ESS_SHARE_PER_AXIS: f64 = 0.316_227_766_016_837_94;
+
+/// β of the POWER density, and the floor of the ADAPTIVE one, when the spec gives none:
+/// p ∝ A, as the authors ran it.
+pub const DEFAULT_BOLTZMANN_BETA: f64 = 1.0;
+
+/// T of the TEMPERED density when the spec gives none.
+pub const DEFAULT_TEMPERATURE: f64 = 0.4;
+
+/// The paper's fixed observation-noise variance (a nugget, in standardized units), also the
+/// level used whenever the noise is not learned and the spec gives none.
+pub const PAPER_OBSERVATION_NOISE: f64 = 1e-4;
 
 /// The share of candidates the adaptive density's ESS is held to in `dim` dimensions.
 pub fn adaptive_ess_share(per_axis: f64, dim: usize) -> f64 {
@@ -203,16 +218,17 @@ impl AlgorithmSettings {
             unscented_alpha: 1.0,
             unscented_kappa: 0.0,
             unscented_variant: UnscentedVariant::Paper,
-            boltzmann: BoltzmannForm::Power { beta: 1.0 },
+            boltzmann: BoltzmannForm::Power { beta: DEFAULT_BOLTZMANN_BETA },
             glie_schedule: false,
             output_scaling: OutputScaling::Standardize,
             learn_observation_noise: false,
-            observation_noise: 1e-4,
+            observation_noise: PAPER_OBSERVATION_NOISE,
             preset: Preset::Paper,
             boltzmann_sampler: BoltzmannSampler::MetropolisHastings,
             recommendation_kappa: 0.0,
             separate_draws: false,
             use_executed_parameters: false,
+            categorical_blocks: Vec::new(),
         }
     }
 
@@ -223,7 +239,7 @@ impl AlgorithmSettings {
     pub fn robust_defaults(strategy: StrategyKind, dim: usize) -> Self {
         Self {
             boltzmann: BoltzmannForm::Adaptive {
-                min_beta: 1.0,
+                min_beta: DEFAULT_BOLTZMANN_BETA,
                 ess_share_per_axis: ROBUST_ESS_SHARE_PER_AXIS,
             },
             learn_observation_noise: true,

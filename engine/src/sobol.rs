@@ -10,6 +10,9 @@ use std::sync::OnceLock;
 /// The largest dimension the embedded direction numbers cover.
 pub const MAX_DIM: usize = 1000;
 
+// Every dimension a valid spec may have has direction numbers: checked at compile time.
+const _: () = assert!(MAX_DIM >= robopt_rules::MAX_PARAMETERS);
+
 fn params() -> &'static sobol::params::JoeKuoD6 {
     static PARAMS: OnceLock<sobol::params::JoeKuoD6> = OnceLock::new();
     PARAMS.get_or_init(sobol::params::JoeKuoD6::standard)

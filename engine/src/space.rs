@@ -5,6 +5,15 @@
 //! affinely, LOG doubles affinely in log space, and integers map their range
 //! [min − 0.5, max + 0.5] onto the cube so that every integer owns an equal share of it;
 //! rounding happens only on the way back to user units.
+//!
+//! A categorical parameter with k values is k axes of the cube, one-hot: value i is the
+//! vertex with a 1 on its i-th axis. A GP on these axes learns how alike the values are (one
+//! lengthscale per value) and imposes no order on them, which an index on one axis would.
+//! A proposal anywhere in the block means the value of its largest coordinate (the
+//! relaxation BoTorch and SMAC use); the acquisition is evaluated at that vertex
+//! ([`SearchSpace::snap`]), so what is scored is what will run. In a [`UserPoint`] the
+//! parameter's coordinate is the index of its value. So `d` below is the cube's dimension,
+//! which exceeds the parameter count when a space has categoricals.
 
 /// A point in the unit cube [0, 1]^d, where the GP, sigma points and MCMC live.
 /// Coordinates may lie slightly outside the cube (sigma points are not clipped).
@@ -25,7 +34,7 @@ pub enum Scale {
 }
 
 /// A parameter's type and bounds.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum ParameterKind {
     /// A continuous parameter in [min, max].
     Double {
@@ -43,6 +52,32 @@ pub enum ParameterKind {
         /// Upper bound, ≥ min.
         max: i64,
     },
+    /// One of a few named values; one-hot on `values.len()` axes of the cube.
+    Categorical {
+        /// The values; a user point holds the index of one.
+        values: Vec<String>,
+    },
+}
+
+impl ParameterKind {
+    /// The kind as robopt-rules checks it.
+    fn view(&self) -> robopt_rules::KindView<'_> {
+        match self {
+            &ParameterKind::Double { min, max, scale } => {
+                robopt_rules::KindView::Double { min, max, log: scale == Scale::Log }
+            }
+            // Engine bounds are i64; the rules see them as the doubles they travel as.
+            &ParameterKind::Integer { min, max } => {
+                robopt_rules::KindView::Integer { min: min as f64, max: max as f64 }
+            }
+            ParameterKind::Categorical { values } => robopt_rules::KindView::Categorical { values },
+        }
+    }
+
+    /// How many axes of the unit cube the parameter spans.
+    pub fn unit_axes(&self) -> usize {
+        self.view().unit_axes()
+    }
 }
 
 /// One named dimension of the search space.
@@ -54,95 +89,48 @@ pub struct Parameter {
     pub kind: ParameterKind,
 }
 
-/// One reason a proposed search space is invalid, naming the field to fix.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Violation {
-    /// Path of the offending field, e.g. `parameters[2].double.min`.
-    pub field: String,
-    /// What is wrong and what would be accepted.
-    pub message: String,
-}
-
-impl std::fmt::Display for Violation {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "{}: {}", self.field, self.message)
-    }
-}
+/// One reason a proposed search space is invalid, naming the field to fix. The rules are
+/// robopt-rules', shared with the server, the client and the evaluators.
+pub use robopt_rules::FieldViolation as Violation;
 
 /// A validated search space: at least one parameter, unique valid names, sane bounds.
 /// Once built, the engine never re-checks it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SearchSpace {
     parameters: Vec<Parameter>,
+    /// The first unit-cube axis of each parameter (categoricals span several).
+    offsets: Vec<usize>,
+    /// The cube's dimension d: Σ of every parameter's axes.
+    unit_dim: usize,
 }
 
-/// Whether `name` matches `[A-Za-z_][A-Za-z0-9_.-]{0,63}`.
-pub fn is_valid_parameter_name(name: &str) -> bool {
-    let mut chars = name.chars();
-    let Some(first) = chars.next() else { return false };
-    name.len() <= 64
-        && (first.is_ascii_alphabetic() || first == '_')
-        && chars.all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '.' | '-'))
+/// The index of the largest of `block` (the first on ties): the value a one-hot block means.
+fn argmax(block: &[f64]) -> usize {
+    let mut best = 0;
+    for (i, &v) in block.iter().enumerate() {
+        if v > block[best] {
+            best = i;
+        }
+    }
+    best
 }
 
 impl SearchSpace {
-    /// Validates `parameters`, reporting every violation at once.
+    /// Validates `parameters` by robopt-rules, reporting every violation at once.
     pub fn new(parameters: Vec<Parameter>) -> Result<Self, Vec<Violation>> {
-        let mut violations = Vec::new();
-        if parameters.is_empty() {
-            violations.push(Violation {
-                field: "parameters".into(),
-                message: "a study needs at least one parameter".into(),
-            });
+        let violations = robopt_rules::parameters(parameters.iter().map(|parameter| {
+            robopt_rules::ParameterView { name: &parameter.name, kind: Some(parameter.kind.view()) }
+        }));
+        if !violations.is_empty() {
+            return Err(violations);
         }
-        let mut seen = std::collections::HashSet::new();
-        for (idx, parameter) in parameters.iter().enumerate() {
-            let field = |suffix: &str| format!("parameters[{idx}]{suffix}");
-            if !is_valid_parameter_name(&parameter.name) {
-                violations.push(Violation {
-                    field: field(".name"),
-                    message: format!("name {:?} must match [A-Za-z_][A-Za-z0-9_.-]{{0,63}}", parameter.name),
-                });
-            } else if !seen.insert(parameter.name.as_str()) {
-                violations.push(Violation {
-                    field: field(".name"),
-                    message: format!("duplicate parameter name {:?}", parameter.name),
-                });
-            }
-            match parameter.kind {
-                ParameterKind::Double { min, max, scale } => {
-                    if !min.is_finite() || !max.is_finite() {
-                        violations.push(Violation {
-                            field: field(".double"),
-                            message: format!("bounds must be finite, got [{min}, {max}]"),
-                        });
-                    } else if min >= max {
-                        violations.push(Violation {
-                            field: field(".double"),
-                            message: format!("min must be less than max, got [{min}, {max}]"),
-                        });
-                    } else if scale == Scale::Log && min <= 0.0 {
-                        violations.push(Violation {
-                            field: field(".double.min"),
-                            message: format!("LOG scale needs min > 0, got {min}"),
-                        });
-                    }
-                }
-                ParameterKind::Integer { min, max } => {
-                    if min > max {
-                        violations.push(Violation {
-                            field: field(".integer"),
-                            message: format!("min must not exceed max, got [{min}, {max}]"),
-                        });
-                    }
-                }
-            }
+        let mut offsets = Vec::with_capacity(parameters.len());
+        let mut unit_dim = 0;
+        for parameter in &parameters {
+            offsets.push(unit_dim);
+            unit_dim += parameter.kind.unit_axes();
         }
-        if violations.is_empty() {
-            Ok(Self { parameters })
-        } else {
-            Err(violations)
-        }
+        Ok(Self { parameters, offsets, unit_dim })
     }
 
     /// The parameters in spec order.
@@ -150,39 +138,79 @@ impl SearchSpace {
         &self.parameters
     }
 
-    /// Number of dimensions d.
+    /// Dimension d of the unit cube the model works in: the number of parameters, plus
+    /// k − 1 for each categorical of k values.
     pub fn dim(&self) -> usize {
-        self.parameters.len()
+        self.unit_dim
     }
 
-    /// Maps user units to the unit cube. Values outside the bounds map outside [0, 1].
+    /// The unit-cube axes of each categorical parameter, as ranges: the blocks
+    /// [`Self::snap`] rounds to a vertex.
+    pub fn categorical_blocks(&self) -> Vec<std::ops::Range<usize>> {
+        self.parameters
+            .iter()
+            .zip(&self.offsets)
+            .filter(|(p, _)| matches!(p.kind, ParameterKind::Categorical { .. }))
+            .map(|(p, &offset)| offset..offset + p.kind.unit_axes())
+            .collect()
+    }
+
+    /// Input noise per unit-cube axis from one value per parameter: a categorical's axes get
+    /// 0, since noise in how a policy is executed never changes which value it has.
+    pub fn unit_noise(&self, per_parameter: &[f64]) -> Vec<f64> {
+        let mut noise = Vec::with_capacity(self.unit_dim);
+        for (parameter, &sigma) in self.parameters.iter().zip(per_parameter) {
+            match parameter.kind {
+                ParameterKind::Categorical { .. } => {
+                    noise.extend(std::iter::repeat_n(0.0, parameter.kind.unit_axes()))
+                }
+                _ => noise.push(sigma),
+            }
+        }
+        noise
+    }
+
+    /// Maps user units to the unit cube. Values outside the bounds map outside [0, 1]; a
+    /// categorical index maps to its one-hot vertex (an index that is no value's, to none).
     pub fn to_unit(&self, x: &UserPoint) -> UnitPoint {
-        UnitPoint(
-            self.parameters
-                .iter()
-                .zip(&x.0)
-                .map(|(parameter, &value)| match parameter.kind {
-                    ParameterKind::Double { min, max, scale: Scale::Linear } => (value - min) / (max - min),
-                    ParameterKind::Double { min, max, scale: Scale::Log } => {
-                        (value.ln() - min.ln()) / (max.ln() - min.ln())
-                    }
-                    ParameterKind::Integer { min, max } => {
-                        (value - (min as f64 - 0.5)) / ((max - min) as f64 + 1.0)
-                    }
-                })
-                .collect(),
-        )
+        let mut unit = Vec::with_capacity(self.unit_dim);
+        for (index, (parameter, &value)) in self.parameters.iter().zip(&x.0).enumerate() {
+            match &parameter.kind {
+                ParameterKind::Categorical { values } => {
+                    unit.extend((0..values.len()).map(|i| if value == i as f64 { 1.0 } else { 0.0 }))
+                }
+                _ => unit.extend(self.to_unit_axis(index, value)),
+            }
+        }
+        UnitPoint(unit)
     }
 
-    /// Maps a unit-cube point to user units, clamping to the bounds and rounding integers.
-    /// Use this for points the engine proposes: they are always inside the box.
+    /// The unit-cube coordinate of `value` of numeric parameter `index` (its one axis), as
+    /// [`Self::to_unit`] maps it; `None` for a categorical parameter.
+    pub fn to_unit_axis(&self, index: usize, value: f64) -> Option<f64> {
+        let parameter = self.parameters.get(index)?;
+        match parameter.kind {
+            ParameterKind::Double { min, max, scale: Scale::Linear } => Some((value - min) / (max - min)),
+            ParameterKind::Double { min, max, scale: Scale::Log } => {
+                Some((value.ln() - min.ln()) / (max.ln() - min.ln()))
+            }
+            ParameterKind::Integer { min, max } => {
+                Some((value - (min as f64 - 0.5)) / ((max - min) as f64 + 1.0))
+            }
+            ParameterKind::Categorical { .. } => None,
+        }
+    }
+
+    /// Maps a unit-cube point to user units, clamping to the bounds, rounding integers and
+    /// reading a categorical block as the index of its largest coordinate. Use this for
+    /// points the engine proposes: they are always inside the box.
     pub fn to_user(&self, x: &UnitPoint) -> UserPoint {
         UserPoint(
             self.parameters
                 .iter()
-                .zip(&x.0)
-                .map(|(parameter, &u)| {
-                    let u = u.clamp(0.0, 1.0);
+                .zip(&self.offsets)
+                .map(|(parameter, &offset)| {
+                    let u = x.0[offset].clamp(0.0, 1.0);
                     match parameter.kind {
                         ParameterKind::Double { min, max, scale: Scale::Linear } => {
                             (min + u * (max - min)).clamp(min, max)
@@ -197,6 +225,9 @@ impl SearchSpace {
                             let span = (max - min) as f64 + 1.0;
                             (min as f64 - 0.5 + u * span).round().clamp(min as f64, max as f64)
                         }
+                        ParameterKind::Categorical { ref values } => {
+                            argmax(&x.0[offset..offset + values.len()]) as f64
+                        }
                     }
                 })
                 .collect(),
@@ -205,27 +236,54 @@ impl SearchSpace {
 
     /// Maps a unit-cube point to user units without clamping or rounding, for executed
     /// parameters (a perturbed point may leave the box; that is what really happened).
+    /// Categoricals are never perturbed: their block reads as its value.
     pub fn to_user_unclamped(&self, x: &UnitPoint) -> UserPoint {
         UserPoint(
             self.parameters
                 .iter()
-                .zip(&x.0)
-                .map(|(parameter, &u)| match parameter.kind {
-                    ParameterKind::Double { min, max, scale: Scale::Linear } => min + u * (max - min),
-                    ParameterKind::Double { min, max, scale: Scale::Log } => {
-                        (min.ln() + u * (max.ln() - min.ln())).exp()
+                .zip(&self.offsets)
+                .map(|(parameter, &offset)| {
+                    let u = x.0[offset];
+                    match parameter.kind {
+                        ParameterKind::Double { min, max, scale: Scale::Linear } => min + u * (max - min),
+                        ParameterKind::Double { min, max, scale: Scale::Log } => {
+                            (min.ln() + u * (max.ln() - min.ln())).exp()
+                        }
+                        ParameterKind::Integer { min, max } => {
+                            min as f64 - 0.5 + u * ((max - min) as f64 + 1.0)
+                        }
+                        ParameterKind::Categorical { ref values } => {
+                            argmax(&x.0[offset..offset + values.len()]) as f64
+                        }
                     }
-                    ParameterKind::Integer { min, max } => min as f64 - 0.5 + u * ((max - min) as f64 + 1.0),
                 })
                 .collect(),
         )
     }
 
-    /// Checks that `x` lies within the bounds (integers integral), naming the first
-    /// offending parameter. Used for user-supplied trials (AddTrials).
+    /// Rounds every categorical block of the row-major points `points` (`m × d`) to the
+    /// one-hot vertex of its value, in place; other coordinates are untouched. The
+    /// acquisition is evaluated at snapped points, so it scores what would run.
+    pub fn snap(blocks: &[std::ops::Range<usize>], dim: usize, points: &mut [f64]) {
+        if blocks.is_empty() || dim == 0 {
+            return;
+        }
+        for point in points.chunks_exact_mut(dim) {
+            for block in blocks {
+                let slot = &mut point[block.clone()];
+                let best = argmax(slot);
+                for (i, v) in slot.iter_mut().enumerate() {
+                    *v = if i == best { 1.0 } else { 0.0 };
+                }
+            }
+        }
+    }
+
+    /// Checks that `x` lies within the bounds (integers integral, categoricals the index of
+    /// a value), naming the first offending parameter. Used for user-supplied trials.
     pub fn check_in_bounds(&self, x: &UserPoint) -> Result<(), String> {
-        if x.0.len() != self.dim() {
-            return Err(format!("expected {} values, got {}", self.dim(), x.0.len()));
+        if x.0.len() != self.parameters.len() {
+            return Err(format!("expected {} values, got {}", self.parameters.len(), x.0.len()));
         }
         for (parameter, &value) in self.parameters.iter().zip(&x.0) {
             let ok = match parameter.kind {
@@ -233,11 +291,15 @@ impl SearchSpace {
                 ParameterKind::Integer { min, max } => {
                     value.is_finite() && value.fract() == 0.0 && (min as f64..=max as f64).contains(&value)
                 }
+                ParameterKind::Categorical { ref values } => {
+                    value.fract() == 0.0 && (0.0..values.len() as f64).contains(&value)
+                }
             };
             if !ok {
-                let range = match parameter.kind {
+                let range = match &parameter.kind {
                     ParameterKind::Double { min, max, .. } => format!("a number in [{min}, {max}]"),
                     ParameterKind::Integer { min, max } => format!("an integer in [{min}, {max}]"),
+                    ParameterKind::Categorical { values } => format!("one of {values:?}"),
                 };
                 return Err(format!("parameter {:?} = {value} is not {range}", parameter.name));
             }

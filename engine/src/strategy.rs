@@ -267,7 +267,9 @@ pub fn build_strategy(
         StrategyKind::Sobol => Ok(Arc::new(SobolStrategy { dim })),
         StrategyKind::Random => Ok(Arc::new(RandomStrategy { dim })),
         StrategyKind::UboBoltz | StrategyKind::Ubo | StrategyKind::Bo => {
-            Ok(Arc::new(ModelStrategy::new(settings, dim)?))
+            let settings =
+                AlgorithmSettings { categorical_blocks: space.categorical_blocks(), ..settings.clone() };
+            Ok(Arc::new(ModelStrategy::new(&settings, dim)?))
         }
     }
 }

@@ -20,7 +20,10 @@ fn dependencies(crate_dir: &str) -> Vec<String> {
             names.push(name.to_string());
         }
     }
-    assert!(!names.is_empty() || crate_dir == "pushworld", "{crate_dir} lists no dependencies: parse error?");
+    assert!(
+        !names.is_empty() || ["pushworld", "rules"].contains(&crate_dir),
+        "{crate_dir} lists no dependencies: parse error?"
+    );
     names
 }
 
@@ -57,4 +60,19 @@ fn only_the_server_depends_on_sled_and_evaluators_reach_it_through_the_client() 
     let evaluators = dependencies("evaluators");
     assert!(!evaluators.contains(&"robopt-server".to_string()), "evaluators link the server: {evaluators:?}");
     assert!(evaluators.contains(&"robopt-client".to_string()));
+}
+
+#[test]
+fn the_spec_rules_are_one_dependency_free_crate_that_every_checking_layer_uses() {
+    assert!(
+        dependencies("rules").is_empty(),
+        "robopt-rules must stay dependency-free: {:?}",
+        dependencies("rules")
+    );
+    for crate_dir in ["engine", "proto", "server", "client", "evaluators"] {
+        assert!(
+            dependencies(crate_dir).contains(&"robopt-rules".to_string()),
+            "{crate_dir} checks specs without robopt-rules"
+        );
+    }
 }

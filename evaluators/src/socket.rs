@@ -86,7 +86,7 @@ pub struct SocketSpace {
 
 /// Largest `dim` a described space may have: the server's limit on a study's parameters (its
 /// Sobol design's), so a larger space could never be optimized anyway.
-const MAX_DESCRIBED_DIM: usize = 1000;
+const MAX_DESCRIBED_DIM: usize = robopt_rules::MAX_PARAMETERS;
 
 /// Wire form of a `describe` reply (and of a socket spec file).
 #[derive(Debug, Deserialize)]
@@ -138,19 +138,23 @@ impl TryFrom<DescribeReply> for SocketSpace {
         if names.len() != dim {
             problems.push(format!("`names` needs {dim} entries (got {})", names.len()));
         }
-        for (index, name) in names.iter().enumerate() {
-            if !valid_parameter_name(name) {
-                problems.push(format!("name {index} ({name:?}) is not a valid parameter name"));
+        // The rules every study spec follows (names, uniqueness, bounds), so a described space
+        // can become a study. Bounds missing from a short list were reported above.
+        let views = names.iter().enumerate().map(|(index, name)| {
+            let (min, max) = match (reply.lower.get(index), reply.upper.get(index)) {
+                (Some(&min), Some(&max)) => (min, max),
+                _ => (0.0, 1.0),
+            };
+            robopt_rules::ParameterView {
+                name,
+                kind: Some(robopt_rules::KindView::Double { min, max, log: false }),
             }
-            if names[..index].contains(name) {
-                problems.push(format!("name {name:?} appears twice"));
-            }
-        }
-        for (index, (lower, upper)) in reply.lower.iter().zip(&reply.upper).enumerate() {
-            if !(lower.is_finite() && upper.is_finite() && lower < upper) {
-                problems.push(format!("bounds {index} [{lower}, {upper}] must be finite with lower < upper"));
-            }
-        }
+        });
+        problems.extend(
+            robopt_rules::parameters(views)
+                .into_iter()
+                .map(|violation| violation.to_string().replace(".double", " bounds (lower, upper)")),
+        );
         let goal = match reply.goal.as_deref() {
             None => Goal::Minimize,
             Some(word) => Goal::parse(word).unwrap_or_else(|| {
@@ -168,15 +172,6 @@ impl TryFrom<DescribeReply> for SocketSpace {
             .collect();
         Ok(SocketSpace { name: reply.name.unwrap_or_else(|| "socket".to_string()), parameters, goal })
     }
-}
-
-/// robopt's parameter name rule, `[A-Za-z_][A-Za-z0-9_.-]{0,63}`, so a described space can
-/// become a study.
-fn valid_parameter_name(name: &str) -> bool {
-    let mut chars = name.chars();
-    name.len() <= 64
-        && chars.next().is_some_and(|c| c.is_ascii_alphabetic() || c == '_')
-        && chars.all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '.' | '-'))
 }
 
 /// An [`Evaluator`] whose values come from a peer over TCP. See the module docs for the

@@ -355,7 +355,7 @@ fn describe_reply_problems_are_all_listed_in_one_config_error() {
         assert!(message.contains(fragment), "{message} lacks {fragment}");
     }
     let err = SocketSpace::from_json(r#"{"dim": 1, "lower": [2], "upper": [1]}"#).unwrap_err();
-    assert!(err.to_string().contains("lower < upper"), "{err}");
+    assert!(err.to_string().contains("min must be less than max, got [2, 1]"), "{err}");
     assert!(SocketSpace::from_json("not json").is_err());
     // An absurd `dim` is refused before it sizes anything (no names given: they would be
     // generated from it).

@@ -17,6 +17,8 @@ pub const FILE_DESCRIPTOR_SET: &[u8] = tonic::include_file_descriptor_set!("robo
 
 pub use prost_types::Timestamp;
 
+pub mod validate;
+
 #[cfg(test)]
 mod tests {
     use super::*;

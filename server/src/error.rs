@@ -11,6 +11,10 @@ pub enum ServiceError {
     /// The request is malformed; the message says what to fix.
     #[error("{0}")]
     InvalidArgument(String),
+    /// A study spec breaks the rules; every violation is named, and travels to the client
+    /// as `google.rpc.BadRequest` details too.
+    #[error("invalid study spec: {}", robopt_rules::describe(.0))]
+    InvalidSpec(Vec<robopt_proto::validate::FieldViolation>),
     /// No study of that name.
     #[error("no study named {0:?} (list studies with `robopt study list`)")]
     StudyNotFound(String),
@@ -66,6 +70,9 @@ impl From<ServiceError> for Status {
         let message = err.to_string();
         match err {
             ServiceError::InvalidArgument(_) => Status::invalid_argument(message),
+            ServiceError::InvalidSpec(violations) => {
+                robopt_proto::validate::invalid_argument("invalid study spec", "spec", &violations)
+            }
             ServiceError::StudyNotFound(_) | ServiceError::TrialNotFound { .. } => Status::not_found(message),
             ServiceError::StudyConflict(_) | ServiceError::ConflictingReport { .. } => {
                 Status::already_exists(message)

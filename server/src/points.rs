@@ -1,27 +1,96 @@
 //! Between the wire and the engine: parameter maps ↔ points, and a study's completed trials
 //! as the engine's [`Dataset`].
 
-use robopt_engine::space::{SearchSpace, UnitPoint, UserPoint};
+use robopt_engine::space::{ParameterKind, SearchSpace, UnitPoint, UserPoint};
 use robopt_engine::strategy::{Dataset, Observation, MODEL_MAX_OBSERVATIONS};
 use robopt_proto::v1 as pb;
 use std::collections::{HashMap, HashSet};
 
-/// The parameter map of a user point, by the space's parameter names.
-pub fn parameters_map(space: &SearchSpace, x: &UserPoint) -> HashMap<String, f64> {
-    space.parameters().iter().zip(&x.0).map(|(p, &v)| (p.name.clone(), v)).collect()
+/// A point as a trial carries it on the wire: numeric parameters in `parameters`, the
+/// categorical ones by value name in `categories`.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct TrialValues {
+    /// Doubles and integers, in user units.
+    pub parameters: HashMap<String, f64>,
+    /// Categorical parameters' values.
+    pub categories: HashMap<String, String>,
 }
 
-/// The user point of a parameter map, or what is missing/unknown.
-pub fn user_point(space: &SearchSpace, values: &HashMap<String, f64>) -> Result<UserPoint, String> {
-    let names: HashSet<&str> = space.parameters().iter().map(|p| p.name.as_str()).collect();
-    if let Some(unknown) = values.keys().find(|k| !names.contains(k.as_str())) {
-        return Err(format!("unknown parameter {unknown:?}; the study has {:?}", sorted(&names)));
+/// The wire form of a user point (a categorical's coordinate is its value's index).
+pub fn trial_values(space: &SearchSpace, x: &UserPoint) -> TrialValues {
+    let mut values = TrialValues::default();
+    for (parameter, &v) in space.parameters().iter().zip(&x.0) {
+        match &parameter.kind {
+            ParameterKind::Categorical { values: names } => {
+                let name = names.get(v as usize).or(names.last()).cloned().unwrap_or_default();
+                values.categories.insert(parameter.name.clone(), name);
+            }
+            _ => {
+                values.parameters.insert(parameter.name.clone(), v);
+            }
+        }
     }
-    let mut point = Vec::with_capacity(space.dim());
+    values
+}
+
+/// The user point of a trial's `parameters` and `categories`, or what is missing, unknown or
+/// not one of a categorical's values.
+pub fn user_point(
+    space: &SearchSpace,
+    parameters: &HashMap<String, f64>,
+    categories: &HashMap<String, String>,
+) -> Result<UserPoint, String> {
+    let numeric: HashSet<&str> = space
+        .parameters()
+        .iter()
+        .filter(|p| !matches!(p.kind, ParameterKind::Categorical { .. }))
+        .map(|p| p.name.as_str())
+        .collect();
+    let categorical: HashSet<&str> = space
+        .parameters()
+        .iter()
+        .filter(|p| matches!(p.kind, ParameterKind::Categorical { .. }))
+        .map(|p| p.name.as_str())
+        .collect();
+    if let Some(unknown) = parameters.keys().find(|k| !numeric.contains(k.as_str())) {
+        let hint = if categorical.contains(unknown.as_str()) {
+            format!("{unknown:?} is categorical: give its value by name in `categories`")
+        } else {
+            format!(
+                "unknown parameter {unknown:?}; the study's numeric parameters are {:?}",
+                sorted(&numeric)
+            )
+        };
+        return Err(hint);
+    }
+    if let Some(unknown) = categories.keys().find(|k| !categorical.contains(k.as_str())) {
+        return Err(format!(
+            "categories: {unknown:?} is not a categorical parameter; the study's are {:?}",
+            sorted(&categorical)
+        ));
+    }
+    let mut point = Vec::with_capacity(space.parameters().len());
     for parameter in space.parameters() {
-        match values.get(&parameter.name) {
-            Some(&v) => point.push(v),
-            None => return Err(format!("missing parameter {:?}", parameter.name)),
+        match &parameter.kind {
+            ParameterKind::Categorical { values } => {
+                let Some(value) = categories.get(&parameter.name) else {
+                    return Err(format!(
+                        "missing categorical parameter {:?} (in `categories`)",
+                        parameter.name
+                    ));
+                };
+                let Some(index) = values.iter().position(|v| v == value) else {
+                    return Err(format!(
+                        "categories[{:?}] = {value:?} is not one of {values:?}",
+                        parameter.name
+                    ));
+                };
+                point.push(index as f64);
+            }
+            _ => match parameters.get(&parameter.name) {
+                Some(&v) => point.push(v),
+                None => return Err(format!("missing parameter {:?}", parameter.name)),
+            },
         }
     }
     Ok(UserPoint(point))
@@ -42,7 +111,11 @@ pub fn executed_point(
         .parameters()
         .iter()
         .zip(&intended.0)
-        .map(|(parameter, &value)| executed.get(&parameter.name).copied().unwrap_or(value))
+        // Categoricals never run perturbed: theirs is the intended value.
+        .map(|(parameter, &value)| match parameter.kind {
+            ParameterKind::Categorical { .. } => value,
+            _ => executed.get(&parameter.name).copied().unwrap_or(value),
+        })
         .collect();
     let unit = space.to_unit(&UserPoint(values));
     unit.0.iter().all(|v| v.is_finite()).then_some(unit)
@@ -76,7 +149,10 @@ fn all_completed(space: &SearchSpace, maximize: bool, trials: &[pb::Trial]) -> (
         if trial.state != pb::TrialState::Completed as i32 {
             continue;
         }
-        let (Some(value), Ok(x)) = (trial.value, user_point(space, &trial.parameters)) else { continue };
+        let (Some(value), Ok(x)) = (trial.value, user_point(space, &trial.parameters, &trial.categories))
+        else {
+            continue;
+        };
         data.observations.push(Observation {
             x: space.to_unit(&x),
             y: if maximize { -value } else { value },
@@ -93,7 +169,7 @@ pub fn pending_points(space: &SearchSpace, trials: &[pb::Trial]) -> Vec<UnitPoin
     trials
         .iter()
         .filter(|t| t.state == pb::TrialState::Pending as i32)
-        .filter_map(|t| user_point(space, &t.parameters).ok())
+        .filter_map(|t| user_point(space, &t.parameters, &t.categories).ok())
         .map(|x| space.to_unit(&x))
         .collect()
 }

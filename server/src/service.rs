@@ -27,12 +27,12 @@
 use crate::error::ServiceError;
 use crate::model_cache::{blocking, read_dataset, CachedModel, CpuPool, EngineParts, ModelCache};
 use crate::paging::{decode_page_token, encode_page_token, page_size, state_filter};
-use crate::points::{parameters_map, pending_points, sorted, user_point};
+use crate::points::{pending_points, sorted, trial_values, user_point};
 use crate::spec;
 use crate::store::{Store, StudyRecord};
 use crate::trials::{self, expire, timestamp, HeartbeatEffect, ReportEffect};
 use robopt_engine::rng::{stage_rng, Stage};
-use robopt_engine::space::{SearchSpace, UnitPoint, UserPoint};
+use robopt_engine::space::{SearchSpace, UnitPoint};
 use robopt_engine::strategy::ProposalContext;
 use robopt_proto::v1 as pb;
 use std::collections::{HashMap, HashSet};
@@ -130,12 +130,14 @@ fn check_magnitude(value: f64, field: &str) -> Result<(), ServiceError> {
 /// Executed parameters are where the model places a trial (robust preset), so they must be
 /// near the box: within one box width of it on every side (unit coordinates in [−1, 2]).
 fn check_executed_in_reach(space: &SearchSpace, executed: &HashMap<String, f64>) -> Result<(), ServiceError> {
-    let inside: Vec<f64> = space.parameters().iter().map(midpoint).collect();
     for (index, parameter) in space.parameters().iter().enumerate() {
         let Some(&value) = executed.get(&parameter.name) else { continue };
-        let mut point = inside.clone();
-        point[index] = value;
-        let unit = space.to_unit(&UserPoint(point)).0[index];
+        let Some(unit) = space.to_unit_axis(index, value) else {
+            return Err(ServiceError::InvalidArgument(format!(
+                "executed_parameters[{:?}]: a categorical parameter always runs with its suggested value; leave it out",
+                parameter.name
+            )));
+        };
         if !(unit.is_finite() && (-1.0..=2.0).contains(&unit)) {
             return Err(ServiceError::InvalidArgument(format!(
                 "executed_parameters[{:?}] = {value} is more than one range width outside the parameter's bounds",
@@ -144,16 +146,6 @@ fn check_executed_in_reach(space: &SearchSpace, executed: &HashMap<String, f64>)
         }
     }
     Ok(())
-}
-
-/// A value inside a parameter's range (its geometric mean on a log scale).
-fn midpoint(parameter: &robopt_engine::space::Parameter) -> f64 {
-    use robopt_engine::space::{ParameterKind, Scale};
-    match parameter.kind {
-        ParameterKind::Double { min, max, scale: Scale::Log } => (min * max).sqrt(),
-        ParameterKind::Double { min, max, .. } => 0.5 * (min + max),
-        ParameterKind::Integer { min, max } => 0.5 * (min + max) as f64,
-    }
 }
 
 impl OptimizerService {
@@ -259,7 +251,7 @@ impl OptimizerService {
         let raw = request
             .spec
             .ok_or_else(|| ServiceError::InvalidArgument("spec: required (the study to create)".into()))?;
-        let resolved = spec::resolve(&raw).map_err(ServiceError::InvalidArgument)?;
+        let resolved = spec::resolve(&raw).map_err(ServiceError::InvalidSpec)?;
         let record = StudyRecord {
             version: 1,
             id: 0,
@@ -404,11 +396,11 @@ impl OptimizerService {
             };
             let space = &parts.space;
             for point in points {
-                let parameters = parameters_map(space, &space.to_user(&point));
+                let values = trial_values(space, &space.to_user(&point));
                 let trial = trials::new_pending(
                     record.next_trial_id,
                     &record.name,
-                    parameters,
+                    values,
                     &request.worker_id,
                     now,
                     lease,
@@ -583,7 +575,7 @@ impl OptimizerService {
         let space = EngineParts::of(&record)?.space;
         let mut points = Vec::with_capacity(request.trials.len());
         for (idx, trial) in request.trials.iter().enumerate() {
-            let point = user_point(&space, &trial.parameters)
+            let point = user_point(&space, &trial.parameters, &trial.categories)
                 .and_then(|x| space.check_in_bounds(&x).map(|()| x))
                 .map_err(|msg| ServiceError::InvalidArgument(format!("trials[{idx}]: {msg}")))?;
             if !trial.value.is_finite() {
@@ -609,11 +601,13 @@ impl OptimizerService {
         let now = Some(timestamp(SystemTime::now()));
         let mut stored = Vec::with_capacity(points.len());
         for (input, point) in request.trials.iter().zip(&points) {
+            let values = trial_values(&space, point);
             stored.push(pb::Trial {
                 id: record.next_trial_id,
                 study: record.name.clone(),
                 state: pb::TrialState::Completed as i32,
-                parameters: parameters_map(&space, point),
+                parameters: values.parameters,
+                categories: values.categories,
                 value: Some(input.value),
                 create_time: now,
                 complete_time: now,
@@ -702,6 +696,7 @@ impl OptimizerService {
         Ok(pb::Recommendation {
             trial_id,
             parameters: trial.parameters,
+            categories: trial.categories,
             robust_value: recommendation.robust_value.map(orient),
             observed_value: trial.value.unwrap_or(f64::NAN),
             method: recommendation.method.name().to_string(),

@@ -4,232 +4,65 @@
 
 use robopt_engine::config::{
     default_initial_trials, AlgorithmSettings, BoltzmannForm, BoltzmannSampler, HyperparameterMethod,
-    KernelKind, OutputScaling, Preset, StrategyKind, UnscentedVariant, ROBUST_ESS_SHARE_PER_AXIS,
+    KernelKind, OutputScaling, Preset, StrategyKind, UnscentedVariant, DEFAULT_BOLTZMANN_BETA,
+    DEFAULT_TEMPERATURE, ROBUST_ESS_SHARE_PER_AXIS,
 };
 use robopt_engine::space::{Parameter, ParameterKind, Scale, SearchSpace};
 use robopt_proto::v1 as pb;
+use robopt_proto::validate::{self, FieldViolation};
 
-/// Default lease of a suggested trial, in seconds.
-pub const DEFAULT_LEASE_SECONDS: u32 = 3600;
-/// Longest lease a study may ask for (30 days).
-pub const MAX_LEASE_SECONDS: u32 = 30 * 24 * 3600;
+pub use robopt_rules::{DEFAULT_LEASE_SECONDS, MAX_LEASE_SECONDS};
 
-/// Whether `name` is an acceptable study name: `[A-Za-z0-9_][A-Za-z0-9_.-]{0,127}`.
-pub fn is_valid_study_name(name: &str) -> bool {
-    let mut chars = name.chars();
-    let Some(first) = chars.next() else { return false };
-    name.len() <= 128
-        && (first.is_ascii_alphanumeric() || first == '_')
-        && chars.all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '.' | '-'))
-}
-
-/// A list of field violations, turned into one readable message.
-#[derive(Debug, Default)]
-pub struct Violations(Vec<String>);
-
-impl Violations {
-    fn add(&mut self, field: &str, message: impl std::fmt::Display) {
-        self.0.push(format!("{field}: {message}"));
-    }
-
-    /// Ok if empty, else the joined message.
-    fn into_result(self) -> Result<(), String> {
-        if self.0.is_empty() {
-            Ok(())
-        } else {
-            Err(format!("invalid study spec: {}", self.0.join("; ")))
-        }
-    }
-}
-
-fn engine_space(parameters: &[pb::ParameterSpec], violations: &mut Violations) -> Option<SearchSpace> {
+/// The engine's search space of a spec that passed [`validate::study_spec`]; `Err` names
+/// what broke only if a stored spec does not (a corrupted store or a rule made stricter).
+fn engine_space(parameters: &[pb::ParameterSpec]) -> Result<SearchSpace, String> {
     let mut engine_parameters = Vec::with_capacity(parameters.len());
     for (idx, parameter) in parameters.iter().enumerate() {
         let kind = match &parameter.kind {
             Some(pb::parameter_spec::Kind::Double(range)) => {
-                let scale = match pb::Scale::try_from(range.scale) {
-                    Ok(pb::Scale::Log) => Scale::Log,
-                    Ok(pb::Scale::Linear | pb::Scale::Unspecified) => Scale::Linear,
-                    Err(_) => {
-                        violations.add(
-                            &format!("parameters[{idx}].double.scale"),
-                            format!("unknown scale {}; use LINEAR or LOG", range.scale),
-                        );
-                        Scale::Linear
-                    }
-                };
+                let scale = if range.scale == pb::Scale::Log as i32 { Scale::Log } else { Scale::Linear };
                 ParameterKind::Double { min: range.min, max: range.max, scale }
             }
+            // The rules hold integer bounds to whole numbers within ±2⁵³: exact as i64.
             Some(pb::parameter_spec::Kind::Integer(range)) => {
-                let integral = |v: f64| v.is_finite() && v.fract() == 0.0 && v.abs() < 2f64.powi(53);
-                if !integral(range.min) || !integral(range.max) {
-                    violations.add(
-                        &format!("parameters[{idx}].integer"),
-                        format!("bounds must be integral, got [{}, {}]", range.min, range.max),
-                    );
-                    continue;
-                }
                 ParameterKind::Integer { min: range.min as i64, max: range.max as i64 }
             }
-            None => {
-                violations.add(&format!("parameters[{idx}]"), "set `double` or `integer`");
-                continue;
+            Some(pb::parameter_spec::Kind::Categorical(categorical)) => {
+                ParameterKind::Categorical { values: categorical.values.clone() }
             }
+            None => return Err(format!("parameters[{idx}] has no kind")),
         };
         engine_parameters.push(Parameter { name: parameter.name.clone(), kind });
     }
-    if parameters.is_empty() {
-        violations.add("parameters", "a study needs at least one parameter");
-        return None;
-    }
-    // The Sobol design (every strategy's first trials) is defined up to this dimension.
-    if parameters.len() > robopt_engine::sobol::MAX_DIM {
-        violations.add(
-            "parameters",
-            format!(
-                "a study has at most {} parameters, got {}",
-                robopt_engine::sobol::MAX_DIM,
-                parameters.len()
-            ),
-        );
-        return None;
-    }
-    match SearchSpace::new(engine_parameters) {
-        Ok(space) => Some(space),
-        Err(space_violations) => {
-            for v in space_violations {
-                violations.add(&v.field, v.message);
-            }
-            None
-        }
-    }
+    SearchSpace::new(engine_parameters).map_err(|violations| robopt_rules::describe(&violations))
 }
 
-fn positive_finite(value: Option<f64>, field: &str, violations: &mut Violations) {
-    if let Some(v) = value {
-        if !(v.is_finite() && v > 0.0) {
-            violations.add(field, format!("must be a positive finite number, got {v}"));
-        }
+/// Validates a raw spec (every violation at once, by [`validate::study_spec`], the rules the
+/// client checks too) and fills in every default. The result is what the study stores and
+/// what CreateStudy's idempotency compares.
+pub fn resolve(raw: &pb::StudySpec) -> Result<pb::StudySpec, Vec<FieldViolation>> {
+    let violations = validate::study_spec(raw);
+    if !violations.is_empty() {
+        return Err(violations);
     }
-}
-
-fn check_enum<E: TryFrom<i32>>(value: i32, field: &str, allowed: &str, violations: &mut Violations) {
-    if E::try_from(value).is_err() {
-        violations.add(field, format!("unknown value {value}; use one of {allowed}"));
-    }
-}
-
-/// Validates a raw spec and fills in every default. The result is what the study stores
-/// and what CreateStudy's idempotency compares.
-pub fn resolve(raw: &pb::StudySpec) -> Result<pb::StudySpec, String> {
-    let mut violations = Violations::default();
-    if !is_valid_study_name(&raw.name) {
-        violations.add("name", format!("{:?} must match [A-Za-z0-9_][A-Za-z0-9_.-]{{0,127}}", raw.name));
-    }
-    let space = engine_space(&raw.parameters, &mut violations);
-    check_enum::<pb::Goal>(raw.goal, "goal", "MINIMIZE, MAXIMIZE", &mut violations);
-    let dim = raw.parameters.len().max(1);
+    let space =
+        engine_space(&raw.parameters).map_err(|reason| vec![FieldViolation::new("parameters", reason)])?;
     let mut algorithm = raw.algorithm.clone().unwrap_or_default();
-    check_enum::<pb::Strategy>(
-        algorithm.strategy,
-        "algorithm.strategy",
-        "UBO_BOLTZ, UBO, BO, SOBOL, RANDOM",
-        &mut violations,
-    );
-    check_enum::<pb::Kernel>(algorithm.kernel, "algorithm.kernel", "SPARTAN, MATERN52_ARD", &mut violations);
-    check_enum::<pb::Hyperparameters>(
-        algorithm.hyperparameters,
-        "algorithm.hyperparameters",
-        "MCMC, MAP",
-        &mut violations,
-    );
-    check_enum::<pb::UnscentedVariant>(
-        algorithm.unscented_variant,
-        "algorithm.unscented_variant",
-        "PAPER, VAN_DER_MERWE, CUBATURE5",
-        &mut violations,
-    );
-    check_enum::<pb::BoltzmannForm>(
-        algorithm.boltzmann_form,
-        "algorithm.boltzmann_form",
-        "POWER, TEMPERED",
-        &mut violations,
-    );
-    check_enum::<pb::OutputScaling>(
-        algorithm.output_scaling,
-        "algorithm.output_scaling",
-        "STANDARDIZE, NONE",
-        &mut violations,
-    );
-    check_enum::<pb::Preset>(
-        algorithm.preset,
-        "algorithm.preset",
-        "PRESET_ROBUST, PRESET_PAPER",
-        &mut violations,
-    );
-    check_enum::<pb::BoltzmannSampler>(
-        algorithm.boltzmann_sampler,
-        "algorithm.boltzmann_sampler",
-        "IMPORTANCE_RESAMPLING, METROPOLIS_HASTINGS",
-        &mut violations,
-    );
-    check_enum::<pb::RefitMode>(
-        algorithm.refit_mode,
-        "algorithm.refit_mode",
-        "BACKGROUND, SYNCHRONOUS",
-        &mut violations,
-    );
-    if let Some(kappa) = algorithm.recommendation_kappa {
-        if !(kappa.is_finite() && kappa >= 0.0) {
-            violations.add("algorithm.recommendation_kappa", format!("must be finite and ≥ 0, got {kappa}"));
-        }
+    let dim = space.dim();
+    // One noise level for all: every numeric parameter gets it, categoricals (which noise
+    // never moves) 0, so the stored spec passes its own rules again.
+    if algorithm.input_noise.len() <= 1 {
+        let sigma = algorithm.input_noise.first().copied().unwrap_or(0.0);
+        algorithm.input_noise = space
+            .parameters()
+            .iter()
+            .map(|p| if matches!(p.kind, ParameterKind::Categorical { .. }) { 0.0 } else { sigma })
+            .collect();
     }
-    if let Some(share) = algorithm.boltzmann_ess_share_per_axis {
-        if !(share.is_finite() && share > 0.0 && share <= 1.0) {
-            violations
-                .add("algorithm.boltzmann_ess_share_per_axis", format!("must be in (0, 1], got {share}"));
-        }
-    }
-    match algorithm.input_noise.len() {
-        0 => algorithm.input_noise = vec![0.0; dim],
-        1 => algorithm.input_noise = vec![algorithm.input_noise[0]; dim],
-        n if n == raw.parameters.len() => {}
-        n => violations.add(
-            "algorithm.input_noise",
-            format!("give one value or one per parameter ({}), got {n}", raw.parameters.len()),
-        ),
-    }
-    for (idx, &sigma) in algorithm.input_noise.iter().enumerate() {
-        if !(sigma.is_finite() && (0.0..=1.0).contains(&sigma)) {
-            violations.add(
-                &format!("algorithm.input_noise[{idx}]"),
-                format!("must be in [0, 1] (unit-cube units), got {sigma}"),
-            );
-        }
-    }
-    if algorithm.initial_trials == Some(0) {
-        violations
-            .add("algorithm.initial_trials", "must be at least 1 (omit it for the default max(5, 5·d))");
-    }
-    positive_finite(algorithm.unscented_alpha, "algorithm.unscented_alpha", &mut violations);
-    positive_finite(algorithm.boltzmann_beta, "algorithm.boltzmann_beta", &mut violations);
-    positive_finite(algorithm.temperature, "algorithm.temperature", &mut violations);
-    positive_finite(algorithm.observation_noise, "algorithm.observation_noise", &mut violations);
-    if let Some(kappa) = algorithm.unscented_kappa {
-        if !kappa.is_finite() {
-            violations.add("algorithm.unscented_kappa", format!("must be finite, got {kappa}"));
-        }
-    }
-    let lease_seconds = raw.lease_seconds.unwrap_or(DEFAULT_LEASE_SECONDS);
-    if !(1..=MAX_LEASE_SECONDS).contains(&lease_seconds) {
-        violations.add("lease_seconds", format!("must be in [1, {MAX_LEASE_SECONDS}], got {lease_seconds}"));
-    }
-    violations.into_result()?;
-    let space = space.ok_or("invalid search space")?;
 
-    // Fill every default, so that the stored spec says exactly what runs: first the preset,
-    // whose defaults (engine `AlgorithmSettings::defaults`, the one definition) fill the
-    // options it governs.
+    // Fill every default, so that the stored spec says exactly what runs. They all come
+    // from the engine's one definition (`AlgorithmSettings::defaults` and its constants),
+    // for the preset the spec asks for.
     if algorithm.strategy == pb::Strategy::Unspecified as i32 {
         algorithm.strategy = pb::Strategy::UboBoltz as i32;
     }
@@ -237,7 +70,7 @@ pub fn resolve(raw: &pb::StudySpec) -> Result<pb::StudySpec, String> {
         algorithm.preset = pb::Preset::Robust as i32;
     }
     let preset = if algorithm.preset == pb::Preset::Paper as i32 { Preset::Paper } else { Preset::Robust };
-    let defaults = AlgorithmSettings::defaults(preset, strategy_kind(algorithm.strategy), space.dim());
+    let defaults = AlgorithmSettings::defaults(preset, strategy_kind(algorithm.strategy), dim);
     if algorithm.boltzmann_form == pb::BoltzmannForm::Unspecified as i32 {
         algorithm.boltzmann_form = match defaults.boltzmann {
             BoltzmannForm::Adaptive { .. } => pb::BoltzmannForm::Adaptive,
@@ -245,6 +78,11 @@ pub fn resolve(raw: &pb::StudySpec) -> Result<pb::StudySpec, String> {
             BoltzmannForm::Power { .. } => pb::BoltzmannForm::Power,
         } as i32;
     }
+    let (beta, ess_share) = match defaults.boltzmann {
+        BoltzmannForm::Adaptive { min_beta, ess_share_per_axis } => (min_beta, ess_share_per_axis),
+        BoltzmannForm::Power { beta } => (beta, ROBUST_ESS_SHARE_PER_AXIS),
+        BoltzmannForm::Tempered { .. } => (DEFAULT_BOLTZMANN_BETA, ROBUST_ESS_SHARE_PER_AXIS),
+    };
     if algorithm.boltzmann_sampler == pb::BoltzmannSampler::Unspecified as i32 {
         algorithm.boltzmann_sampler = proto_sampler(defaults.boltzmann_sampler) as i32;
     }
@@ -253,31 +91,45 @@ pub fn resolve(raw: &pb::StudySpec) -> Result<pb::StudySpec, String> {
         algorithm.learn_observation_noise = defaults.learn_observation_noise;
     }
     algorithm.recommendation_kappa.get_or_insert(defaults.recommendation_kappa);
-    algorithm.boltzmann_ess_share_per_axis.get_or_insert(ROBUST_ESS_SHARE_PER_AXIS);
+    algorithm.boltzmann_ess_share_per_axis.get_or_insert(ess_share);
     algorithm.separate_draws.get_or_insert(defaults.separate_draws);
     algorithm.use_executed_parameters.get_or_insert(defaults.use_executed_parameters);
     if algorithm.kernel == pb::Kernel::Unspecified as i32 {
-        algorithm.kernel = pb::Kernel::Spartan as i32;
+        algorithm.kernel = match defaults.kernel {
+            KernelKind::Spartan => pb::Kernel::Spartan,
+            KernelKind::Matern52Ard => pb::Kernel::Matern52Ard,
+        } as i32;
     }
     if algorithm.hyperparameters == pb::Hyperparameters::Unspecified as i32 {
-        algorithm.hyperparameters = pb::Hyperparameters::Mcmc as i32;
+        algorithm.hyperparameters = match defaults.hyperparameters {
+            HyperparameterMethod::Mcmc => pb::Hyperparameters::Mcmc,
+            HyperparameterMethod::Map => pb::Hyperparameters::Map,
+        } as i32;
     }
     if algorithm.unscented_variant == pb::UnscentedVariant::Unspecified as i32 {
-        algorithm.unscented_variant = pb::UnscentedVariant::Paper as i32;
+        algorithm.unscented_variant = match defaults.unscented_variant {
+            UnscentedVariant::Paper => pb::UnscentedVariant::Paper,
+            UnscentedVariant::VanDerMerwe => pb::UnscentedVariant::VanDerMerwe,
+            UnscentedVariant::Cubature5 => pb::UnscentedVariant::Cubature5,
+        } as i32;
     }
     if algorithm.output_scaling == pb::OutputScaling::Unspecified as i32 {
-        algorithm.output_scaling = pb::OutputScaling::Standardize as i32;
+        algorithm.output_scaling = match defaults.output_scaling {
+            OutputScaling::Standardize => pb::OutputScaling::Standardize,
+            OutputScaling::None => pb::OutputScaling::None,
+        } as i32;
     }
     if algorithm.refit_mode == pb::RefitMode::Unspecified as i32 {
         algorithm.refit_mode = pb::RefitMode::Background as i32;
     }
-    algorithm.initial_trials.get_or_insert(default_initial_trials(space.dim()));
-    algorithm.seed.get_or_insert(0);
-    algorithm.unscented_alpha.get_or_insert(1.0);
-    algorithm.unscented_kappa.get_or_insert(0.0);
-    algorithm.boltzmann_beta.get_or_insert(1.0);
-    algorithm.temperature.get_or_insert(0.4);
-    algorithm.observation_noise.get_or_insert(1e-4);
+    // The initial design's size counts parameters, not the one-hot axes of categoricals.
+    algorithm.initial_trials.get_or_insert(default_initial_trials(space.parameters().len()));
+    algorithm.seed.get_or_insert(defaults.seed);
+    algorithm.unscented_alpha.get_or_insert(defaults.unscented_alpha);
+    algorithm.unscented_kappa.get_or_insert(defaults.unscented_kappa);
+    algorithm.boltzmann_beta.get_or_insert(beta);
+    algorithm.temperature.get_or_insert(DEFAULT_TEMPERATURE);
+    algorithm.observation_noise.get_or_insert(defaults.observation_noise);
     let mut parameters = raw.parameters.clone();
     for parameter in &mut parameters {
         if let Some(pb::parameter_spec::Kind::Double(range)) = &mut parameter.kind {
@@ -292,7 +144,7 @@ pub fn resolve(raw: &pb::StudySpec) -> Result<pb::StudySpec, String> {
         parameters,
         goal,
         algorithm: Some(algorithm),
-        lease_seconds: Some(lease_seconds),
+        lease_seconds: Some(raw.lease_seconds.unwrap_or(DEFAULT_LEASE_SECONDS)),
     })
 }
 
@@ -306,46 +158,48 @@ pub fn synchronous_refit(spec: &pb::StudySpec) -> bool {
 
 /// The engine's view of a resolved spec: its search space and algorithm settings.
 pub fn engine_view(spec: &pb::StudySpec) -> Result<(SearchSpace, AlgorithmSettings), String> {
-    let mut violations = Violations::default();
-    let space = engine_space(&spec.parameters, &mut violations);
-    violations.into_result()?;
-    let space = space.ok_or("invalid search space")?;
+    let space = engine_space(&spec.parameters)?;
     let algorithm = spec.algorithm.clone().unwrap_or_default();
     // A spec stored before presets existed has none: it was created with the paper's
     // settings and keeps them.
     let preset = if algorithm.preset == pb::Preset::Robust as i32 { Preset::Robust } else { Preset::Paper };
     let mut settings = AlgorithmSettings::defaults(preset, strategy_kind(algorithm.strategy), space.dim());
-    if algorithm.input_noise.len() == space.dim() {
-        settings.input_noise = algorithm.input_noise.clone();
+    if algorithm.input_noise.len() == space.parameters().len() {
+        // The engine's noise is per unit-cube axis (categoricals span several, all 0).
+        settings.input_noise = space.unit_noise(&algorithm.input_noise);
     }
     if let Some(n) = algorithm.initial_trials {
         settings.initial_trials = n;
     }
-    settings.seed = algorithm.seed.unwrap_or(0);
+    settings.seed = algorithm.seed.unwrap_or(settings.seed);
+    // Unset or unknown values keep the engine's defaults (`settings`), the one definition.
     settings.kernel = match pb::Kernel::try_from(algorithm.kernel) {
         Ok(pb::Kernel::Matern52Ard) => KernelKind::Matern52Ard,
-        _ => KernelKind::Spartan,
+        Ok(pb::Kernel::Spartan) => KernelKind::Spartan,
+        _ => settings.kernel,
     };
     settings.hyperparameters = match pb::Hyperparameters::try_from(algorithm.hyperparameters) {
         Ok(pb::Hyperparameters::Map) => HyperparameterMethod::Map,
-        _ => HyperparameterMethod::Mcmc,
+        Ok(pb::Hyperparameters::Mcmc) => HyperparameterMethod::Mcmc,
+        _ => settings.hyperparameters,
     };
-    settings.unscented_alpha = algorithm.unscented_alpha.unwrap_or(1.0);
-    settings.unscented_kappa = algorithm.unscented_kappa.unwrap_or(0.0);
+    settings.unscented_alpha = algorithm.unscented_alpha.unwrap_or(settings.unscented_alpha);
+    settings.unscented_kappa = algorithm.unscented_kappa.unwrap_or(settings.unscented_kappa);
     settings.unscented_variant = match pb::UnscentedVariant::try_from(algorithm.unscented_variant) {
         Ok(pb::UnscentedVariant::VanDerMerwe) => UnscentedVariant::VanDerMerwe,
         Ok(pb::UnscentedVariant::Cubature5) => UnscentedVariant::Cubature5,
-        _ => UnscentedVariant::Paper,
+        Ok(pb::UnscentedVariant::Paper) => UnscentedVariant::Paper,
+        _ => settings.unscented_variant,
     };
     settings.boltzmann = match pb::BoltzmannForm::try_from(algorithm.boltzmann_form) {
         Ok(pb::BoltzmannForm::Tempered) => {
-            BoltzmannForm::Tempered { temperature: algorithm.temperature.unwrap_or(0.4) }
+            BoltzmannForm::Tempered { temperature: algorithm.temperature.unwrap_or(DEFAULT_TEMPERATURE) }
         }
         Ok(pb::BoltzmannForm::Power) => {
-            BoltzmannForm::Power { beta: algorithm.boltzmann_beta.unwrap_or(1.0) }
+            BoltzmannForm::Power { beta: algorithm.boltzmann_beta.unwrap_or(DEFAULT_BOLTZMANN_BETA) }
         }
         Ok(pb::BoltzmannForm::Adaptive) => BoltzmannForm::Adaptive {
-            min_beta: algorithm.boltzmann_beta.unwrap_or(1.0),
+            min_beta: algorithm.boltzmann_beta.unwrap_or(DEFAULT_BOLTZMANN_BETA),
             ess_share_per_axis: algorithm.boltzmann_ess_share_per_axis.unwrap_or(ROBUST_ESS_SHARE_PER_AXIS),
         },
         _ => settings.boltzmann,
@@ -369,10 +223,11 @@ pub fn engine_view(spec: &pb::StudySpec) -> Result<(SearchSpace, AlgorithmSettin
     settings.glie_schedule = algorithm.glie_schedule;
     settings.output_scaling = match pb::OutputScaling::try_from(algorithm.output_scaling) {
         Ok(pb::OutputScaling::None) => OutputScaling::None,
-        _ => OutputScaling::Standardize,
+        Ok(pb::OutputScaling::Standardize) => OutputScaling::Standardize,
+        _ => settings.output_scaling,
     };
     settings.learn_observation_noise = algorithm.learn_observation_noise;
-    settings.observation_noise = algorithm.observation_noise.unwrap_or(1e-4);
+    settings.observation_noise = algorithm.observation_noise.unwrap_or(settings.observation_noise);
     Ok((space, settings))
 }
 
@@ -502,6 +357,8 @@ mod tests {
             preset: 9,
             ..Default::default()
         }))
+        .map(|_| ())
+        .map_err(|violations| robopt_rules::describe(&violations))
         .unwrap_err();
         for field in
             ["algorithm.recommendation_kappa", "algorithm.boltzmann_ess_share_per_axis", "algorithm.preset"]
@@ -523,7 +380,7 @@ mod tests {
             lease_seconds: Some(0),
             ..Default::default()
         };
-        let message = resolve(&raw).expect_err("invalid");
+        let message = robopt_rules::describe(&resolve(&raw).expect_err("invalid"));
         for needle in ["name", "parameters[0].double", "input_noise", "temperature", "lease_seconds"] {
             assert!(message.contains(needle), "{needle} missing from {message}");
         }

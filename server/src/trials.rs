@@ -14,6 +14,7 @@
 //! transition has its own unit test.
 
 use crate::error::ServiceError;
+use crate::points::TrialValues;
 use robopt_proto::v1 as pb;
 use std::collections::HashMap;
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
@@ -82,7 +83,7 @@ pub fn expire_and_renew(
 pub fn new_pending(
     id: u64,
     study: &str,
-    parameters: HashMap<String, f64>,
+    values: TrialValues,
     worker_id: &str,
     now: SystemTime,
     lease: Duration,
@@ -91,7 +92,8 @@ pub fn new_pending(
         id,
         study: study.to_string(),
         state: pb::TrialState::Pending as i32,
-        parameters,
+        parameters: values.parameters,
+        categories: values.categories,
         worker_id: worker_id.to_string(),
         lease_expire_time: Some(timestamp(now + lease)),
         create_time: Some(timestamp(now)),
@@ -213,7 +215,14 @@ mod tests {
     }
 
     fn leased(id: u64, worker: &str, until: u64) -> pb::Trial {
-        let mut trial = new_pending(id, "s", HashMap::from([("x".into(), 0.5)]), worker, at(0), LEASE);
+        let mut trial = new_pending(
+            id,
+            "s",
+            TrialValues { parameters: HashMap::from([("x".into(), 0.5)]), ..Default::default() },
+            worker,
+            at(0),
+            LEASE,
+        );
         trial.lease_expire_time = Some(timestamp(at(until)));
         trial
     }

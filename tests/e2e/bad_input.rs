@@ -50,6 +50,7 @@ async fn suggest_status(client: &mut Client, study: &str, count: u32) -> Result<
 
 async fn add_status(client: &mut Client, parameters: &[(&str, f64)]) -> Result<(), tonic::Status> {
     let trial = pb::CompletedTrial {
+        categories: Default::default(),
         parameters: parameters.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
         value: 1.0,
         metadata: Default::default(),
@@ -69,6 +70,25 @@ fn check(row: &str, expected: Code, result: Result<(), tonic::Status>) -> Option
         }
         Err(_) => None,
     }
+}
+
+#[tokio::test]
+async fn an_invalid_spec_names_every_field_in_bad_request_details() {
+    let (server, _dir) = start_server(&[]);
+    let mut c = server.client().await;
+    let mut bad = with_parameters(vec![double("a", 1.0, 0.0), double("a", 0.0, 1.0)]);
+    bad.name = "bad name".into();
+    let status = create_status(&mut c, bad).await.expect_err("invalid spec");
+    assert_eq!(status.code(), Code::InvalidArgument);
+    let violations = robopt_proto::validate::field_violations(&status);
+    let fields: Vec<&str> = violations.iter().map(|v| v.field.as_str()).collect();
+    assert_eq!(fields, ["spec.name", "spec.parameters[0].double", "spec.parameters[1].name"]);
+    // The message says the same, for people and for clients that ignore details.
+    assert!(
+        status.message().contains("spec.parameters[1].name: parameter \"a\" is defined twice"),
+        "{}",
+        status.message()
+    );
 }
 
 #[tokio::test]
@@ -265,6 +285,7 @@ async fn an_oversize_message_is_refused_and_the_server_keeps_serving() {
     create(&mut c, sobol_spec("ok")).await;
     let trials: Vec<pb::CompletedTrial> = (0..200)
         .map(|_| pb::CompletedTrial {
+            categories: Default::default(),
             parameters: [("x".to_string(), 0.0), ("y".to_string(), 1.0)].into(),
             value: 1.0,
             metadata: Default::default(),

@@ -3,6 +3,7 @@
 mod support;
 
 mod bad_input;
+mod categorical;
 mod concurrency;
 mod crash;
 mod experiment;

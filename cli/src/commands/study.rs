@@ -397,7 +397,7 @@ mod tests {
     #[test]
     fn bad_param_flags_report_the_flag_text() {
         let error = create(&["--name", "s", "--param", "x=double:1:0"], None).unwrap_err();
-        assert_eq!(error.to_string(), "parameter \"x=double:1:0\": min 1 must be less than max 0");
+        assert_eq!(error.to_string(), "parameter \"x=double:1:0\": min must be less than max, got [1, 0]");
     }
 
     #[test]
@@ -407,7 +407,12 @@ mod tests {
         assert!(error.to_string().contains("\"x\" is defined twice"), "{error}");
         let error = create(&["--name", "s", "--param", "x=double:0:1", "--input-noise", "0.1,0.1"], None)
             .unwrap_err();
-        assert!(error.to_string().contains("input_noise has 2 values"), "{error}");
+        assert!(
+            error
+                .to_string()
+                .contains("input_noise: give one value for every parameter or one per parameter (1), got 2"),
+            "{error}"
+        );
         let error =
             create(&["--name", "s", "--param", "x=double:0:1", "--strategy", "cma"], None).unwrap_err();
         assert!(error.to_string().contains("invalid value 'cma'"), "{error}");

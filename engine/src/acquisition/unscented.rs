@@ -9,6 +9,7 @@
 //! defined everywhere, and clipping would bias ĝ toward the boundary.
 
 use crate::config::{AlgorithmSettings, UnscentedVariant};
+use crate::space::SearchSpace;
 use crate::EngineError;
 
 /// Sigma-point offsets and weights for one input-noise covariance. Built once per study; the
@@ -25,6 +26,9 @@ pub struct UnscentedTransform {
     /// acquisitions evaluate. Equal to the canonical rule whenever every σ_i > 0 and w₀ ≠ 0.
     compact_offsets: Vec<f64>,
     compact_weights: Vec<f64>,
+    /// Categorical blocks (one-hot axes) rounded to a vertex in every point written, so the
+    /// acquisition scores the value a proposal will run with ([`crate::space`]).
+    categorical_blocks: Vec<std::ops::Range<usize>>,
 }
 
 impl UnscentedTransform {
@@ -38,6 +42,7 @@ impl UnscentedTransform {
             weights: vec![1.0],
             compact_offsets: vec![0.0; dim],
             compact_weights: vec![1.0],
+            categorical_blocks: Vec::new(),
         }
     }
 
@@ -108,7 +113,15 @@ impl UnscentedTransform {
         } else {
             compact_weights[0] = centre_weight;
         }
-        Ok(Self { dim, spread, offsets, weights, compact_offsets, compact_weights })
+        Ok(Self {
+            dim,
+            spread,
+            offsets,
+            weights,
+            compact_offsets,
+            compact_weights,
+            categorical_blocks: Vec::new(),
+        })
     }
 
     /// Stroud's degree-5 rule for N(x̄, diag σ²) (see [`UnscentedVariant::Cubature5`]):
@@ -163,22 +176,31 @@ impl UnscentedTransform {
                 k += 1;
             }
         }
-        Self { dim, spread: d + 2.0, offsets, weights, compact_offsets, compact_weights }
+        Self {
+            dim,
+            spread: d + 2.0,
+            offsets,
+            weights,
+            compact_offsets,
+            compact_weights,
+            categorical_blocks: Vec::new(),
+        }
     }
 
     /// The rule a study's settings ask for: [`Self::identity`] without input noise, else
     /// [`Self::new`] with its σ, α, κ and variant.
     pub fn from_settings(settings: &AlgorithmSettings) -> Result<Self, EngineError> {
-        if settings.has_input_noise() {
+        let rule = if settings.has_input_noise() {
             Self::new(
                 &settings.input_noise,
                 settings.unscented_alpha,
                 settings.unscented_kappa,
                 settings.unscented_variant,
-            )
+            )?
         } else {
-            Ok(Self::identity(settings.input_noise.len()))
-        }
+            Self::identity(settings.input_noise.len())
+        };
+        Ok(rule.with_categorical_blocks(settings.categorical_blocks.clone()))
     }
 
     /// Input dimension d.
@@ -226,6 +248,14 @@ impl UnscentedTransform {
                 *slot = c + o;
             }
         }
+        SearchSpace::snap(&self.categorical_blocks, self.dim, &mut out[..self.n_points() * self.dim]);
+    }
+
+    /// The same rule, with the categorical blocks of every point it writes rounded to their
+    /// one-hot vertex. The blocks' axes must carry no input noise.
+    pub fn with_categorical_blocks(mut self, blocks: Vec<std::ops::Range<usize>>) -> Self {
+        self.categorical_blocks = blocks;
+        self
     }
 
     /// Σ_k w_k f(X_k) for a scalar function, over the evaluated points. For tests and for
@@ -237,6 +267,7 @@ impl UnscentedTransform {
             for ((slot, &c), &o) in point.iter_mut().zip(centre).zip(offset) {
                 *slot = c + o;
             }
+            SearchSpace::snap(&self.categorical_blocks, self.dim, &mut point);
             total += weight * f(&point);
         }
         total

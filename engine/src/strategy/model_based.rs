@@ -146,7 +146,9 @@ impl ModelStrategy {
         }
         // BO ignores input noise: plain EI, best observed (docs/design.md §6.4, `default`).
         let transform = match kind {
-            StrategyKind::Bo => UnscentedTransform::identity(dim),
+            StrategyKind::Bo => {
+                UnscentedTransform::identity(dim).with_categorical_blocks(settings.categorical_blocks.clone())
+            }
             _ => UnscentedTransform::from_settings(settings)?,
         };
         // Validate the Boltzmann form now rather than at the first Suggest.
