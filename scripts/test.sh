@@ -5,7 +5,8 @@
 # are missing, builds once in release mode (the numeric tests are heavy and the end-to-end
 # tests run the optimizer for real), then runs every Rust test — the end-to-end tests start
 # real robopt-server, robopt-worker and pusher.py processes and the Python gRPC client, with
-# the environment's python3 first on PATH — and the Python tests of the MuJoCo pusher.
+# the environment's python3 first on PATH — and the Python tests: the MuJoCo pusher, and the
+# robopt Python package (installed with pip like a user would) against a real server.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -18,7 +19,8 @@ echo "== Python packages (MuJoCo pusher, Python gRPC client, pytest)"
 "$venv/bin/python3" -m pip install --quiet --disable-pip-version-check \
   -r evaluators/mujoco/requirements.txt \
   -r client/python/requirements.txt \
-  -r tests/requirements.txt
+  -r tests/requirements.txt \
+  ./client/python
 export PATH="$(cd "$venv/bin" && pwd):$PATH"
 
 if ! cargo fmt --version >/dev/null 2>&1 || ! cargo clippy --version >/dev/null 2>&1; then
@@ -30,4 +32,4 @@ cargo fmt --all -- --check
 cargo clippy --workspace --all-targets --locked -- -D warnings
 cargo build --workspace --release --bins --locked
 cargo test --workspace --release --locked
-python3 -m pytest evaluators/mujoco -q
+python3 -m pytest evaluators/mujoco client/python -q

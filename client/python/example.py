@@ -9,10 +9,10 @@ reported. Exits non-zero on any failure, so CI can run it against a real server:
     robopt-server --listen 127.0.0.1:50051 --data-dir /tmp/robopt-data &
     python3 client/python/example.py --server 127.0.0.1:50051
 
-The Python stubs are generated from proto/robopt/v1/optimizer.proto with grpcio-tools on
-first use (into client/python/gen/, which is not committed), so the .proto stays the one
-source of truth. Nothing here is robopt-specific beyond the generated stubs: any gRPC
-client in any language works the same way.
+It uses only the gRPC stubs the robopt package ships (robopt/v1/, generated from
+proto/robopt/v1/optimizer.proto and checked against it by the package's tests), not the
+package's wrapper: any gRPC client in any language works the same way. For the ask-and-tell
+API, see docs/python.md.
 """
 
 import argparse
@@ -22,35 +22,6 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-DEFAULT_PROTO_DIR = HERE.parent.parent / "proto"
-GEN_DIR = HERE / "gen"
-PROTO_FILE = "robopt/v1/optimizer.proto"
-
-
-def generate_stubs(proto_dir: Path, out_dir: Path) -> None:
-    """Runs grpcio-tools' protoc on optimizer.proto unless the stubs are newer than it."""
-    from grpc_tools import protoc  # imported here: only needed when (re)generating
-    import importlib.resources
-
-    proto = proto_dir / PROTO_FILE
-    if not proto.is_file():
-        raise SystemExit(f"example.py: cannot find {proto}; pass --proto-dir")
-    stub = out_dir / "robopt" / "v1" / "optimizer_pb2_grpc.py"
-    if stub.is_file() and stub.stat().st_mtime >= proto.stat().st_mtime:
-        return
-    out_dir.mkdir(parents=True, exist_ok=True)
-    # grpcio-tools ships google/protobuf/*.proto (timestamp.proto is imported by ours).
-    well_known = importlib.resources.files("grpc_tools") / "_proto"
-    status = protoc.main([
-        "grpc_tools.protoc",
-        f"-I{proto_dir}",
-        f"-I{well_known}",
-        f"--python_out={out_dir}",
-        f"--grpc_python_out={out_dir}",
-        str(proto),
-    ])
-    if status != 0:
-        raise SystemExit(f"example.py: protoc failed with status {status}")
 
 
 def quadratic(x: float, y: float) -> float:
@@ -65,15 +36,14 @@ def parse_args() -> argparse.Namespace:
     parser.add_argument("--trials", type=int, default=20, help="number of Suggest/Report rounds")
     parser.add_argument("--token-file", default=None, help="bearer token file, if the server uses auth")
     parser.add_argument("--tls-ca", default=None, help="CA certificate (PEM) for a TLS server")
-    parser.add_argument("--proto-dir", default=str(DEFAULT_PROTO_DIR), help="directory holding robopt/v1/*.proto")
     parser.add_argument("--connect-timeout", type=float, default=30.0, help="seconds to wait for the server")
     return parser.parse_args()
 
 
 def main() -> int:
     args = parse_args()
-    generate_stubs(Path(args.proto_dir), GEN_DIR)
-    sys.path.insert(0, str(GEN_DIR))
+    # The stubs the robopt package ships (generated from the .proto by generate_stubs.py).
+    sys.path.insert(0, str(HERE))
     import grpc
     from robopt.v1 import optimizer_pb2 as pb
     from robopt.v1 import optimizer_pb2_grpc as pb_grpc
