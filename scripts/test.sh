@@ -23,6 +23,15 @@ echo "== Python packages (MuJoCo pusher, Python gRPC client, pytest)"
   ./client/python
 export PATH="$(cd "$venv/bin" && pwd):$PATH"
 
+# The dashboard's test renders the page in a real browser: Debian's chromium.
+if ! command -v chromium >/dev/null 2>&1; then
+  echo "== installing chromium (the dashboard's browser test)"
+  sudo_cmd=""
+  [ "$(id -u)" = 0 ] || sudo_cmd=sudo
+  $sudo_cmd apt-get install -y -qq --no-install-recommends chromium \
+    || { $sudo_cmd apt-get update -qq && $sudo_cmd apt-get install -y -qq --no-install-recommends chromium; }
+fi
+
 if ! cargo fmt --version >/dev/null 2>&1 || ! cargo clippy --version >/dev/null 2>&1; then
   echo "== adding rustfmt and clippy"
   rustup component add rustfmt clippy

@@ -14,6 +14,7 @@
 //!   for BACKGROUND studies, memory-bounded eviction.
 //! - [`paging`]: page tokens, page sizes and ListTrials' state filter.
 //! - [`points`]: parameter maps ↔ engine points, trials → the engine's dataset.
+//! - [`dashboard`]: the read-only web page (`--dashboard-listen`), through the same calls.
 //! - [`error`]: the one error type and its mapping to gRPC status codes.
 //! - [`run`]: wires the service, auth, limits, reflection and health into a tonic server and
 //!   runs it until a shutdown signal, then flushes the store.
@@ -21,6 +22,7 @@
 //! **Architecture invariant:** only this crate touches sled; the engine is called with owned
 //! snapshots on a bounded CPU pool.
 
+pub mod dashboard;
 pub mod error;
 pub mod group_commit;
 pub mod health;
@@ -80,6 +82,13 @@ impl Default for ServerConfig {
     }
 }
 
+/// Whether an `authorization` value is `Bearer <expected>`, compared in constant time so
+/// response timing leaks nothing about the token. gRPC and the dashboard both check this.
+fn bearer_token_matches(authorization: Option<&str>, expected: &[u8]) -> bool {
+    let presented = authorization.and_then(|v| v.strip_prefix("Bearer ")).unwrap_or_default();
+    bool::from(presented.as_bytes().ct_eq(expected))
+}
+
 /// Checks the bearer token in constant time, so response timing leaks nothing about it.
 #[derive(Clone)]
 struct BearerAuth {
@@ -89,13 +98,11 @@ struct BearerAuth {
 impl tonic::service::Interceptor for BearerAuth {
     fn call(&mut self, request: Request<()>) -> Result<Request<()>, Status> {
         let Some(expected) = &self.expected else { return Ok(request) };
-        let presented = request
-            .metadata()
-            .get("authorization")
-            .and_then(|v| v.to_str().ok())
-            .and_then(|v| v.strip_prefix("Bearer "))
-            .ok_or_else(|| Status::unauthenticated("missing `authorization: Bearer <token>` metadata"))?;
-        if bool::from(presented.as_bytes().ct_eq(expected.as_slice())) {
+        let authorization = request.metadata().get("authorization").and_then(|v| v.to_str().ok());
+        if authorization.and_then(|v| v.strip_prefix("Bearer ")).is_none() {
+            return Err(Status::unauthenticated("missing `authorization: Bearer <token>` metadata"));
+        }
+        if bearer_token_matches(authorization, expected) {
             Ok(request)
         } else {
             Err(Status::unauthenticated("invalid bearer token"))
@@ -129,6 +136,18 @@ pub async fn run(
     config: ServerConfig,
     shutdown: impl Future<Output = ()> + Send,
 ) -> anyhow::Result<()> {
+    run_with_dashboard(listener, None, store, config, shutdown).await
+}
+
+/// As [`run`], and serves the read-only web dashboard ([`dashboard`]) on `dashboard` while
+/// the gRPC server runs. It respects the same bearer token.
+pub async fn run_with_dashboard(
+    listener: TcpListener,
+    dashboard: Option<TcpListener>,
+    store: Store,
+    config: ServerConfig,
+    shutdown: impl Future<Output = ()> + Send,
+) -> anyhow::Result<()> {
     // One level of parallelism only: requests and MCMC run concurrently on the CPU pool, so
     // faer's own routines stay sequential.
     faer::set_global_parallelism(faer::Par::Seq);
@@ -150,6 +169,14 @@ pub async fn run(
     let optimizer = robopt_proto::v1::optimizer_server::OptimizerServer::new(service.clone())
         .max_decoding_message_size(config.max_message_bytes)
         .max_encoding_message_size(config.max_message_bytes);
+    let dashboard = dashboard.map(|listener| {
+        let routes = dashboard::router(service.clone(), config.auth_token.clone());
+        tokio::spawn(async move {
+            if let Err(error) = axum::serve(listener, routes).await {
+                tracing::error!(%error, "the dashboard stopped");
+            }
+        })
+    });
     let auth = BearerAuth { expected: config.auth_token.map(|t| Arc::new(t.into_bytes())) };
     let optimizer = tonic::service::interceptor::InterceptedService::new(optimizer, auth);
 
@@ -193,6 +220,9 @@ pub async fn run(
         () = async { stopping.notified().await; tokio::time::sleep(config.shutdown_grace).await } => {
             tracing::warn!(grace = ?config.shutdown_grace, "in-flight calls outlived the shutdown grace period; closing");
         }
+    }
+    if let Some(dashboard) = dashboard {
+        dashboard.abort();
     }
     service.close();
     store.flush().await?;

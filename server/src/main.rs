@@ -51,6 +51,10 @@ struct Args {
     /// are dropped (they refit, warm-started, at their next Suggest).
     #[arg(long, default_value_t = 2048)]
     model_cache_mib: usize,
+    /// Serve the read-only web dashboard here (e.g. 127.0.0.1:8080): studies, trials,
+    /// convergence and workers, live. It wants the same bearer token (`/#token=TOKEN`).
+    #[arg(long)]
+    dashboard_listen: Option<SocketAddr>,
     /// Log as JSON lines instead of text.
     #[arg(long)]
     log_json: bool,
@@ -121,8 +125,18 @@ async fn serve() -> anyhow::Result<()> {
     let addr = listener.local_addr()?;
     // Tests and scripts read this line to learn the port.
     println!("listening on {addr}");
+    let dashboard = match args.dashboard_listen {
+        Some(address) => {
+            let listener = tokio::net::TcpListener::bind(address)
+                .await
+                .with_context(|| format!("binding --dashboard-listen {address}"))?;
+            println!("dashboard on http://{}/", listener.local_addr()?);
+            Some(listener)
+        }
+        None => None,
+    };
     tracing::info!(%addr, data_dir = %args.data_dir.display(), "robopt-server ready");
-    robopt_server::run(listener, store, config, shutdown_signal()).await
+    robopt_server::run_with_dashboard(listener, dashboard, store, config, shutdown_signal()).await
 }
 
 /// Completes on SIGINT or SIGTERM.

@@ -6,6 +6,7 @@ mod bad_input;
 mod categorical;
 mod concurrency;
 mod crash;
+mod dashboard;
 mod experiment;
 mod lifecycle;
 mod python_client;

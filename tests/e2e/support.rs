@@ -27,6 +27,8 @@ pub fn bin(name: &str) -> PathBuf {
 pub struct ServerProcess {
     pub child: Child,
     pub addr: String,
+    /// The dashboard's `host:port`, when started with `--dashboard-listen`.
+    pub dashboard: Option<String>,
 }
 
 impl ServerProcess {
@@ -44,15 +46,24 @@ impl ServerProcess {
             .stderr(Stdio::inherit())
             .spawn()
             .expect("spawn robopt-server");
-        let stdout = child.stdout.take().expect("stdout");
+        let mut stdout = BufReader::new(child.stdout.take().expect("stdout"));
         let mut line = String::new();
-        BufReader::new(stdout).read_line(&mut line).expect("read listening line");
+        stdout.read_line(&mut line).expect("read listening line");
         let addr = line
             .trim()
             .strip_prefix("listening on ")
             .unwrap_or_else(|| panic!("unexpected first line from the server: {line:?}"))
             .to_string();
-        Self { child, addr }
+        let dashboard = extra.contains(&"--dashboard-listen").then(|| {
+            let mut line = String::new();
+            stdout.read_line(&mut line).expect("read dashboard line");
+            line.trim()
+                .strip_prefix("dashboard on http://")
+                .and_then(|rest| rest.strip_suffix('/'))
+                .unwrap_or_else(|| panic!("unexpected second line from the server: {line:?}"))
+                .to_string()
+        });
+        Self { child, addr, dashboard }
     }
 
     /// The server's URL for tonic clients.
