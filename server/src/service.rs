@@ -127,20 +127,39 @@ fn check_magnitude(value: f64, field: &str) -> Result<(), ServiceError> {
     Ok(())
 }
 
-/// Executed parameters are where the model places a trial (robust preset), so they must be
-/// near the box: within one box width of it on every side (unit coordinates in [−1, 2]).
-fn check_executed_in_reach(space: &SearchSpace, executed: &HashMap<String, f64>) -> Result<(), ServiceError> {
+/// Executed parameters name the study's parameters, are finite, and — since they are where
+/// the model places a trial (robust preset) — lie near the box: within one box width of it
+/// on every side (unit coordinates in [−1, 2]). `field` names them in messages.
+fn check_executed(
+    space: &SearchSpace,
+    executed: &HashMap<String, f64>,
+    field: &str,
+) -> Result<(), ServiceError> {
+    let names: HashSet<&str> = space.parameters().iter().map(|p| p.name.as_str()).collect();
+    for (name, value) in executed {
+        if !names.contains(name.as_str()) {
+            return Err(ServiceError::InvalidArgument(format!(
+                "{field}: unknown parameter {name:?}; the study has {:?}",
+                sorted(&names)
+            )));
+        }
+        if !value.is_finite() {
+            return Err(ServiceError::InvalidArgument(format!(
+                "{field}[{name:?}] must be finite, got {value}"
+            )));
+        }
+    }
     for (index, parameter) in space.parameters().iter().enumerate() {
         let Some(&value) = executed.get(&parameter.name) else { continue };
         let Some(unit) = space.to_unit_axis(index, value) else {
             return Err(ServiceError::InvalidArgument(format!(
-                "executed_parameters[{:?}]: a categorical parameter always runs with its suggested value; leave it out",
+                "{field}[{:?}]: a categorical parameter always runs with its suggested value; leave it out",
                 parameter.name
             )));
         };
         if !(unit.is_finite() && (-1.0..=2.0).contains(&unit)) {
             return Err(ServiceError::InvalidArgument(format!(
-                "executed_parameters[{:?}] = {value} is more than one range width outside the parameter's bounds",
+                "{field}[{:?}] = {value} is more than one range width outside the parameter's bounds",
                 parameter.name
             )));
         }
@@ -522,21 +541,7 @@ impl OptimizerService {
         check_metadata(&request.metadata)?;
         let record = self.load(&request.study)?;
         let space = EngineParts::of(&record)?.space;
-        let names: HashSet<&str> = space.parameters().iter().map(|p| p.name.as_str()).collect();
-        for (name, value) in &request.executed_parameters {
-            if !names.contains(name.as_str()) {
-                return Err(ServiceError::InvalidArgument(format!(
-                    "executed_parameters: unknown parameter {name:?}; the study has {:?}",
-                    sorted(&names)
-                )));
-            }
-            if !value.is_finite() {
-                return Err(ServiceError::InvalidArgument(format!(
-                    "executed_parameters[{name:?}] must be finite, got {value}"
-                )));
-            }
-        }
-        check_executed_in_reach(&space, &request.executed_parameters)?;
+        check_executed(&space, &request.executed_parameters, "executed_parameters")?;
         let state = self.state(record.id);
         let guard = state.mutation.lock().await;
         let mut record = self.reload(&request.study, record.id)?;
@@ -586,6 +591,11 @@ impl OptimizerService {
             }
             check_magnitude(trial.value, &format!("trials[{idx}].value"))?;
             check_metadata(&trial.metadata)?;
+            check_executed(
+                &space,
+                &trial.executed_parameters,
+                &format!("trials[{idx}].executed_parameters"),
+            )?;
             points.push(point);
         }
         let state = self.state(record.id);
@@ -608,6 +618,7 @@ impl OptimizerService {
                 state: pb::TrialState::Completed as i32,
                 parameters: values.parameters,
                 categories: values.categories,
+                executed_parameters: input.executed_parameters.clone(),
                 value: Some(input.value),
                 create_time: now,
                 complete_time: now,

@@ -50,6 +50,7 @@ async fn suggest_status(client: &mut Client, study: &str, count: u32) -> Result<
 
 async fn add_status(client: &mut Client, parameters: &[(&str, f64)]) -> Result<(), tonic::Status> {
     let trial = pb::CompletedTrial {
+        executed_parameters: Default::default(),
         categories: Default::default(),
         parameters: parameters.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
         value: 1.0,
@@ -285,6 +286,7 @@ async fn an_oversize_message_is_refused_and_the_server_keeps_serving() {
     create(&mut c, sobol_spec("ok")).await;
     let trials: Vec<pb::CompletedTrial> = (0..200)
         .map(|_| pb::CompletedTrial {
+            executed_parameters: Default::default(),
             categories: Default::default(),
             parameters: [("x".to_string(), 0.0), ("y".to_string(), 1.0)].into(),
             value: 1.0,

@@ -43,6 +43,7 @@ async fn a_categorical_parameter_travels_by_name_and_the_best_value_is_recommend
     // Two green points near the optimum, added as earlier results.
     let added = (0..2)
         .map(|i| pb::CompletedTrial {
+            executed_parameters: Default::default(),
             parameters: HashMap::from([("x".into(), 0.28 + 0.04 * f64::from(i))]),
             categories: HashMap::from([("color".into(), "green".into())]),
             value: 0.0004,
@@ -95,6 +96,7 @@ async fn categorical_mistakes_are_invalid_arguments_that_name_the_parameter() {
     let add = |parameters: &[(&str, f64)], categories: &[(&str, &str)]| pb::AddTrialsRequest {
         study: "cat".into(),
         trials: vec![pb::CompletedTrial {
+            executed_parameters: Default::default(),
             parameters: parameters.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
             categories: categories.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect(),
             value: 1.0,

@@ -146,6 +146,7 @@ async fn two_hundred_fifty_trials_in_pages_of_one_hundred_come_back_exactly_once
     create(&mut client, sobol_spec("pages")).await;
     let trials: Vec<pb::CompletedTrial> = (0..250)
         .map(|i| pb::CompletedTrial {
+            executed_parameters: Default::default(),
             categories: Default::default(),
             parameters: [("x".to_string(), -1.0 + i as f64 / 125.0), ("y".to_string(), 1.0)].into(),
             value: i as f64,

@@ -11,4 +11,5 @@ mod experiment;
 mod lifecycle;
 mod python_client;
 mod reflection;
+mod transfer;
 mod workers;

@@ -16,6 +16,7 @@ pub mod embedded;
 pub mod evaluators;
 pub mod experiment;
 pub mod study;
+pub mod transfer;
 pub mod trials;
 
 use std::io::Write;

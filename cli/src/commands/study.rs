@@ -1,4 +1,4 @@
-//! `robopt study create|list|show|delete`.
+//! `robopt study create|list|show|delete|export|import`.
 //!
 //! A spec is built in two layers: a base — a JSON file (`--spec`), a built-in evaluator's
 //! search space and goal (`--from-evaluator`), or nothing — and then the flags, which
@@ -12,7 +12,7 @@ use clap::{Args, Subcommand, ValueEnum};
 use robopt_client::pb;
 use robopt_client::spec;
 
-use super::{connect, read_input};
+use super::{connect, read_input, transfer};
 use crate::failure::usage;
 use crate::output::{self, Format};
 use crate::Cli;
@@ -43,6 +43,26 @@ pub enum StudyCommand {
     Delete {
         /// Study name.
         name: String,
+    },
+    /// Print a study as JSON lines: its spec ({"spec": ...}), then every trial.
+    ///
+    ///   robopt study export arm > arm.jsonl
+    #[command(verbatim_doc_comment)]
+    Export {
+        /// Study name.
+        name: String,
+    },
+    /// Re-create an exported study here: its spec, then its completed trials (with their
+    /// values, categories, executed parameters and notes; new dense ids).
+    ///
+    ///   robopt --server http://other:50051 study import arm.jsonl --name arm-copy
+    #[command(verbatim_doc_comment)]
+    Import {
+        /// A file written by `study export`; "-" reads stdin.
+        file: PathBuf,
+        /// Name the study this instead of the exported name.
+        #[arg(long)]
+        name: Option<String>,
     },
 }
 
@@ -194,6 +214,33 @@ pub async fn run(cli: &Cli, command: &StudyCommand, format: Format) -> anyhow::R
                 Format::Json => output::json_one(&deleted),
                 _ => Ok(format!("deleted study {name} and its {} trial(s)\n", deleted.deleted_trials)),
             }
+        }
+        StudyCommand::Export { name } => {
+            let client = connect(cli).await?;
+            let study = client.get_study(name).await?;
+            let trials = client.list_trials(name, &[]).await?;
+            transfer::export_lines(&study.spec.unwrap_or_default(), &trials)
+        }
+        StudyCommand::Import { file, name } => {
+            let (mut spec, trials) = transfer::parse_export(&read_input(file)?)?;
+            if let Some(name) = name {
+                spec.name.clone_from(name);
+            }
+            spec::validate(&spec)?;
+            let (completed, skipped) = transfer::completed_trials(&trials);
+            let client = connect(cli).await?;
+            let study = client.create_study(spec).await?;
+            if study.trial_count > 0 {
+                return Err(usage(format!(
+                    "study {:?} already exists here with {} trial(s); import into a new name with --name",
+                    study.name, study.trial_count
+                )));
+            }
+            let added = transfer::add_in_batches(&client, &study.name, completed).await?;
+            Ok(format!(
+                "imported study {}: {added} completed trial(s); {skipped} other trial(s) (failed, pending or stale) are not importable\n",
+                study.name
+            ))
         }
     }
 }

@@ -51,16 +51,39 @@ pub struct ReportArgs {
 
 /// Flags of `trials`.
 #[derive(Debug, Args)]
+#[command(args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 pub struct TrialsArgs {
+    /// Add trials evaluated elsewhere instead of listing.
+    #[command(subcommand)]
+    pub action: Option<TrialsAction>,
     /// Study name.
     #[arg(long)]
-    pub study: String,
+    pub study: Option<String>,
     /// Only trials in these states (comma-separated or repeated) [default: all].
     #[arg(long, value_enum, value_delimiter = ',')]
     pub state: Vec<StateArg>,
     /// Print CSV (a header row, then one row per trial, full precision).
     #[arg(long)]
     pub csv: bool,
+}
+
+/// `trials add`.
+#[derive(Debug, clap::Subcommand)]
+pub enum TrialsAction {
+    /// Add completed trials from a CSV (warm start): a `value` column, one column per
+    /// parameter (categoricals by value name), optionally `executed.NAME` and `state`
+    /// columns; the output of `trials --csv` reads back as is (only COMPLETED rows).
+    ///
+    ///   robopt trials add --study arm --csv earlier.csv
+    #[command(verbatim_doc_comment)]
+    Add {
+        /// Study name.
+        #[arg(long)]
+        study: String,
+        /// The CSV file; "-" reads stdin.
+        #[arg(long, value_name = "FILE")]
+        csv: std::path::PathBuf,
+    },
 }
 
 /// Flags of `best`.
@@ -153,16 +176,28 @@ fn report_request(args: &ReportArgs) -> anyhow::Result<pb::ReportRequest> {
     })
 }
 
-/// `trials`: lists trials, optionally filtered by state, as a table, JSON or CSV.
+/// `trials`: lists trials, optionally filtered by state, as a table, JSON or CSV; `trials
+/// add` adds completed ones from a CSV.
 pub async fn list(cli: &Cli, args: &TrialsArgs, format: Format) -> anyhow::Result<String> {
+    if let Some(TrialsAction::Add { study, csv }) = &args.action {
+        let text = super::read_input(csv)?;
+        let client = connect(cli).await?;
+        let spec = client.get_study(study).await?.spec.unwrap_or_default();
+        let (trials, skipped) = super::transfer::csv_trials(&text, &spec)?;
+        let added = super::transfer::add_in_batches(&client, study, trials).await?;
+        return Ok(format!(
+            "added {added} completed trial(s) to {study}; skipped {skipped} row(s) not COMPLETED\n"
+        ));
+    }
+    let Some(study) = args.study.as_deref() else { return Err(usage("give --study NAME")) };
     if args.csv && format == Format::Json {
         return Err(usage("--csv and --json exclude each other"));
     }
     let format = if args.csv { Format::Csv } else { format };
     let states: Vec<pb::TrialState> = args.state.iter().map(|&state| state.into()).collect();
     let client = connect(cli).await?;
-    let trials = client.list_trials(&args.study, &states).await?;
-    render_trials(&client, &args.study, &trials, format).await
+    let trials = client.list_trials(study, &states).await?;
+    render_trials(&client, study, &trials, format).await
 }
 
 /// `best`: the current recommendation.

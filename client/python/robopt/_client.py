@@ -224,7 +224,8 @@ class Study:
 
     def add_trials(self, trials: Iterable[Dict]) -> List[Trial]:
         """Adds trials evaluated elsewhere (warm start): each a dict with `params` (numeric
-        and categorical values by name) and `value`."""
+        and categorical values by name), `value`, and optionally `executed` (the numeric
+        parameters really run) and `metadata`."""
         completed = []
         for item in trials:
             params = item["params"]
@@ -234,6 +235,7 @@ class Study:
                     categories={k: str(v) for k, v in params.items() if k in self._categoricals},
                     value=float(item["value"]),
                     metadata=item.get("metadata", {}),
+                    executed_parameters={k: float(v) for k, v in item.get("executed", {}).items()},
                 )
             )
         response = self._client._call("AddTrials", pb.AddTrialsRequest(study=self.name, trials=completed))
