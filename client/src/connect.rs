@@ -80,8 +80,8 @@ pub struct ConnectOptions {
     /// Bearer token sent as `authorization: Bearer <token>` on every call, if the server
     /// was started with `--auth-token-file`.
     pub token: Option<String>,
-    /// PEM file of the CA that signed the server's certificate. Needed for `https://`: this
-    /// client trusts no system root store, so a private CA is the supported setup.
+    /// PEM file of the CA that signed the server's certificate, for a private CA. Without it
+    /// an `https://` server is verified against the system's root certificates.
     pub tls_ca: Option<PathBuf>,
     /// Name to verify the server certificate against, when it differs from the URL's host
     /// (e.g. connecting to `127.0.0.1` with a certificate for `robopt.internal`).
@@ -214,10 +214,14 @@ pub(crate) fn endpoint(opts: &ConnectOptions) -> Result<Endpoint, ClientError> {
             }
             Ok(endpoint)
         }
-        (None, true) => Err(ClientError::InvalidOptions(format!(
-            "{url} needs the CA certificate that signed the server's certificate (--tls-ca): \
-             this client trusts no system root store"
-        ))),
+        // No CA given: the system's root certificates, as for any public https endpoint.
+        (None, true) => {
+            let mut tls = ClientTlsConfig::new().with_native_roots();
+            if let Some(domain) = &opts.tls_domain {
+                tls = tls.domain_name(domain.clone());
+            }
+            endpoint.tls_config(tls).map_err(ClientError::Tls)
+        }
         (Some(_), false) => Err(ClientError::InvalidOptions(format!(
             "a TLS CA certificate was given but {url} is not an https:// URL; use https://"
         ))),
@@ -401,8 +405,9 @@ mod tests {
 
     #[test]
     fn tls_options_must_match_the_url_scheme() {
+        // https without a CA trusts the system's roots (a public endpoint).
         let https_without_ca = ConnectOptions::new("https://127.0.0.1:1");
-        assert!(matches!(endpoint(&https_without_ca), Err(ClientError::InvalidOptions(_))));
+        assert!(endpoint(&https_without_ca).is_ok());
         let ca_with_http =
             ConnectOptions { tls_ca: Some("ca.pem".into()), ..ConnectOptions::new("http://127.0.0.1:1") };
         assert!(matches!(endpoint(&ca_with_http), Err(ClientError::InvalidOptions(_))));
