@@ -15,6 +15,7 @@
 //! - [`paging`]: page tokens, page sizes and ListTrials' state filter.
 //! - [`points`]: parameter maps ↔ engine points, trials → the engine's dataset.
 //! - [`dashboard`]: the read-only web page (`--dashboard-listen`), through the same calls.
+//! - [`metrics`]: Prometheus metrics (`--metrics-listen`): RPCs, fits, the store.
 //! - [`error`]: the one error type and its mapping to gRPC status codes.
 //! - [`run`]: wires the service, auth, limits, reflection and health into a tonic server and
 //!   runs it until a shutdown signal, then flushes the store.
@@ -26,6 +27,7 @@ pub mod dashboard;
 pub mod error;
 pub mod group_commit;
 pub mod health;
+pub mod metrics;
 pub mod model_cache;
 pub mod paging;
 pub mod points;
@@ -136,14 +138,23 @@ pub async fn run(
     config: ServerConfig,
     shutdown: impl Future<Output = ()> + Send,
 ) -> anyhow::Result<()> {
-    run_with_dashboard(listener, None, store, config, shutdown).await
+    run_with(listener, Endpoints::default(), store, config, shutdown).await
 }
 
-/// As [`run`], and serves the read-only web dashboard ([`dashboard`]) on `dashboard` while
-/// the gRPC server runs. It respects the same bearer token.
-pub async fn run_with_dashboard(
+/// The HTTP endpoints a server may serve beside gRPC, each on its own listener.
+#[derive(Debug, Default)]
+pub struct Endpoints {
+    /// The read-only web dashboard ([`dashboard`]), behind the same bearer token.
+    pub dashboard: Option<TcpListener>,
+    /// Prometheus metrics at `/metrics` ([`metrics`]); no token (scrapers rarely send one),
+    /// so bind it where only the monitoring system reaches.
+    pub metrics: Option<TcpListener>,
+}
+
+/// As [`run`], and serves `endpoints` while the gRPC server runs.
+pub async fn run_with(
     listener: TcpListener,
-    dashboard: Option<TcpListener>,
+    endpoints: Endpoints,
     store: Store,
     config: ServerConfig,
     shutdown: impl Future<Output = ()> + Send,
@@ -169,14 +180,35 @@ pub async fn run_with_dashboard(
     let optimizer = robopt_proto::v1::optimizer_server::OptimizerServer::new(service.clone())
         .max_decoding_message_size(config.max_message_bytes)
         .max_encoding_message_size(config.max_message_bytes);
-    let dashboard = dashboard.map(|listener| {
+    let mut http_tasks = Vec::new();
+    if let Some(listener) = endpoints.dashboard {
         let routes = dashboard::router(service.clone(), config.auth_token.clone());
-        tokio::spawn(async move {
+        http_tasks.push(tokio::spawn(async move {
             if let Err(error) = axum::serve(listener, routes).await {
                 tracing::error!(%error, "the dashboard stopped");
             }
-        })
-    });
+        }));
+    }
+    if let Some(listener) = endpoints.metrics {
+        let store = store.clone();
+        let routes = axum::Router::new().route(
+            "/metrics",
+            axum::routing::get(move || {
+                let store = store.clone();
+                async move {
+                    let text = tokio::task::spawn_blocking(move || metrics::render(&store))
+                        .await
+                        .unwrap_or_default();
+                    ([(http::header::CONTENT_TYPE, "text/plain; version=0.0.4")], text)
+                }
+            }),
+        );
+        http_tasks.push(tokio::spawn(async move {
+            if let Err(error) = axum::serve(listener, routes).await {
+                tracing::error!(%error, "the metrics endpoint stopped");
+            }
+        }));
+    }
     let auth = BearerAuth { expected: config.auth_token.map(|t| Arc::new(t.into_bytes())) };
     let optimizer = tonic::service::interceptor::InterceptedService::new(optimizer, auth);
 
@@ -184,7 +216,8 @@ pub async fn run_with_dashboard(
         .timeout(config.request_timeout)
         .concurrency_limit_per_connection(config.concurrency_per_connection)
         .trace_fn(|request| tracing::info_span!("rpc", method = %request.uri().path()))
-        .layer(tower::util::MapResponseLayer::new(oversize_is_resource_exhausted));
+        .layer(tower::util::MapResponseLayer::new(oversize_is_resource_exhausted))
+        .layer(metrics::RpcMetricsLayer);
     if let Some((cert, key)) = &config.tls {
         builder = builder.tls_config(ServerTlsConfig::new().identity(Identity::from_pem(cert, key)))?;
     }
@@ -221,8 +254,8 @@ pub async fn run_with_dashboard(
             tracing::warn!(grace = ?config.shutdown_grace, "in-flight calls outlived the shutdown grace period; closing");
         }
     }
-    if let Some(dashboard) = dashboard {
-        dashboard.abort();
+    for task in http_tasks {
+        task.abort();
     }
     service.close();
     store.flush().await?;

@@ -15,48 +15,53 @@ use std::time::Duration;
 #[command(version, about)]
 struct Args {
     /// Address to listen on. Binds loopback unless told otherwise; port 0 picks a free port.
-    #[arg(long, default_value = "127.0.0.1:50051")]
+    #[arg(long, env = "ROBOPT_LISTEN", default_value = "127.0.0.1:50051")]
     listen: SocketAddr,
     /// Directory of the sled database (created if missing).
-    #[arg(long, default_value = "./robopt-data")]
+    #[arg(long, env = "ROBOPT_DATA_DIR", default_value = "./robopt-data")]
     data_dir: PathBuf,
     /// File holding the bearer token clients must send; no auth if omitted.
-    #[arg(long)]
+    #[arg(long, env = "ROBOPT_AUTH_TOKEN_FILE")]
     auth_token_file: Option<PathBuf>,
     /// PEM certificate for TLS (with --tls-key).
-    #[arg(long, requires = "tls_key")]
+    #[arg(long, env = "ROBOPT_TLS_CERT", requires = "tls_key")]
     tls_cert: Option<PathBuf>,
     /// PEM private key for TLS (with --tls-cert).
-    #[arg(long, requires = "tls_cert")]
+    #[arg(long, env = "ROBOPT_TLS_KEY", requires = "tls_cert")]
     tls_key: Option<PathBuf>,
     /// Largest request or response message, in bytes.
-    #[arg(long, default_value_t = 4 * 1024 * 1024)]
+    #[arg(long, env = "ROBOPT_MAX_MESSAGE_BYTES", default_value_t = 4 * 1024 * 1024)]
     max_message_bytes: usize,
     /// Largest `count` of one Suggest.
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, env = "ROBOPT_MAX_SUGGEST_COUNT", default_value_t = 100)]
     max_suggest_count: u32,
     /// Most studies the server holds.
-    #[arg(long, default_value_t = 10_000)]
+    #[arg(long, env = "ROBOPT_MAX_STUDIES", default_value_t = 10_000)]
     max_studies: usize,
     /// Most trials per study.
-    #[arg(long, default_value_t = 100_000)]
+    #[arg(long, env = "ROBOPT_MAX_TRIALS_PER_STUDY", default_value_t = 100_000)]
     max_trials_per_study: u64,
     /// Request timeout in seconds.
-    #[arg(long, default_value_t = 300)]
+    #[arg(long, env = "ROBOPT_REQUEST_TIMEOUT_SECONDS", default_value_t = 300)]
     request_timeout_seconds: u64,
     /// Threads for optimizer work (default: the number of cores).
-    #[arg(long)]
+    #[arg(long, env = "ROBOPT_CPU_THREADS")]
     cpu_threads: Option<usize>,
     /// Memory for cached models, in MiB: beyond it the least recently used studies' models
     /// are dropped (they refit, warm-started, at their next Suggest).
-    #[arg(long, default_value_t = 2048)]
+    #[arg(long, env = "ROBOPT_MODEL_CACHE_MIB", default_value_t = 2048)]
     model_cache_mib: usize,
     /// Serve the read-only web dashboard here (e.g. 127.0.0.1:8080): studies, trials,
     /// convergence and workers, live. It wants the same bearer token (`/#token=TOKEN`).
-    #[arg(long)]
+    #[arg(long, env = "ROBOPT_DASHBOARD_LISTEN")]
     dashboard_listen: Option<SocketAddr>,
+    /// Serve Prometheus metrics at http://ADDR/metrics (RPC counts and latency by method and
+    /// code, fits and fit seconds, studies, trials by state, database size). No token: bind
+    /// it where only the monitoring system reaches.
+    #[arg(long, env = "ROBOPT_METRICS_LISTEN")]
+    metrics_listen: Option<SocketAddr>,
     /// Log as JSON lines instead of text.
-    #[arg(long)]
+    #[arg(long, env = "ROBOPT_LOG_JSON")]
     log_json: bool,
 }
 
@@ -125,18 +130,27 @@ async fn serve() -> anyhow::Result<()> {
     let addr = listener.local_addr()?;
     // Tests and scripts read this line to learn the port.
     println!("listening on {addr}");
-    let dashboard = match args.dashboard_listen {
-        Some(address) => {
-            let listener = tokio::net::TcpListener::bind(address)
-                .await
-                .with_context(|| format!("binding --dashboard-listen {address}"))?;
-            println!("dashboard on http://{}/", listener.local_addr()?);
-            Some(listener)
-        }
-        None => None,
+    // Tests and scripts read these lines too, in this order.
+    let endpoints = robopt_server::Endpoints {
+        dashboard: bind_http(args.dashboard_listen, "--dashboard-listen", "dashboard on http://{}/").await?,
+        metrics: bind_http(args.metrics_listen, "--metrics-listen", "metrics on http://{}/metrics").await?,
     };
     tracing::info!(%addr, data_dir = %args.data_dir.display(), "robopt-server ready");
-    robopt_server::run_with_dashboard(listener, dashboard, store, config, shutdown_signal()).await
+    robopt_server::run_with(listener, endpoints, store, config, shutdown_signal()).await
+}
+
+/// Binds an HTTP endpoint's address, if given, and prints `line` with the bound address
+/// (port 0 picks a free one).
+async fn bind_http(
+    address: Option<SocketAddr>,
+    flag: &str,
+    line: &str,
+) -> anyhow::Result<Option<tokio::net::TcpListener>> {
+    let Some(address) = address else { return Ok(None) };
+    let listener =
+        tokio::net::TcpListener::bind(address).await.with_context(|| format!("binding {flag} {address}"))?;
+    println!("{}", line.replace("{}", &listener.local_addr()?.to_string()));
+    Ok(Some(listener))
 }
 
 /// Completes on SIGINT or SIGTERM.

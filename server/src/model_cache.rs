@@ -444,12 +444,20 @@ impl ModelCache {
             .cpu
             .run(move || {
                 let _enter = span.enter();
+                let started = std::time::Instant::now();
                 let mut rng = stage_rng(seed, n_observations, Stage::Fit, 0);
-                let model = strategy.fit(&data, warm_start.as_ref(), &mut rng)?;
-                if prepare {
-                    model.prepare();
+                let model = strategy.fit(&data, warm_start.as_ref(), &mut rng);
+                if let Ok(model) = &model {
+                    if prepare {
+                        model.prepare();
+                    }
                 }
-                Ok::<_, robopt_engine::EngineError>(model)
+                crate::metrics::observe_fit(
+                    strategy.kind().name(),
+                    started.elapsed().as_secs_f64(),
+                    model.is_ok(),
+                );
+                model
             })
             .await
             .map_err(fail)?

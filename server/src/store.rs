@@ -225,6 +225,16 @@ impl Store {
         self.studies.len()
     }
 
+    /// Number of PENDING trials across all studies (the pending index's size).
+    pub fn pending_count(&self) -> usize {
+        self.pending.len()
+    }
+
+    /// Bytes the database takes on disk, for monitoring.
+    pub fn size_on_disk(&self) -> Result<u64, StoreError> {
+        Ok(self.db.size_on_disk()?)
+    }
+
     /// Up to `limit` studies with names after `after`, in name order.
     pub fn studies_after(&self, after: Option<&str>, limit: usize) -> Result<Vec<StudyRecord>, StoreError> {
         let iter = match after {

@@ -6,7 +6,6 @@
 use crate::support::*;
 use robopt_proto::v1 as pb;
 use robopt_proto::v1::optimizer_client::OptimizerClient;
-use std::io::{Read, Write};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use tonic::transport::Channel;
@@ -17,18 +16,6 @@ fn authed<T>(message: T) -> tonic::Request<T> {
     let mut request = tonic::Request::new(message);
     request.metadata_mut().insert("authorization", format!("Bearer {TOKEN}").parse().expect("ascii"));
     request
-}
-
-/// One plain HTTP/1.1 GET: the status code and the body.
-fn http_get(addr: &str, path: &str, token: Option<&str>) -> (u16, String) {
-    let mut stream = std::net::TcpStream::connect(addr).expect("connect to the dashboard");
-    let auth = token.map(|t| format!("Authorization: Bearer {t}\r\n")).unwrap_or_default();
-    write!(stream, "GET {path} HTTP/1.1\r\nHost: {addr}\r\n{auth}Connection: close\r\n\r\n").expect("send");
-    let mut response = String::new();
-    stream.read_to_string(&mut response).expect("read");
-    let status = response.split(' ').nth(1).and_then(|code| code.parse().ok()).expect("status line");
-    let body = response.split_once("\r\n\r\n").map(|(_, body)| body.to_string()).unwrap_or_default();
-    (status, body)
 }
 
 fn chromium() -> PathBuf {

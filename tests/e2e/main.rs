@@ -9,6 +9,7 @@ mod crash;
 mod dashboard;
 mod experiment;
 mod lifecycle;
+mod metrics;
 mod python_client;
 mod reflection;
 mod transfer;

@@ -29,6 +29,8 @@ pub struct ServerProcess {
     pub addr: String,
     /// The dashboard's `host:port`, when started with `--dashboard-listen`.
     pub dashboard: Option<String>,
+    /// The metrics endpoint's `host:port`, when started with `--metrics-listen`.
+    pub metrics: Option<String>,
 }
 
 impl ServerProcess {
@@ -54,16 +56,21 @@ impl ServerProcess {
             .strip_prefix("listening on ")
             .unwrap_or_else(|| panic!("unexpected first line from the server: {line:?}"))
             .to_string();
-        let dashboard = extra.contains(&"--dashboard-listen").then(|| {
-            let mut line = String::new();
-            stdout.read_line(&mut line).expect("read dashboard line");
-            line.trim()
-                .strip_prefix("dashboard on http://")
-                .and_then(|rest| rest.strip_suffix('/'))
-                .unwrap_or_else(|| panic!("unexpected second line from the server: {line:?}"))
-                .to_string()
-        });
-        Self { child, addr, dashboard }
+        // The HTTP endpoints' lines follow, in this order, for the flags given.
+        let mut endpoint = |flag: &str, prefix: &str, suffix: &str| {
+            extra.contains(&flag).then(|| {
+                let mut line = String::new();
+                stdout.read_line(&mut line).expect("read an endpoint line");
+                line.trim()
+                    .strip_prefix(prefix)
+                    .and_then(|rest| rest.strip_suffix(suffix))
+                    .unwrap_or_else(|| panic!("expected {prefix}…{suffix} from the server, got {line:?}"))
+                    .to_string()
+            })
+        };
+        let dashboard = endpoint("--dashboard-listen", "dashboard on http://", "/");
+        let metrics = endpoint("--metrics-listen", "metrics on http://", "/metrics");
+        Self { child, addr, dashboard, metrics }
     }
 
     /// The server's URL for tonic clients.
@@ -93,6 +100,19 @@ impl Drop for ServerProcess {
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
+}
+
+/// One plain HTTP/1.1 GET: the status code and the body.
+pub fn http_get(addr: &str, path: &str, token: Option<&str>) -> (u16, String) {
+    use std::io::{Read, Write};
+    let mut stream = std::net::TcpStream::connect(addr).expect("connect over HTTP");
+    let auth = token.map(|t| format!("Authorization: Bearer {t}\r\n")).unwrap_or_default();
+    write!(stream, "GET {path} HTTP/1.1\r\nHost: {addr}\r\n{auth}Connection: close\r\n\r\n").expect("send");
+    let mut response = String::new();
+    stream.read_to_string(&mut response).expect("read");
+    let status = response.split(' ').nth(1).and_then(|code| code.parse().ok()).expect("status line");
+    let body = response.split_once("\r\n\r\n").map(|(_, body)| body.to_string()).unwrap_or_default();
+    (status, body)
 }
 
 /// A server on a fresh temporary data directory (kept alive by the returned guard).
