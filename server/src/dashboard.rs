@@ -85,6 +85,7 @@ fn study_summary(study: &pb::Study) -> Value {
     let algorithm = spec.algorithm.clone().unwrap_or_default();
     json!({
         "name": study.name,
+        "state": enum_name(study.state, pb::StudyState::as_str_name),
         "goal": enum_name(spec.goal, pb::Goal::as_str_name),
         "strategy": enum_name(algorithm.strategy, pb::Strategy::as_str_name),
         "preset": enum_name(algorithm.preset, pb::Preset::as_str_name),

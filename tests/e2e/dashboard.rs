@@ -99,6 +99,7 @@ async fn headless_chromium_renders_a_live_study_behind_the_token() {
     let profile = tempfile::tempdir().expect("profile dir");
     let dom = headless(&url, profile.path(), &["--dump-dom"]);
     assert!(dom.contains("data-study=\"dash\""), "the studies table lists the study:\n{dom}");
+    assert!(dom.contains("<td>ACTIVE</td>"), "with its state");
     assert_eq!(dom.matches("data-trial=").count(), 13, "a row per trial:\n{dom}");
     assert!(dom.contains("robot-7"), "the worker holding a lease is listed");
     assert!(dom.contains("state-PENDING") && dom.contains("state-COMPLETED"));

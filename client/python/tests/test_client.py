@@ -76,6 +76,17 @@ def test_optimize_runs_concurrent_workers_and_recommends(server):
     assert isinstance(rec.params["n"], int)
 
 
+def test_trials_dataframe_has_a_column_per_parameter(server):
+    study = robopt.Client(server).create_study(
+        "frame", [robopt.Float("x", 0, 1), robopt.Categorical("c", ["a", "b"])], strategy="sobol"
+    )
+    study.optimize(lambda p: p["x"] + (p["c"] == "b"), n_trials=5, show_progress=False)
+    frame = study.trials_dataframe()
+    assert list(frame["id"]) == [1, 2, 3, 4, 5]
+    assert {"params_x", "params_c", "value", "state"} <= set(frame.columns)
+    assert set(frame["params_c"]) <= {"a", "b"} and (frame["state"] == "COMPLETED").all()
+
+
 def test_categorical_parameters_come_back_by_name(server):
     study = robopt.Client(server).create_study(
         "categorical",
