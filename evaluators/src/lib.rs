@@ -17,6 +17,7 @@
 #![warn(missing_docs)]
 
 pub mod evaluator;
+pub mod info;
 pub mod integrated;
 pub mod push;
 pub mod registry;
@@ -26,4 +27,5 @@ pub mod synthetic;
 pub mod worker;
 
 pub use evaluator::{EvalError, Evaluator, Goal, Parameter};
+pub use info::EvaluatorInfo;
 pub use registry::{get, registry, resolve, EvaluatorChoice};

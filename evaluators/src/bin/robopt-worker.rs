@@ -186,64 +186,16 @@ impl Write for BarWriter {
     }
 }
 
-/// `list`: a table (or JSON) of the registry.
+/// `list`: a table (or JSON) of the registry, the same as `robopt evaluators` prints.
 fn list(json: bool) -> Result<()> {
-    let evaluators = robopt_evaluators::registry();
-    let mut out = io::stdout().lock();
-    if json {
-        let entries: Vec<serde_json::Value> = evaluators.iter().map(|e| describe(e.as_ref())).collect();
-        writeln!(out, "{}", serde_json::to_string_pretty(&entries)?)?;
-        return Ok(());
-    }
-    let bounds: Vec<String> = evaluators.iter().map(|e| bounds_summary(e.as_ref())).collect();
-    let width = bounds.iter().map(|b| b.chars().count()).max().unwrap_or(6);
-    writeln!(out, "{:<14} {:>3}  {:<9} {:<width$}  description", "name", "dim", "goal", "bounds")?;
-    for (evaluator, bounds) in evaluators.iter().zip(&bounds) {
-        writeln!(
-            out,
-            "{:<14} {:>3}  {:<9} {:<width$}  {}",
-            evaluator.name(),
-            evaluator.dimension(),
-            evaluator.goal().as_str(),
-            bounds,
-            evaluator.description()
-        )?;
-    }
+    let infos = robopt_evaluators::EvaluatorInfo::all();
+    let text = if json {
+        robopt_evaluators::info::to_json(&infos)
+    } else {
+        robopt_evaluators::info::to_table(&infos)
+    };
+    io::stdout().lock().write_all(text.as_bytes())?;
     Ok(())
-}
-
-/// The JSON description of an evaluator (the same shape as a socket server's `describe`).
-fn describe(evaluator: &dyn Evaluator) -> serde_json::Value {
-    let parameters = evaluator.parameters();
-    serde_json::json!({
-        "name": evaluator.name(),
-        "dim": evaluator.dimension(),
-        "lower": parameters.iter().map(|p| p.lower).collect::<Vec<_>>(),
-        "upper": parameters.iter().map(|p| p.upper).collect::<Vec<_>>(),
-        "names": parameters.iter().map(|p| p.name.clone()).collect::<Vec<_>>(),
-        "goal": evaluator.goal().as_str(),
-        "description": evaluator.description(),
-    })
-}
-
-/// `name∈[lo, hi]` per parameter, or `[lo, hi]^d` when all share one range.
-fn bounds_summary(evaluator: &dyn Evaluator) -> String {
-    let parameters = evaluator.parameters();
-    let first = &parameters[0];
-    if parameters.len() > 1 && parameters.iter().all(|p| p.lower == first.lower && p.upper == first.upper) {
-        return format!("[{}, {}]^{}", short(first.lower), short(first.upper), parameters.len());
-    }
-    parameters
-        .iter()
-        .map(|p| format!("{}∈[{}, {}]", p.name, short(p.lower), short(p.upper)))
-        .collect::<Vec<_>>()
-        .join(" ")
-}
-
-/// A bound with at most 4 decimals (2π prints as 6.2832).
-fn short(value: f64) -> String {
-    let text = format!("{value:.4}");
-    text.trim_end_matches('0').trim_end_matches('.').to_string()
 }
 
 /// The evaluator named on the command line: a native one, or a socket client.
