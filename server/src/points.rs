@@ -40,6 +40,11 @@ pub fn user_point(
     parameters: &HashMap<String, f64>,
     categories: &HashMap<String, String>,
 ) -> Result<UserPoint, String> {
+    // Every stored trial takes this path when a dataset is read, so the name sets below
+    // are built only to explain a mismatch.
+    if let Some(point) = exact_point(space, parameters, categories) {
+        return Ok(point);
+    }
     let numeric: HashSet<&str> = space
         .parameters()
         .iter()
@@ -94,6 +99,26 @@ pub fn user_point(
         }
     }
     Ok(UserPoint(point))
+}
+
+/// The point when the maps hold exactly the space's parameters, each in its own map (and
+/// every categorical value one of its values); `None` otherwise.
+fn exact_point(
+    space: &SearchSpace,
+    parameters: &HashMap<String, f64>,
+    categories: &HashMap<String, String>,
+) -> Option<UserPoint> {
+    if parameters.len() + categories.len() != space.parameters().len() {
+        return None;
+    }
+    let point = space.parameters().iter().map(|parameter| match &parameter.kind {
+        ParameterKind::Categorical { values } => {
+            let value = categories.get(&parameter.name)?;
+            values.iter().position(|v| v == value).map(|index| index as f64)
+        }
+        _ => parameters.get(&parameter.name).copied(),
+    });
+    point.collect::<Option<Vec<f64>>>().map(UserPoint)
 }
 
 /// Where a trial ran, in the unit cube: its reported executed parameters, the intended value
