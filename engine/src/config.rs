@@ -171,6 +171,9 @@ pub struct AlgorithmSettings {
     /// Whether the GP is fitted at the executed parameters workers report (a model of f,
     /// integrated over the noise) rather than at the intended ones (a noisy model of g).
     pub use_executed_parameters: bool,
+    /// Slice-sampling sweeps a refit burns in when it starts from the previous fit's last
+    /// sample (a fit with none always burns in 100).
+    pub warm_burn_in_sweeps: usize,
     /// The unit-cube axes of each categorical parameter (see `space`), whose proposals are
     /// evaluated at one-hot vertices. Set from the search space by
     /// [`crate::strategy::build_strategy`]; empty for all-numeric spaces.
@@ -201,6 +204,17 @@ pub fn adaptive_ess_share(per_axis: f64, dim: usize) -> f64 {
     per_axis.powi(i32::try_from(dim).unwrap_or(i32::MAX))
 }
 
+/// The paper's burn-in of every refit, 100 slice-sampling sweeps (docs/design.md §4.4).
+pub const PAPER_BURN_IN_SWEEPS: usize = 100;
+
+/// The robust preset's burn-in of a refit warm-started from the previous fit's last sample.
+/// Measured (`cargo run --release -p robopt-engine --example hyper_mixing`, docs/performance.md):
+/// at n = 100, d = 4 the hyperparameters' integrated autocorrelation times are 1–8 sweeps, and
+/// after a study's 40 warm refits with 20 sweeps each the kept samples match a long reference
+/// chain as closely as with the paper's 100 (at 10 and 5 sweeps one repetition in ten sat in
+/// a tail for its ten kept sweeps); a refit costs about a third as much.
+pub const ROBUST_WARM_BURN_IN_SWEEPS: usize = 20;
+
 /// κ of the robust preset's recommendation ĝ + κ·s_g: one posterior standard deviation of
 /// pessimism, so a point the model has seen once, and luckily, does not win on its mean.
 pub const ROBUST_RECOMMENDATION_KAPPA: f64 = 1.0;
@@ -228,6 +242,7 @@ impl AlgorithmSettings {
             recommendation_kappa: 0.0,
             separate_draws: false,
             use_executed_parameters: false,
+            warm_burn_in_sweeps: PAPER_BURN_IN_SWEEPS,
             categorical_blocks: Vec::new(),
         }
     }
@@ -248,6 +263,7 @@ impl AlgorithmSettings {
             recommendation_kappa: ROBUST_RECOMMENDATION_KAPPA,
             separate_draws: true,
             use_executed_parameters: true,
+            warm_burn_in_sweeps: ROBUST_WARM_BURN_IN_SWEEPS,
             ..Self::paper_defaults(strategy, dim)
         }
     }

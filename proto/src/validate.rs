@@ -113,6 +113,9 @@ fn algorithm_config(
             format!("must be finite and ≥ 0, got {kappa}"),
         ));
     }
+    if let Some(Err(why)) = algorithm.warm_burn_in_sweeps.map(robopt_rules::warm_burn_in_sweeps) {
+        violations.push(FieldViolation::new("algorithm.warm_burn_in_sweeps", why));
+    }
     if let Some(share) =
         algorithm.boltzmann_ess_share_per_axis.filter(|s| !(s.is_finite() && *s > 0.0 && *s <= 1.0))
     {
@@ -199,6 +202,7 @@ mod tests {
                 initial_trials: Some(0),
                 recommendation_kappa: Some(-1.0),
                 boltzmann_ess_share_per_axis: Some(1.5),
+                warm_burn_in_sweeps: Some(1_001),
                 preset: 9,
                 ..Default::default()
             }),
@@ -217,6 +221,7 @@ mod tests {
                 "algorithm.initial_trials",
                 "algorithm.temperature",
                 "algorithm.recommendation_kappa",
+                "algorithm.warm_burn_in_sweeps",
                 "algorithm.boltzmann_ess_share_per_axis",
                 "lease_seconds",
             ]

@@ -57,6 +57,9 @@ pub const MAX_CATEGORY_BYTES: usize = 128;
 /// Largest magnitude an integer bound may have: beyond 2⁵³ not every integer is a double,
 /// and trial parameters travel as doubles.
 pub const MAX_EXACT_INTEGER: f64 = 9_007_199_254_740_992.0;
+/// Most slice-sampling sweeps a warm-started refit may burn in (a sweep is a few
+/// milliseconds at n = 100, d = 4; beyond this one refit would take minutes).
+pub const MAX_WARM_BURN_IN_SWEEPS: u32 = 1_000;
 /// Lease of a suggested trial when the spec gives none, in seconds (one hour).
 pub const DEFAULT_LEASE_SECONDS: u32 = 3600;
 /// Longest lease a study may ask for (30 days).
@@ -271,6 +274,16 @@ pub fn lease_seconds(seconds: u32) -> Result<(), String> {
     }
 }
 
+/// Whether a warm-started refit's burn-in is allowed: 0 (continue the previous chain) to
+/// [`MAX_WARM_BURN_IN_SWEEPS`].
+pub fn warm_burn_in_sweeps(sweeps: u32) -> Result<(), String> {
+    if sweeps <= MAX_WARM_BURN_IN_SWEEPS {
+        Ok(())
+    } else {
+        Err(format!("must be at most {MAX_WARM_BURN_IN_SWEEPS} sweeps, got {sweeps}"))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -379,11 +392,13 @@ mod tests {
     }
 
     #[test]
-    fn leases_run_from_a_second_to_thirty_days() {
+    fn leases_run_from_a_second_to_thirty_days_and_burn_ins_to_a_thousand_sweeps() {
         assert!(lease_seconds(1).is_ok());
         assert!(lease_seconds(MAX_LEASE_SECONDS).is_ok());
         assert!(lease_seconds(0).is_err());
         assert!(lease_seconds(MAX_LEASE_SECONDS + 1).is_err());
+        assert!(warm_burn_in_sweeps(0).is_ok() && warm_burn_in_sweeps(MAX_WARM_BURN_IN_SWEEPS).is_ok());
+        assert!(warm_burn_in_sweeps(MAX_WARM_BURN_IN_SWEEPS + 1).unwrap_err().contains("at most 1000"));
     }
 
     #[test]

@@ -5,7 +5,7 @@
 use robopt_engine::config::{
     default_initial_trials, AlgorithmSettings, BoltzmannForm, BoltzmannSampler, HyperparameterMethod,
     KernelKind, OutputScaling, Preset, StrategyKind, UnscentedVariant, DEFAULT_BOLTZMANN_BETA,
-    DEFAULT_TEMPERATURE, ROBUST_ESS_SHARE_PER_AXIS,
+    DEFAULT_TEMPERATURE, PAPER_BURN_IN_SWEEPS, ROBUST_ESS_SHARE_PER_AXIS,
 };
 use robopt_engine::space::{Parameter, ParameterKind, Scale, SearchSpace};
 use robopt_proto::v1 as pb;
@@ -94,6 +94,7 @@ pub fn resolve(raw: &pb::StudySpec) -> Result<pb::StudySpec, Vec<FieldViolation>
     algorithm.boltzmann_ess_share_per_axis.get_or_insert(ess_share);
     algorithm.separate_draws.get_or_insert(defaults.separate_draws);
     algorithm.use_executed_parameters.get_or_insert(defaults.use_executed_parameters);
+    algorithm.warm_burn_in_sweeps.get_or_insert(defaults.warm_burn_in_sweeps as u32);
     if algorithm.kernel == pb::Kernel::Unspecified as i32 {
         algorithm.kernel = match defaults.kernel {
             KernelKind::Spartan => pb::Kernel::Spartan,
@@ -220,6 +221,9 @@ pub fn engine_view(spec: &pb::StudySpec) -> Result<(SearchSpace, AlgorithmSettin
     if let Some(executed) = algorithm.use_executed_parameters {
         settings.use_executed_parameters = executed;
     }
+    // A stored spec from before the option ran the paper's burn-in on every refit.
+    settings.warm_burn_in_sweeps =
+        algorithm.warm_burn_in_sweeps.map_or(PAPER_BURN_IN_SWEEPS, |sweeps| sweeps as usize);
     settings.glie_schedule = algorithm.glie_schedule;
     settings.output_scaling = match pb::OutputScaling::try_from(algorithm.output_scaling) {
         Ok(pb::OutputScaling::None) => OutputScaling::None,

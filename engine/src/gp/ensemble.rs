@@ -1,9 +1,9 @@
 //! The fitted model the strategies use: one factorized GP per hyperparameter sample.
 //!
 //! [`fit_ensemble`] standardizes (or not) the outputs, builds the log posterior of the
-//! hyperparameters, and either slice-samples it (100 burn-in sweeps warm-started from the
-//! previous fit's last sample, then 10 kept consecutive sweeps: docs/design.md §4.4) or finds its
-//! MAP, then factorizes one GP per kept vector. Predictions are per sample, in the dataset's
+//! hyperparameters, and either slice-samples it (burn-in sweeps from the previous fit's last
+//! sample — 100 as the paper does, or the robust preset's 20 — or 100 from the prior means when
+//! there is none, then 10 kept consecutive sweeps: docs/design.md §4.4) or finds its MAP, then factorizes one GP per kept vector. Predictions are per sample, in the dataset's
 //! units; acquisitions average over samples ([`GpEnsemble::mean_all`] does it for the mean).
 
 use super::{FactorizedGp, OutputTransform, PredictWorkspace};
@@ -16,6 +16,10 @@ use crate::rng::EngineRng;
 use crate::strategy::{Dataset, WarmStart};
 use crate::EngineError;
 use faer::MatRef;
+
+/// Burn-in of a fit with no usable previous sample: the authors' 100 sweeps from the prior
+/// means (docs/design.md §4.4).
+pub const COLD_BURN_IN_SWEEPS: usize = 100;
 
 /// Everything that shapes the GP model, resolved from a study's [`AlgorithmSettings`].
 #[derive(Debug, Clone, PartialEq)]
@@ -33,8 +37,13 @@ pub struct ModelSettings {
     /// Fit the GP at the executed points of observations that have one (a model of f);
     /// otherwise every observation sits at its intended point.
     pub use_executed_points: bool,
-    /// Slice-sampling sweeps discarded at every fit (100).
+    /// Slice-sampling sweeps discarded by a fit that starts from the prior means (100).
     pub burn_in_sweeps: usize,
+    /// Slice-sampling sweeps discarded by a fit that starts from the previous fit's last
+    /// sample: that point is already a draw from a posterior one report or a few away, so the
+    /// chain only has to follow the change (the paper: 100, the same as a cold start; the
+    /// robust preset: [`crate::config::ROBUST_WARM_BURN_IN_SWEEPS`]).
+    pub warm_burn_in_sweeps: usize,
     /// Slice-sampling sweeps kept, one GP each (10). MAP always gives one GP.
     pub n_samples: usize,
     /// Slice-sampler constants (width 6, ≤ 10 step-out steps per side).
@@ -53,7 +62,8 @@ impl ModelSettings {
             observation_noise: settings.observation_noise,
             learn_observation_noise: settings.learn_observation_noise,
             use_executed_points: settings.use_executed_parameters,
-            burn_in_sweeps: 100,
+            burn_in_sweeps: COLD_BURN_IN_SWEEPS,
+            warm_burn_in_sweeps: settings.warm_burn_in_sweeps,
             n_samples: 10,
             slice: SliceSettings::default(),
             map: MapSettings::default(),
@@ -168,8 +178,10 @@ fn factorize_members(
 
 /// Fits the GP model to `data` (≥ 1 observation, points with `dim` coordinates, finite
 /// values). `warm_start` is the previous fit's [`GpEnsemble::warm_start`]; its last sample
-/// starts the chain (or the MAP search) when it has the right length, otherwise the prior
-/// means do. All randomness comes from `rng`.
+/// starts the chain (or the MAP search) when it has the right length and a finite posterior
+/// density on this data, and the chain then burns in
+/// [`ModelSettings::warm_burn_in_sweeps`]; otherwise the prior means start it and it burns
+/// in [`ModelSettings::burn_in_sweeps`]. All randomness comes from `rng`.
 pub fn fit_ensemble(
     data: &Dataset,
     dim: usize,
@@ -186,12 +198,14 @@ pub fn fit_ensemble(
         .filter(|last| last.len() == layout.len() && last.iter().all(|v| v.is_finite()));
     let initial = warm.unwrap_or(&prior_means);
     let mut target = HyperTarget::new(layout.clone(), points.clone(), residual.clone(), initial);
+    let mut burn_in = if warm.is_some() { settings.warm_burn_in_sweeps } else { settings.burn_in_sweeps };
     if !target.log_density().is_finite() {
         target.set_state(&prior_means);
+        burn_in = settings.burn_in_sweeps;
     }
     let samples = match settings.hyperparameters {
         HyperparameterMethod::Mcmc => {
-            run_chain(&mut target, &settings.slice, settings.burn_in_sweeps, settings.n_samples, rng)
+            run_chain(&mut target, &settings.slice, burn_in, settings.n_samples, rng)
         }
         HyperparameterMethod::Map => {
             vec![maximize_posterior(&mut target, warm.map(Vec::as_slice), &settings.map, rng)]
@@ -705,6 +719,107 @@ mod tests {
         assert_eq!(fit(3, Some(&wrong_length)), fit(3, None));
         let ensemble = fit_ensemble(&data, 2, &model, None, &mut rng(3)).expect("fit");
         assert_eq!(ensemble.warm_start().hyperparameter_samples, ensemble.hyperparameter_samples());
+    }
+
+    #[test]
+    fn a_warm_start_burns_in_the_warm_sweeps_and_an_impossible_one_the_cold() {
+        let data = known_function_data(10, 2, 14);
+        let model = ModelSettings {
+            burn_in_sweeps: 30,
+            warm_burn_in_sweeps: 0,
+            n_samples: 2,
+            ..small_mcmc(KernelKind::Spartan)
+        };
+        let cold = fit_ensemble(&data, 2, &model, None, &mut rng(3)).expect("cold");
+        let warm = fit_ensemble(&data, 2, &model, Some(&cold.warm_start()), &mut rng(3)).expect("warm");
+        // 32 sweeps against 2: the evaluation counts say which burn-in ran.
+        assert!(
+            warm.evaluations() * 5 < cold.evaluations(),
+            "{} vs {}",
+            warm.evaluations(),
+            cold.evaluations()
+        );
+        // A start with zero posterior density on this data is no warm start: the chain restarts
+        // from the prior means with the cold burn-in, exactly as with no warm start at all.
+        let impossible = WarmStart { hyperparameter_samples: vec![vec![1e300; cold.layout().len()]] };
+        let restarted = fit_ensemble(&data, 2, &model, Some(&impossible), &mut rng(3)).expect("restart");
+        assert_eq!(restarted.hyperparameter_samples(), cold.hyperparameter_samples());
+    }
+
+    /// Per-coordinate two-sample Kolmogorov–Smirnov distances.
+    fn ks_distances(a: &[Vec<f64>], b: &[Vec<f64>]) -> Vec<f64> {
+        (0..a[0].len())
+            .map(|c| {
+                let sorted = |set: &[Vec<f64>]| {
+                    let mut v: Vec<f64> = set.iter().map(|s| s[c]).collect();
+                    v.sort_by(f64::total_cmp);
+                    v
+                };
+                let (a, b) = (sorted(a), sorted(b));
+                let (mut i, mut j, mut worst) = (0, 0, 0.0f64);
+                while i < a.len() && j < b.len() {
+                    if a[i] <= b[j] {
+                        i += 1;
+                    } else {
+                        j += 1;
+                    }
+                    worst = worst.max((i as f64 / a.len() as f64 - j as f64 / b.len() as f64).abs());
+                }
+                worst
+            })
+            .collect()
+    }
+
+    /// The robust preset's short warm burn-in samples the same posterior: a study's sequence of
+    /// warm-started refits (n = 14 → 24, one report at a time, 20 sweeps each) ends with kept
+    /// samples distributed as a long chain's on the final data, per hyperparameter by the
+    /// Kolmogorov–Smirnov distance. The bound 0.25 is the 99.9% point for the pooled 200
+    /// samples (about 80 independent ones, the kept sweeps being correlated) against 2 000,
+    /// with room for the 8 coordinates tested; a chain that does not burn in from a poor
+    /// start is far above it (the test's power, checked at the end).
+    #[test]
+    fn short_warm_burn_ins_track_the_posterior_of_a_growing_dataset() {
+        let algorithm = AlgorithmSettings::robust_defaults(StrategyKind::UboBoltz, 2);
+        let model = ModelSettings::from_algorithm(&algorithm);
+        assert_eq!(model.warm_burn_in_sweeps, crate::config::ROBUST_WARM_BURN_IN_SWEEPS);
+        let (first, last) = (14, 24);
+        let data = known_function_data(last, 2, 31);
+        let long = ModelSettings { n_samples: 1_000, ..model.clone() };
+        let reference: Vec<Vec<f64>> = (0..2)
+            .flat_map(|chain| {
+                fit_ensemble(&data, 2, &long, None, &mut rng(50 + chain)).expect("reference").samples
+            })
+            .collect();
+        let mut pooled = Vec::new();
+        for rep in 0..20 {
+            let mut rng = rng(200 + rep);
+            let prefix = |n: usize| Dataset { observations: data.observations[..n].to_vec() };
+            let mut warm =
+                fit_ensemble(&prefix(first), 2, &model, None, &mut rng).expect("first").warm_start();
+            for n in first + 1..=last {
+                let fit = fit_ensemble(&prefix(n), 2, &model, Some(&warm), &mut rng).expect("refit");
+                warm = fit.warm_start();
+                if n == last {
+                    pooled.extend(fit.samples);
+                }
+            }
+        }
+        let distances = ks_distances(&reference, &pooled);
+        assert!(distances.iter().all(|&d| d < 0.25), "KS distances {distances:?}");
+
+        // Power: the same check on chains started far out (every hyperparameter 2.5 prior
+        // standard deviations above its prior mean) that keep their first 10 sweeps fails clearly.
+        let unburnt = ModelSettings { warm_burn_in_sweeps: 0, ..model.clone() };
+        let prior = model.layout(2).prior();
+        let poor_start = prior.means.iter().zip(&prior.stds).map(|(m, s)| m + 2.5 * s).collect();
+        let start = WarmStart { hyperparameter_samples: vec![poor_start] };
+        let stuck: Vec<Vec<f64>> = (0..20)
+            .flat_map(|rep| {
+                fit_ensemble(&data, 2, &unburnt, Some(&start), &mut rng(300 + rep)).expect("fit").samples
+            })
+            .collect();
+        let worst = ks_distances(&reference, &stuck).into_iter().fold(0.0, f64::max);
+        assert!(worst > 0.4, "the check should see an unburnt chain: {worst}");
     }
 
     #[test]
