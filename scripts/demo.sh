@@ -8,5 +8,5 @@
 # Flags go to `robopt demo` (--budget, --sigma, --seed, --out); see `robopt demo --help`.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-cargo build --release --locked -q -p robopt-cli
+cargo build --release --locked -q -p robopt-cli --features lab
 exec target/release/robopt demo "$@"

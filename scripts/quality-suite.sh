@@ -23,7 +23,7 @@ extra=()
 if [ -n "${ALGORITHM:-}" ]; then
   extra=(--algorithm "$ALGORITHM")
 fi
-[ -x "$ROBOPT" ] || cargo build --release --bin robopt
+[ -x "$ROBOPT" ] || cargo build --release --locked -p robopt-cli --features lab
 run_shard() {
   local shard=$1
   for entry in "${problems[@]}"; do

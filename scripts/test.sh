@@ -38,7 +38,11 @@ if ! cargo fmt --version >/dev/null 2>&1 || ! cargo clippy --version >/dev/null 
 fi
 
 cargo fmt --all -- --check
-cargo clippy --workspace --all-targets --locked -- -D warnings
-cargo build --workspace --release --bins --locked
-cargo test --workspace --release --locked
+# Every feature (the CLI's `lab`: demo and experiments), then the client-only CLI alone.
+cargo clippy --workspace --all-targets --all-features --locked -- -D warnings
+cargo clippy -p robopt-cli --all-targets --locked -- -D warnings
+# The client-only CLI's own tests first: a later build with `lab` replaces its binary.
+cargo test -p robopt-cli --release --locked
+cargo build --workspace --release --bins --all-features --locked
+cargo test --workspace --release --all-features --locked
 python3 -m pytest evaluators/mujoco client/python -q

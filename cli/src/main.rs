@@ -79,10 +79,20 @@ enum Command {
     Evaluators,
     /// Run the paper's experiments: methods × repetitions of real studies with real workers,
     /// scored by the integrated outcome; writes JSON, CSV, a markdown table and a plot.
+    #[cfg(feature = "lab")]
     Experiment(commands::experiment::ExperimentArgs),
     /// UBO-Boltz against BO on the rover under input noise, 4 workers each, on an embedded
     /// server: prints both recommendations and their integrated outcomes, writes the plot.
+    #[cfg(feature = "lab")]
     Demo(commands::demo::DemoArgs),
+    /// The paper's experiments (needs the `lab` build: `cargo install --path cli --features lab`).
+    #[cfg(not(feature = "lab"))]
+    #[command(disable_help_flag = true)]
+    Experiment(commands::LabOnlyArgs),
+    /// The rover demo (needs the `lab` build: `cargo install --path cli --features lab`).
+    #[cfg(not(feature = "lab"))]
+    #[command(disable_help_flag = true)]
+    Demo(commands::LabOnlyArgs),
 }
 
 impl Cli {

@@ -1,6 +1,7 @@
 //! ARCHITECTURE.md's invariants that a manifest can show: the engine does no I/O (no network,
 //! storage or async runtime among its dependencies), only the server touches sled, and
-//! evaluators reach the server only through the client library.
+//! evaluators reach the server only through the client library, and the plain command line
+//! is a client (the server it can embed is behind its `lab` feature).
 
 use std::path::Path;
 
@@ -75,4 +76,25 @@ fn the_spec_rules_are_one_dependency_free_crate_that_every_checking_layer_uses()
             "{crate_dir} checks specs without robopt-rules"
         );
     }
+}
+
+#[test]
+fn the_plain_command_line_is_a_client_and_only_its_lab_feature_embeds_the_server() {
+    let manifest = Path::new(env!("CARGO_MANIFEST_DIR")).join("../cli/Cargo.toml");
+    let text = std::fs::read_to_string(&manifest).expect("cli manifest");
+    let line = |name: &str| {
+        text.lines()
+            .map(str::trim)
+            .find(|l| l.starts_with(&format!("{name} ")) || l.starts_with(&format!("{name}.")))
+            .unwrap_or_else(|| panic!("cli lists no {name}"))
+            .to_string()
+    };
+    // `cargo install --path cli` builds no sled and no faer: the server (and with it the
+    // engine) is an optional dependency, enabled by `lab` alone.
+    for heavy in ["robopt-server", "plotters"] {
+        assert!(line(heavy).contains("optional = true"), "{heavy} must be optional: {}", line(heavy));
+    }
+    let lab = line("lab");
+    assert!(lab.contains("dep:robopt-server") && lab.contains("dep:plotters"), "{lab}");
+    assert!(!dependencies("cli").contains(&"robopt-engine".to_string()), "the CLI links the engine directly");
 }

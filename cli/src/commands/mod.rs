@@ -6,14 +6,18 @@
 //! - [`trials`]: `suggest`, `report`, `trials`, `best` — the worker's and the analyst's view.
 //! - [`evaluators`]: `evaluators`, the registry of built-in objectives (no server needed).
 //!
+//! With the `lab` feature (off by default, so that the plain build is a client only):
 //! - [`experiment`]: `experiment`, the paper's experiments through the service
 //!   (docs/design.md §6).
 //! - [`demo`]: `demo`, a one-repetition experiment on rover4 (the README's first command).
 //! - [`embedded`]: the in-process server those two start when no `--server` is given.
 
+#[cfg(feature = "lab")]
 pub mod demo;
+#[cfg(feature = "lab")]
 pub mod embedded;
 pub mod evaluators;
+#[cfg(feature = "lab")]
 pub mod experiment;
 pub mod study;
 pub mod transfer;
@@ -39,13 +43,31 @@ pub async fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Report(args) => trials::report(&cli, args, format).await?,
         Command::Trials(args) => trials::list(&cli, args, format).await?,
         Command::Best(args) => trials::best(&connect(&cli).await?, args, format).await?,
+        #[cfg(feature = "lab")]
         Command::Experiment(args) => experiment::run(&cli, args).await?,
+        #[cfg(feature = "lab")]
         Command::Demo(args) => demo::run(&cli, args).await?,
+        #[cfg(not(feature = "lab"))]
+        Command::Experiment(_) | Command::Demo(_) => return Err(usage(LAB_ONLY)),
     };
     let mut stdout = std::io::stdout().lock();
     stdout.write_all(text.as_bytes()).context("writing to stdout")?;
     stdout.flush().context("writing to stdout")?;
     Ok(())
+}
+
+/// What a build without the `lab` feature says to `robopt experiment` and `robopt demo`.
+#[cfg(not(feature = "lab"))]
+const LAB_ONLY: &str = "this robopt is the client-only build; `experiment` and `demo` embed a server: \
+build with `cargo install --path cli --features lab` (or run ./scripts/demo.sh)";
+
+/// The arguments of a command the client-only build does not have: taken as they come, so
+/// that any invocation reaches the message that says how to get it.
+#[cfg(not(feature = "lab"))]
+#[derive(Debug, clap::Args)]
+pub struct LabOnlyArgs {
+    #[arg(trailing_var_arg = true, allow_hyphen_values = true, hide = true)]
+    ignored: Vec<String>,
 }
 
 /// Connects with the global flags: URL, token file, TLS, retries.
@@ -101,5 +123,20 @@ mod tests {
         assert!(error.to_string().contains("is empty"), "{error}");
         let error = read_token(Path::new("/nonexistent/token")).unwrap_err();
         assert!(error.to_string().contains("cannot read token file /nonexistent/token"), "{error}");
+    }
+
+    /// The client-only build still knows the lab's commands, whatever flags they come with,
+    /// and answers them with how to get them.
+    #[cfg(not(feature = "lab"))]
+    #[tokio::test]
+    async fn the_client_only_build_says_how_to_get_experiment_and_demo() {
+        use clap::Parser;
+        for args in
+            [&["robopt", "experiment", "--problem", "rkhs", "--reps", "2"][..], &["robopt", "demo", "-h"]]
+        {
+            let cli = Cli::try_parse_from(args).expect("parses");
+            let error = run(cli).await.expect_err("not in this build");
+            assert!(error.to_string().contains("--features lab"), "{error}");
+        }
     }
 }
