@@ -8,10 +8,10 @@
 //!    fixed n = 100, d = 4 dataset; the integrated autocorrelation time τ of every
 //!    hyperparameter, in sweeps (Sokal's adaptive window).
 //! 2. **Tracking.** A study's sequence of refits, n = 60 → 100 one report at a time, each
-//!    warm-started from the previous fit with B burn-in sweeps and 10 kept; the kept samples
-//!    of the final fit, pooled over independent repetitions, against a long reference chain
+//!    warm-started from the previous fit with B burn-in sweeps and 10 kept (every k-th sweep);
+//!    the kept samples of the final fit, pooled over independent repetitions, against a long reference chain
 //!    on the final data: per hyperparameter, the difference of means in reference standard
-//!    deviations and the two-sample Kolmogorov–Smirnov distance, for each B.
+//!    deviations and the two-sample Kolmogorov–Smirnov distance, for each B and k.
 
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
@@ -154,16 +154,17 @@ fn main() {
     // 2. Sequential warm-started refits.
     println!("\n## Final-fit samples after warm-started refits n = {N_START} → {N_FINAL}, {reps} repetitions × 10 kept\n");
     println!(
-        "| burn-in sweeps B | ms per refit | max \\|Δ median\\| / sd | max KS distance | max share outside the reference's 99% range (expected 1%) | KS / share outside, per hyperparameter |"
+        "| burn-in sweeps B, sweeps per kept sample | ms per refit | max \\|Δ median\\| / sd | max KS distance | max share outside the reference's 99% range (expected 1%) | KS / share outside, per hyperparameter |"
     );
     println!("|---|---|---|---|---|---|");
-    for burn_in in [100usize, 20, 10, 5, 0] {
-        let settings = ModelSettings {
+    for (burn_in, thinning) in [(100usize, 1usize), (20, 1), (10, 1), (10, 5), (20, 5)] {
+        let mut settings = ModelSettings {
             burn_in_sweeps: 100,
             warm_burn_in_sweeps: burn_in,
             n_samples: 10,
             ..model.clone()
         };
+        settings.slice.sweeps_per_sample = thinning;
         let mut pooled: Vec<Vec<f64>> = Vec::new();
         let mut seconds = 0.0;
         let mut refits = 0usize;
@@ -183,7 +184,7 @@ fn main() {
                     pooled.extend(fit.hyperparameter_samples().iter().cloned());
                 }
             }
-            eprintln!("B = {burn_in}: repetition {}/{reps}", rep + 1);
+            eprintln!("B = {burn_in}, thinning {thinning}: repetition {}/{reps}", rep + 1);
         }
         let mut worst_shift = 0.0f64;
         let mut worst_ks = 0.0f64;
@@ -203,7 +204,7 @@ fn main() {
             per.push(format!("{ks:.2}/{:.0}%", outside * 100.0));
         }
         println!(
-            "| {burn_in} | {:.1} | {worst_shift:.2} | {worst_ks:.2} | {:.0}% | {} |",
+            "| {burn_in}, {thinning} | {:.1} | {worst_shift:.2} | {worst_ks:.2} | {:.0}% | {} |",
             seconds * 1e3 / refits as f64,
             worst_outside * 100.0,
             per.join(" ")

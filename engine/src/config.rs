@@ -174,6 +174,8 @@ pub struct AlgorithmSettings {
     /// Slice-sampling sweeps a refit burns in when it starts from the previous fit's last
     /// sample (a fit with none always burns in 100).
     pub warm_burn_in_sweeps: usize,
+    /// Slice-sampling sweeps per kept hyperparameter sample (1: consecutive sweeps).
+    pub mcmc_thinning: usize,
     /// The unit-cube axes of each categorical parameter (see `space`), whose proposals are
     /// evaluated at one-hot vertices. Set from the search space by
     /// [`crate::strategy::build_strategy`]; empty for all-numeric spaces.
@@ -207,13 +209,12 @@ pub fn adaptive_ess_share(per_axis: f64, dim: usize) -> f64 {
 /// The paper's burn-in of every refit, 100 slice-sampling sweeps (docs/design.md §4.4).
 pub const PAPER_BURN_IN_SWEEPS: usize = 100;
 
-/// The robust preset's burn-in of a refit warm-started from the previous fit's last sample.
-/// Measured (`cargo run --release -p robopt-engine --example hyper_mixing`, docs/performance.md):
-/// at n = 100, d = 4 the hyperparameters' integrated autocorrelation times are 1–8 sweeps, and
-/// after a study's 40 warm refits with 20 sweeps each the kept samples match a long reference
-/// chain as closely as with the paper's 100 (at 10 and 5 sweeps one repetition in ten sat in
-/// a tail for its ten kept sweeps); a refit costs about a third as much.
-pub const ROBUST_WARM_BURN_IN_SWEEPS: usize = 20;
+/// The robust preset's burn-in of a refit warm-started from the previous fit's last sample:
+/// for now the paper's 100 (shorter burn-ins are under measurement, docs/performance.md).
+pub const ROBUST_WARM_BURN_IN_SWEEPS: usize = PAPER_BURN_IN_SWEEPS;
+
+/// The robust preset's sweeps per kept hyperparameter sample: for now the paper's 1.
+pub const ROBUST_MCMC_THINNING: usize = 1;
 
 /// κ of the robust preset's recommendation ĝ + κ·s_g: one posterior standard deviation of
 /// pessimism, so a point the model has seen once, and luckily, does not win on its mean.
@@ -243,6 +244,7 @@ impl AlgorithmSettings {
             separate_draws: false,
             use_executed_parameters: false,
             warm_burn_in_sweeps: PAPER_BURN_IN_SWEEPS,
+            mcmc_thinning: 1,
             categorical_blocks: Vec::new(),
         }
     }
@@ -264,6 +266,7 @@ impl AlgorithmSettings {
             separate_draws: true,
             use_executed_parameters: true,
             warm_burn_in_sweeps: ROBUST_WARM_BURN_IN_SWEEPS,
+            mcmc_thinning: ROBUST_MCMC_THINNING,
             ..Self::paper_defaults(strategy, dim)
         }
     }

@@ -116,6 +116,9 @@ fn algorithm_config(
     if let Some(Err(why)) = algorithm.warm_burn_in_sweeps.map(robopt_rules::warm_burn_in_sweeps) {
         violations.push(FieldViolation::new("algorithm.warm_burn_in_sweeps", why));
     }
+    if let Some(Err(why)) = algorithm.mcmc_thinning.map(robopt_rules::mcmc_thinning) {
+        violations.push(FieldViolation::new("algorithm.mcmc_thinning", why));
+    }
     if let Some(share) =
         algorithm.boltzmann_ess_share_per_axis.filter(|s| !(s.is_finite() && *s > 0.0 && *s <= 1.0))
     {
@@ -203,6 +206,7 @@ mod tests {
                 recommendation_kappa: Some(-1.0),
                 boltzmann_ess_share_per_axis: Some(1.5),
                 warm_burn_in_sweeps: Some(1_001),
+                mcmc_thinning: Some(0),
                 preset: 9,
                 ..Default::default()
             }),
@@ -222,6 +226,7 @@ mod tests {
                 "algorithm.temperature",
                 "algorithm.recommendation_kappa",
                 "algorithm.warm_burn_in_sweeps",
+                "algorithm.mcmc_thinning",
                 "algorithm.boltzmann_ess_share_per_axis",
                 "lease_seconds",
             ]

@@ -60,6 +60,8 @@ pub const MAX_EXACT_INTEGER: f64 = 9_007_199_254_740_992.0;
 /// Most slice-sampling sweeps a warm-started refit may burn in (a sweep is a few
 /// milliseconds at n = 100, d = 4; beyond this one refit would take minutes).
 pub const MAX_WARM_BURN_IN_SWEEPS: u32 = 1_000;
+/// Most slice-sampling sweeps per kept hyperparameter sample a spec may ask for.
+pub const MAX_MCMC_THINNING: u32 = 100;
 /// Lease of a suggested trial when the spec gives none, in seconds (one hour).
 pub const DEFAULT_LEASE_SECONDS: u32 = 3600;
 /// Longest lease a study may ask for (30 days).
@@ -284,6 +286,16 @@ pub fn warm_burn_in_sweeps(sweeps: u32) -> Result<(), String> {
     }
 }
 
+/// Whether a thinning of the hyperparameter chain is allowed: 1 (consecutive sweeps) to
+/// [`MAX_MCMC_THINNING`].
+pub fn mcmc_thinning(sweeps: u32) -> Result<(), String> {
+    if (1..=MAX_MCMC_THINNING).contains(&sweeps) {
+        Ok(())
+    } else {
+        Err(format!("must be in [1, {MAX_MCMC_THINNING}] sweeps per kept sample, got {sweeps}"))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -399,6 +411,8 @@ mod tests {
         assert!(lease_seconds(MAX_LEASE_SECONDS + 1).is_err());
         assert!(warm_burn_in_sweeps(0).is_ok() && warm_burn_in_sweeps(MAX_WARM_BURN_IN_SWEEPS).is_ok());
         assert!(warm_burn_in_sweeps(MAX_WARM_BURN_IN_SWEEPS + 1).unwrap_err().contains("at most 1000"));
+        assert!(mcmc_thinning(1).is_ok() && mcmc_thinning(MAX_MCMC_THINNING).is_ok());
+        assert!(mcmc_thinning(0).is_err() && mcmc_thinning(MAX_MCMC_THINNING + 1).is_err());
     }
 
     #[test]

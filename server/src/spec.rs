@@ -95,6 +95,7 @@ pub fn resolve(raw: &pb::StudySpec) -> Result<pb::StudySpec, Vec<FieldViolation>
     algorithm.separate_draws.get_or_insert(defaults.separate_draws);
     algorithm.use_executed_parameters.get_or_insert(defaults.use_executed_parameters);
     algorithm.warm_burn_in_sweeps.get_or_insert(defaults.warm_burn_in_sweeps as u32);
+    algorithm.mcmc_thinning.get_or_insert(defaults.mcmc_thinning as u32);
     if algorithm.kernel == pb::Kernel::Unspecified as i32 {
         algorithm.kernel = match defaults.kernel {
             KernelKind::Spartan => pb::Kernel::Spartan,
@@ -221,9 +222,11 @@ pub fn engine_view(spec: &pb::StudySpec) -> Result<(SearchSpace, AlgorithmSettin
     if let Some(executed) = algorithm.use_executed_parameters {
         settings.use_executed_parameters = executed;
     }
-    // A stored spec from before the option ran the paper's burn-in on every refit.
+    // A stored spec from before these options ran the paper's burn-in on every refit and
+    // kept consecutive sweeps.
     settings.warm_burn_in_sweeps =
         algorithm.warm_burn_in_sweeps.map_or(PAPER_BURN_IN_SWEEPS, |sweeps| sweeps as usize);
+    settings.mcmc_thinning = algorithm.mcmc_thinning.map_or(1, |sweeps| sweeps as usize);
     settings.glie_schedule = algorithm.glie_schedule;
     settings.output_scaling = match pb::OutputScaling::try_from(algorithm.output_scaling) {
         Ok(pb::OutputScaling::None) => OutputScaling::None,
@@ -313,6 +316,14 @@ mod tests {
         expected.input_noise = vec![0.02, 0.02];
         expected.initial_trials = 10;
         assert_eq!(settings, expected);
+        // A robust spec stored before the refit options existed keeps the refits it ran: the
+        // paper's 100 burn-in sweeps, consecutive samples.
+        let mut before = spec.clone();
+        let stored = before.algorithm.as_mut().expect("filled");
+        (stored.warm_burn_in_sweeps, stored.mcmc_thinning) = (None, None);
+        let (_, settings) = engine_view(&before).expect("valid");
+        assert_eq!((settings.warm_burn_in_sweeps, settings.mcmc_thinning), (PAPER_BURN_IN_SWEEPS, 1));
+        assert_eq!(settings, AlgorithmSettings { warm_burn_in_sweeps: 100, mcmc_thinning: 1, ..expected });
         // A fixed noise level given under the robust preset turns learning off.
         let fixed =
             resolve(&spec_with(pb::AlgorithmConfig { observation_noise: Some(1e-3), ..Default::default() }))
@@ -344,6 +355,7 @@ mod tests {
         algorithm.recommendation_kappa = None;
         algorithm.separate_draws = None;
         algorithm.use_executed_parameters = None;
+        (algorithm.warm_burn_in_sweeps, algorithm.mcmc_thinning) = (None, None);
         algorithm.boltzmann_form = pb::BoltzmannForm::Power as i32;
         let (_, settings) = engine_view(&legacy).expect("valid");
         assert_eq!(settings.boltzmann_sampler, BoltzmannSampler::ImportanceResampling);

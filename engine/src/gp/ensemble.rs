@@ -65,7 +65,7 @@ impl ModelSettings {
             burn_in_sweeps: COLD_BURN_IN_SWEEPS,
             warm_burn_in_sweeps: settings.warm_burn_in_sweeps,
             n_samples: 10,
-            slice: SliceSettings::default(),
+            slice: SliceSettings { sweeps_per_sample: settings.mcmc_thinning, ..SliceSettings::default() },
             map: MapSettings::default(),
         }
     }

@@ -51,12 +51,14 @@ pub struct SliceSettings {
     pub max_steps_out: usize,
     /// At most this many shrinkage draws before a coordinate is left unchanged.
     pub max_shrinks: usize,
+    /// Sweeps per kept sample (thinning): 1 keeps consecutive sweeps, as the authors do.
+    pub sweeps_per_sample: usize,
 }
 
 impl Default for SliceSettings {
     /// w = 6, at most 10 step-out steps per side (the authors' `mSigma`, `n_limit`).
     fn default() -> Self {
-        Self { width: 6.0, max_steps_out: 10, max_shrinks: 200 }
+        Self { width: 6.0, max_steps_out: 10, max_shrinks: 200, sweeps_per_sample: 1 }
     }
 }
 
@@ -123,8 +125,9 @@ fn update_coordinate<T: CoordinateTarget + ?Sized>(
     }
 }
 
-/// Runs `burn_in` sweeps, then keeps the state after each of `n_samples` further
-/// consecutive sweeps (no thinning), starting from the target's committed state. Returns the
+/// Runs `burn_in` sweeps, then keeps the state after every
+/// [`SliceSettings::sweeps_per_sample`]-th of `n_samples` × that many further sweeps (1:
+/// consecutive sweeps, no thinning), starting from the target's committed state. Returns the
 /// kept states in order, last sample last.
 pub fn run_chain<T: CoordinateTarget + ?Sized>(
     target: &mut T,
@@ -139,7 +142,9 @@ pub fn run_chain<T: CoordinateTarget + ?Sized>(
     }
     (0..n_samples)
         .map(|_| {
-            sweep(target, settings, &mut order, rng);
+            for _ in 0..settings.sweeps_per_sample.max(1) {
+                sweep(target, settings, &mut order, rng);
+            }
             target.state().to_vec()
         })
         .collect()
@@ -350,5 +355,22 @@ mod tests {
         );
         let samples = run_chain(&mut target, &SliceSettings::default(), 10, 100, &mut rng(6));
         assert!(samples.iter().all(|s| s[0] <= 3.0));
+    }
+
+    #[test]
+    fn a_thinned_chain_keeps_every_kth_state_of_the_same_chain() {
+        let gaussian = |x: &[f64]| -0.5 * (x[0] * x[0] + 4.0 * x[1] * x[1]);
+        let consecutive = run_chain(
+            &mut FnTarget::new(gaussian, &[0.3, -0.2]),
+            &SliceSettings::default(),
+            5,
+            12,
+            &mut rng(7),
+        );
+        let thinned_settings = SliceSettings { sweeps_per_sample: 3, ..SliceSettings::default() };
+        let thinned =
+            run_chain(&mut FnTarget::new(gaussian, &[0.3, -0.2]), &thinned_settings, 5, 4, &mut rng(7));
+        let every_third: Vec<Vec<f64>> = consecutive.into_iter().skip(2).step_by(3).collect();
+        assert_eq!(thinned, every_third);
     }
 }
