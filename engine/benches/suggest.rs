@@ -14,6 +14,9 @@
 //! at n = 100 for UBO_BOLTZ/MCMC and BO/MAP; the `table` bench prints medians over the
 //! whole grid.
 
+// `criterion_main!` defines an undocumented `main`.
+#![allow(missing_docs)]
+
 mod common;
 
 use common::{fresh, prepare, refit, suggest, Case, Prepared};

@@ -2,6 +2,9 @@
 //! uniformly in its bounds (push's cost grows with t_r, the rover's with the path's shape).
 //! Run with `cargo bench -p robopt-evaluators`.
 
+// `criterion_main!` defines an undocumented `main`.
+#![allow(missing_docs)]
+
 use criterion::{criterion_group, criterion_main, Criterion};
 use rand::{Rng, SeedableRng};
 use std::hint::black_box;

@@ -14,8 +14,6 @@
 //!
 //! **Architecture invariant:** evaluators reach the server only through `robopt-client`.
 
-#![warn(missing_docs)]
-
 pub mod evaluator;
 pub mod info;
 pub mod integrated;

@@ -12,8 +12,6 @@
 //! altered versions be marked as such: this crate is an altered, partial Rust port, written
 //! from Box2D 2.3.0's sources, and is not the original software.
 
-#![warn(missing_docs)]
-
 pub mod box2d;
 mod task;
 

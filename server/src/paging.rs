@@ -16,6 +16,7 @@ const DEFAULT_PAGE_SIZE: u32 = 100;
 pub struct StateFilter(u32);
 
 impl StateFilter {
+    /// Whether a trial in `state` belongs on the page (an empty filter admits every state).
     pub fn admits(self, state: i32) -> bool {
         self.0 == 0 || (0..32).contains(&state) && self.0 & (1 << state) != 0
     }
@@ -25,6 +26,8 @@ impl StateFilter {
 /// harmless, thousands are not).
 const MAX_STATE_FILTERS: usize = 16;
 
+/// The filter for ListTrials' `states`, or INVALID_ARGUMENT naming an unknown state or a list
+/// longer than [`MAX_STATE_FILTERS`].
 pub fn state_filter(states: &[i32]) -> Result<StateFilter, ServiceError> {
     if states.len() > MAX_STATE_FILTERS {
         return Err(ServiceError::InvalidArgument(format!(
@@ -47,6 +50,8 @@ pub fn state_filter(states: &[i32]) -> Result<StateFilter, ServiceError> {
     Ok(StateFilter(mask))
 }
 
+/// Where a page starts: `None` for the first page, else the value a token of this server
+/// encodes; INVALID_ARGUMENT for anything it did not issue.
 pub fn decode_page_token(token: &str) -> Result<Option<String>, ServiceError> {
     if token.is_empty() {
         return Ok(None);
@@ -64,10 +69,12 @@ pub fn decode_page_token(token: &str) -> Result<Option<String>, ServiceError> {
     String::from_utf8(bytes.map_err(|_| invalid())?).map(Some).map_err(|_| invalid())
 }
 
+/// The opaque token of a page that stops at `value` (hex of its bytes).
 pub fn encode_page_token(value: &str) -> String {
     value.bytes().map(|b| format!("{b:02x}")).collect()
 }
 
+/// The number of entries a page holds: the default for 0, INVALID_ARGUMENT above the limit.
 pub fn page_size(requested: u32, limits: &Limits) -> Result<usize, ServiceError> {
     if requested > limits.max_page_size {
         return Err(ServiceError::InvalidArgument(format!(
