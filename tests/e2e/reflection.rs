@@ -141,3 +141,43 @@ fn grpcurl_lists_describes_and_runs_a_study_through_reflection_alone() {
     ]);
     assert!(reported.contains("COMPLETED"), "{reported}");
 }
+
+/// A categorical study through grpcurl alone (the JSON a shell script writes): the suggested
+/// trial carries its category by name, and the report lands.
+#[test]
+fn grpcurl_runs_a_study_with_a_categorical_parameter() {
+    let (server, _dir) = start_server(&[]);
+    let address = server.url().trim_start_matches("http://").to_string();
+    let call = |method: &str, body: &str| {
+        grpcurl(&["-plaintext", "-d", body, &address, &format!("robopt.v1.Optimizer/{method}")])
+    };
+    let created = call(
+        "CreateStudy",
+        r#"{"spec":{"name":"colors","parameters":[{"name":"x","double":{"min":0,"max":1}},{"name":"color","categorical":{"values":["red","green","blue"]}}],"algorithm":{"strategy":"SOBOL"}}}"#,
+    );
+    assert!(created.contains("\"blue\""), "the stored spec keeps the values: {created}");
+    let suggested = call("Suggest", r#"{"study":"colors","worker_id":"sh","count":3}"#);
+    let trials: serde_json::Value = serde_json::from_str(&suggested).expect("grpcurl prints JSON");
+    let trials = trials["trials"].as_array().expect("trials");
+    assert_eq!(trials.len(), 3, "{suggested}");
+    for trial in trials {
+        let color = trial["categories"]["color"].as_str().unwrap_or_else(|| panic!("no color: {trial}"));
+        assert!(["red", "green", "blue"].contains(&color), "{trial}");
+        assert!(trial["parameters"].get("color").is_none(), "a category is not a number: {trial}");
+    }
+    let reported = call("Report", r#"{"study":"colors","trial_id":1,"value":0.5}"#);
+    assert!(reported.contains("COMPLETED"), "{reported}");
+    let bad = std::process::Command::new("grpcurl")
+        .args([
+            "-plaintext",
+            "-d",
+            r#"{"spec":{"name":"bad","parameters":[{"name":"c","categorical":{"values":["a","a"]}}]}}"#,
+            &address,
+            "robopt.v1.Optimizer/CreateStudy",
+        ])
+        .output()
+        .expect("grpcurl");
+    let stderr = String::from_utf8_lossy(&bad.stderr);
+    assert!(!bad.status.success() && stderr.contains("InvalidArgument"), "{stderr}");
+    assert!(stderr.contains("parameters[0]"), "the field is named: {stderr}");
+}
