@@ -22,6 +22,15 @@ use robopt_engine::sobol;
 use robopt_engine::strategy::{Dataset, Observation, WarmStart};
 use std::time::Instant;
 
+/// This thread's CPU seconds, so refit costs stay comparable on a loaded machine.
+fn thread_cpu_seconds() -> f64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: `ts` is a valid, writable timespec; the call writes only it.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    assert_eq!(rc, 0, "clock_gettime");
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+}
+
 const DIM: usize = 4;
 const N_FINAL: usize = 100;
 const N_START: usize = 60;
@@ -154,7 +163,7 @@ fn main() {
     // 2. Sequential warm-started refits.
     println!("\n## Final-fit samples after warm-started refits n = {N_START} → {N_FINAL}, {reps} repetitions × 10 kept\n");
     println!(
-        "| burn-in sweeps B, sweeps per kept sample | ms per refit | max \\|Δ median\\| / sd | max KS distance | max share outside the reference's 99% range (expected 1%) | KS / share outside, per hyperparameter |"
+        "| burn-in sweeps B, sweeps per kept sample | CPU ms per refit | max \\|Δ median\\| / sd | max KS distance | max share outside the reference's 99% range (expected 1%) | KS / share outside, per hyperparameter |"
     );
     println!("|---|---|---|---|---|---|");
     for (burn_in, thinning) in [(100usize, 1usize), (20, 1), (10, 1), (10, 5), (20, 5)] {
@@ -175,9 +184,9 @@ fn main() {
                 fit_ensemble(&first, DIM, &settings, None, &mut rng).expect("fit").warm_start();
             for n in N_START + 1..=N_FINAL {
                 let data = Dataset { observations: full.observations[..n].to_vec() };
-                let started = Instant::now();
+                let started = thread_cpu_seconds();
                 let fit = fit_ensemble(&data, DIM, &settings, Some(&warm), &mut rng).expect("fit");
-                seconds += started.elapsed().as_secs_f64();
+                seconds += thread_cpu_seconds() - started;
                 refits += 1;
                 warm = fit.warm_start();
                 if n == N_FINAL {

@@ -209,12 +209,21 @@ pub fn adaptive_ess_share(per_axis: f64, dim: usize) -> f64 {
 /// The paper's burn-in of every refit, 100 slice-sampling sweeps (docs/design.md §4.4).
 pub const PAPER_BURN_IN_SWEEPS: usize = 100;
 
-/// The robust preset's burn-in of a refit warm-started from the previous fit's last sample:
-/// for now the paper's 100 (shorter burn-ins are under measurement, docs/performance.md).
-pub const ROBUST_WARM_BURN_IN_SWEEPS: usize = PAPER_BURN_IN_SWEEPS;
+/// The robust preset's burn-in of a refit warm-started from the previous fit's last sample.
+/// Measured (`cargo run --release -p robopt-engine --example hyper_mixing`, docs/performance.md
+/// "The refit"): at n = 100, d = 4 the hyperparameters' integrated autocorrelation times are
+/// 1–8 sweeps, and after a study's 40 warm refits the kept samples match a long reference
+/// chain as well with 10 or 20 burn-in sweeps as with the paper's 100.
+pub const ROBUST_WARM_BURN_IN_SWEEPS: usize = 10;
 
-/// The robust preset's sweeps per kept hyperparameter sample: for now the paper's 1.
-pub const ROBUST_MCMC_THINNING: usize = 1;
+/// The robust preset's sweeps per kept hyperparameter sample. The paper keeps 10 consecutive
+/// sweeps, which at autocorrelation times of up to 8 sweeps are a few independent draws from
+/// one corner of the posterior; every fifth sweep spreads the 10 samples over 50, so the
+/// ensemble's spread (and with it s_g) sees more of the posterior. With the 10-sweep burn-in
+/// a refit costs 60 sweeps instead of 110 (0.56× the CPU); on the full protocol the quality
+/// did not move (paired against the paper's sampler budget: michalewicz4 +0.05 ± 0.27, push4
+/// +0.03 ± 0.16, docs/quality.md).
+pub const ROBUST_MCMC_THINNING: usize = 5;
 
 /// κ of the robust preset's recommendation ĝ + κ·s_g: one posterior standard deviation of
 /// pessimism, so a point the model has seen once, and luckily, does not win on its mean.

@@ -2,7 +2,7 @@
 //!
 //! [`fit_ensemble`] standardizes (or not) the outputs, builds the log posterior of the
 //! hyperparameters, and either slice-samples it (burn-in sweeps from the previous fit's last
-//! sample — 100 as the paper does, or the robust preset's 20 — or 100 from the prior means when
+//! sample — 100 as the paper does, or the robust preset's 10 — or 100 from the prior means when
 //! there is none, then 10 kept consecutive sweeps: docs/design.md §4.4) or finds its MAP, then factorizes one GP per kept vector. Predictions are per sample, in the dataset's
 //! units; acquisitions average over samples ([`GpEnsemble::mean_all`] does it for the mean).
 
@@ -771,7 +771,7 @@ mod tests {
     }
 
     /// The robust preset's short warm burn-in samples the same posterior: a study's sequence of
-    /// warm-started refits (n = 14 → 24, one report at a time, 20 sweeps each) ends with kept
+    /// warm-started refits (n = 14 → 24, one report at a time, the preset's burn-in and thinning) ends with kept
     /// samples distributed as a long chain's on the final data, per hyperparameter by the
     /// Kolmogorov–Smirnov distance. The bound 0.25 is the 99.9% point for the pooled 200
     /// samples (about 80 independent ones, the kept sweeps being correlated) against 2 000,
@@ -784,7 +784,11 @@ mod tests {
         assert_eq!(model.warm_burn_in_sweeps, crate::config::ROBUST_WARM_BURN_IN_SWEEPS);
         let (first, last) = (14, 24);
         let data = known_function_data(last, 2, 31);
-        let long = ModelSettings { n_samples: 1_000, ..model.clone() };
+        let long = ModelSettings {
+            n_samples: 1_000,
+            slice: SliceSettings { sweeps_per_sample: 1, ..model.slice },
+            ..model.clone()
+        };
         let reference: Vec<Vec<f64>> = (0..2)
             .flat_map(|chain| {
                 fit_ensemble(&data, 2, &long, None, &mut rng(50 + chain)).expect("reference").samples
@@ -808,8 +812,13 @@ mod tests {
         assert!(distances.iter().all(|&d| d < 0.25), "KS distances {distances:?}");
 
         // Power: the same check on chains started far out (every hyperparameter 2.5 prior
-        // standard deviations above its prior mean) that keep their first 10 sweeps fails clearly.
-        let unburnt = ModelSettings { warm_burn_in_sweeps: 0, ..model.clone() };
+        // standard deviations above its prior mean) that keep their first 10 consecutive sweeps
+        // fails clearly.
+        let unburnt = ModelSettings {
+            warm_burn_in_sweeps: 0,
+            slice: SliceSettings { sweeps_per_sample: 1, ..model.slice },
+            ..model.clone()
+        };
         let prior = model.layout(2).prior();
         let poor_start = prior.means.iter().zip(&prior.stds).map(|(m, s)| m + 2.5 * s).collect();
         let start = WarmStart { hyperparameter_samples: vec![poor_start] };
