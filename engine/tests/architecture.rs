@@ -51,13 +51,18 @@ fn the_engine_depends_on_no_network_storage_or_runtime_crate() {
 
 #[test]
 fn only_the_server_depends_on_sled_and_evaluators_reach_it_through_the_client() {
-    for crate_dir in ["engine", "proto", "client", "cli", "evaluators", "pushworld"] {
+    for crate_dir in ["engine", "proto", "client", "cli", "benchmarks", "evaluators", "pushworld"] {
         assert!(
             !dependencies(crate_dir).contains(&"sled".to_string()),
             "{crate_dir} depends on sled directly"
         );
     }
     assert!(dependencies("server").contains(&"sled".to_string()), "the parser found the server's sled");
+    // The benchmark objectives are pure functions: no runtime, no network, no client.
+    let benchmarks = dependencies("benchmarks");
+    for name in ["tokio", "tonic", "robopt-client", "robopt-proto", "clap", "indicatif"] {
+        assert!(!benchmarks.contains(&name.to_string()), "benchmarks depend on {name}: {benchmarks:?}");
+    }
     let evaluators = dependencies("evaluators");
     assert!(!evaluators.contains(&"robopt-server".to_string()), "evaluators link the server: {evaluators:?}");
     assert!(evaluators.contains(&"robopt-client".to_string()));
@@ -97,4 +102,5 @@ fn the_plain_command_line_is_a_client_and_only_its_lab_feature_embeds_the_server
     let lab = line("lab");
     assert!(lab.contains("dep:robopt-server") && lab.contains("dep:plotters"), "{lab}");
     assert!(!dependencies("cli").contains(&"robopt-engine".to_string()), "the CLI links the engine directly");
+    assert!(line("robopt-evaluators").contains("optional = true"), "the worker runtime is the lab's");
 }

@@ -384,3 +384,13 @@ fn describe_answered_with_garbage_or_silence_fails_cleanly() {
     });
     assert!(matches!(SocketEvaluator::connect(&address, quick()), Err(EvalError::Timeout { .. })));
 }
+
+#[test]
+fn an_evaluator_description_reads_back_as_a_socket_space() {
+    let infos = robopt_benchmarks::EvaluatorInfo::all();
+    let value: serde_json::Value =
+        serde_json::from_str(&robopt_benchmarks::info::to_json(&infos)).expect("json");
+    let gm = value.as_array().expect("array").iter().find(|e| e["name"] == "gm").expect("gm");
+    let space = SocketSpace::from_json(&gm.to_string()).expect("a socket space");
+    assert_eq!(space.parameters.len(), 2);
+}

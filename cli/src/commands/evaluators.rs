@@ -2,7 +2,7 @@
 //! that `study create --from-evaluator` and `robopt-worker --evaluator` accept. Needs no
 //! server.
 
-use robopt_evaluators::{info, EvaluatorInfo};
+use robopt_benchmarks::{info, EvaluatorInfo};
 
 use crate::output::Format;
 
@@ -25,7 +25,7 @@ mod tests {
         let text = list(Format::Table).unwrap();
         let lines: Vec<&str> = text.lines().collect();
         assert!(lines[0].starts_with("name"));
-        assert_eq!(lines.len(), robopt_evaluators::registry().len() + 1);
+        assert_eq!(lines.len(), robopt_benchmarks::registry().len() + 1);
         let gm = lines.iter().find(|line| line.starts_with("gm ")).expect("gm is listed");
         assert!(gm.contains("  2  maximize"), "{gm}");
     }

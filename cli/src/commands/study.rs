@@ -254,7 +254,7 @@ fn render_study(study: &pb::Study, format: Format) -> anyhow::Result<String> {
 
 /// Gives `spec` the evaluator's search space (its parameters as LINEAR doubles) and goal, so
 /// a study made for a benchmark optimizes exactly the benchmark's box.
-pub fn adopt_evaluator_space(spec: &mut pb::StudySpec, evaluator: &dyn robopt_evaluators::Evaluator) {
+pub fn adopt_evaluator_space(spec: &mut pb::StudySpec, evaluator: &dyn robopt_benchmarks::Evaluator) {
     spec.parameters = evaluator
         .parameters()
         .iter()
@@ -268,8 +268,8 @@ pub fn adopt_evaluator_space(spec: &mut pb::StudySpec, evaluator: &dyn robopt_ev
         })
         .collect();
     spec.goal = match evaluator.goal() {
-        robopt_evaluators::Goal::Minimize => pb::Goal::Minimize,
-        robopt_evaluators::Goal::Maximize => pb::Goal::Maximize,
+        robopt_benchmarks::Goal::Minimize => pb::Goal::Minimize,
+        robopt_benchmarks::Goal::Maximize => pb::Goal::Maximize,
     } as i32;
 }
 
@@ -278,7 +278,7 @@ pub fn adopt_evaluator_space(spec: &mut pb::StudySpec, evaluator: &dyn robopt_ev
 /// top, then validated.
 pub fn build_spec(mut spec: pb::StudySpec, args: &CreateArgs) -> anyhow::Result<pb::StudySpec> {
     if let Some(name) = &args.from_evaluator {
-        let evaluator = robopt_evaluators::get(name).map_err(|error| usage(error.to_string()))?;
+        let evaluator = robopt_benchmarks::get(name).map_err(|error| usage(error.to_string()))?;
         spec.name = evaluator.name().to_string();
         adopt_evaluator_space(&mut spec, evaluator.as_ref());
     }
@@ -467,7 +467,7 @@ mod tests {
 
     #[test]
     fn from_evaluator_copies_names_bounds_and_goal() {
-        let evaluator = robopt_evaluators::get("gm").unwrap();
+        let evaluator = robopt_benchmarks::get("gm").unwrap();
         let spec = create(&["--from-evaluator", "gm", "--input-noise", "0.02"], None).unwrap();
         assert_eq!(spec.name, "gm");
         assert_eq!(spec.goal, pb::Goal::Maximize as i32, "gm is a maximization benchmark");

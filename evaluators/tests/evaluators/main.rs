@@ -1,6 +1,4 @@
-//! Integration tests of robopt-evaluators, compiled as one binary: every native
-//! evaluator against the reference values of its original code, and the `robopt-worker`
-//! command line.
+//! Integration tests of robopt-evaluators, compiled as one binary: the `robopt-worker`
+//! command line (the native evaluators' reference tests are robopt-benchmarks').
 
 mod cli;
-mod reference;

@@ -1,6 +1,6 @@
 //! Time per evaluation of every native evaluator, averaged over 32 fixed points drawn
 //! uniformly in its bounds (push's cost grows with t_r, the rover's with the path's shape).
-//! Run with `cargo bench -p robopt-evaluators`.
+//! Run with `cargo bench -p robopt-benchmarks`.
 
 // `criterion_main!` defines an undocumented `main`.
 #![allow(missing_docs)]
@@ -11,7 +11,7 @@ use std::hint::black_box;
 
 fn evaluate_every_native_evaluator(c: &mut Criterion) {
     let mut group = c.benchmark_group("evaluate");
-    for evaluator in robopt_evaluators::registry() {
+    for evaluator in robopt_benchmarks::registry() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2021);
         let points: Vec<Vec<f64>> = (0..32)
             .map(|_| evaluator.parameters().iter().map(|p| rng.random_range(p.lower..p.upper)).collect())

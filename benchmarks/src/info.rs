@@ -100,12 +100,11 @@ mod tests {
         assert_eq!(infos.len(), crate::registry().len());
         let rover60 = infos.iter().find(|i| i.name == "rover60").expect("rover60");
         assert_eq!((rover60.dim, rover60.lower.len(), rover60.names.len()), (60, 60, 60));
-        // An entry of the JSON reads back as a socket space: one shape for both.
+        // The socket protocol's `describe` shape (robopt-evaluators reads an entry back as a
+        // socket space).
         let value: serde_json::Value = serde_json::from_str(&to_json(&infos)).expect("json");
         let gm = value.as_array().expect("array").iter().find(|e| e["name"] == "gm").expect("gm");
-        let space = crate::socket::SocketSpace::from_json(&gm.to_string()).expect("a socket space");
-        assert_eq!(space.parameters.len(), 2);
-        assert_eq!(gm["goal"], "maximize");
+        assert_eq!((gm["dim"].as_u64(), gm["goal"].as_str()), (Some(2), Some("maximize")));
     }
 
     #[test]

@@ -2,8 +2,8 @@
 //! (`tests/reference/*.json`; docs/design.md §0), through the
 //! public registry, so a registered name is checked end to end.
 
-use robopt_evaluators::get;
-use robopt_evaluators::rover::Rover;
+use robopt_benchmarks::get;
+use robopt_benchmarks::rover::Rover;
 use serde_json::Value;
 
 /// One reference file: its samples as JSON objects.
@@ -107,7 +107,7 @@ fn rover_knots_match_the_reference_fits() {
 /// noise-free and noisy values, through the registry and with explicit noise.
 #[test]
 fn push_evaluators_are_wired_to_the_simulation_and_the_goal() {
-    use robopt_evaluators::push::Push;
+    use robopt_benchmarks::push::Push;
     for (name, file, push) in [("push3", "push3.json", Push::push3()), ("push4", "push4.json", Push::push4())]
     {
         let evaluator = get(name).unwrap();
