@@ -26,23 +26,11 @@ use robopt_engine::config::{HyperparameterMethod, Preset, StrategyKind};
 use robopt_engine::strategy::BoltzmannSampler;
 use std::time::{Duration, Instant};
 
-/// CPU time consumed by the calling thread (CLOCK_THREAD_CPUTIME_ID): on a machine shared
-/// with other jobs, wall time includes waiting for a core, CPU time does not.
-fn thread_cpu_time() -> Duration {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: `ts` is a valid out-pointer and the clock id a constant Linux supports.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    if rc != 0 {
-        return Duration::ZERO;
-    }
-    Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
-}
-
 /// Wall and thread-CPU time of one call of `f`.
 fn timed<T>(f: impl FnOnce() -> T) -> (Duration, Duration) {
-    let (wall, cpu) = (Instant::now(), thread_cpu_time());
+    let (wall, cpu) = (Instant::now(), common::thread_cpu_time());
     std::hint::black_box(f());
-    (wall.elapsed(), thread_cpu_time().saturating_sub(cpu))
+    (wall.elapsed(), common::thread_cpu_time().saturating_sub(cpu))
 }
 
 /// Wall and CPU samples of one measured operation.

@@ -13,6 +13,7 @@ use robopt_engine::strategy::{
 };
 use robopt_engine::{sobol, EngineError};
 use std::sync::Arc;
+use std::time::Duration;
 
 /// One benchmark configuration.
 #[derive(Debug, Clone, Copy)]
@@ -144,4 +145,16 @@ pub fn fresh(prepared: &Prepared) -> Result<Arc<dyn FittedModel>, EngineError> {
 pub fn suggest(model: &dyn FittedModel, n: usize, salt: u64) -> Result<Vec<UnitPoint>, EngineError> {
     let ctx = ProposalContext { next_trial_index: n as u64, pending: &[] };
     model.propose(&ctx, 1, &mut stage_rng(1, n as u64, Stage::Propose, salt))
+}
+
+/// CPU time consumed by the calling thread (CLOCK_THREAD_CPUTIME_ID): on a machine shared
+/// with other jobs, wall time includes waiting for a core, CPU time does not.
+pub fn thread_cpu_time() -> Duration {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: `ts` is a valid out-pointer and the clock id a constant Linux supports.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    if rc != 0 {
+        return Duration::ZERO;
+    }
+    Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
 }

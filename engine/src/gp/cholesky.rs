@@ -1,6 +1,6 @@
 //! A Cholesky factorization for the small dense matrices of the hyperparameter samplers
 //! (n ≈ 25–200), 1.2–1.7× as fast there as faer's `cholesky_in_place` (n = 101: ≈ 15 µs
-//! against ≈ 21 µs, `cholesky_timings` below).
+//! against ≈ 21 µs, `cargo bench -p robopt-engine --bench breakdown`).
 //!
 //! Why our own: a slice-sampling refit evaluates the log marginal likelihood ~9 000 times,
 //! and at n = 100 faer's factorization of the (n + 1) × (n + 1) augmented matrix was
@@ -393,43 +393,6 @@ mod tests {
             scale(&mut fast, -1.5);
             scale_portable(&mut portable, -1.5);
             assert_eq!(fast, portable);
-        }
-    }
-
-    /// Time per factorization of a 101 × 101 kernel-like matrix, ours and faer's. Run in
-    /// release: `cargo test -p robopt-engine --release --lib -- --ignored --nocapture cholesky_timings`.
-    #[test]
-    #[ignore = "prints timings; run in release"]
-    fn cholesky_timings() {
-        use crate::gp::cpu_clock::best_of;
-        let reps = 2000;
-        for n in [26_usize, 51, 101, 201] {
-            let stride = (n + 7).next_multiple_of(8);
-            let mut a = kernel_like(n, stride, 1);
-            for c in 0..n {
-                a[c * stride + n..(c + 1) * stride].fill(0.0);
-            }
-            let mut work = a.clone();
-            let (ours, _) = best_of(5, || {
-                for _ in 0..reps {
-                    work.copy_from_slice(&a);
-                    cholesky_lower_in_place(&mut work, stride, n).expect("spd");
-                }
-            });
-            let source = Mat::from_fn(n, n, |r, c| a[c * stride + r]);
-            let mut theirs = source.clone();
-            let mut buffer = faer_scratch(n);
-            let (faer_time, _) = best_of(5, || {
-                for _ in 0..reps {
-                    theirs.copy_from(&source);
-                    faer_cholesky(&mut theirs, &mut buffer);
-                }
-            });
-            println!(
-                "n = {n}: ours {:.2} µs, faer {:.2} µs (copy included in both)",
-                ours * 1e6 / reps as f64,
-                faer_time * 1e6 / reps as f64
-            );
         }
     }
 }

@@ -15,8 +15,6 @@
 //!   O(n·|Q|) per observation when the ensemble is conditioned on more data.
 
 pub mod cholesky;
-#[cfg(test)]
-pub(crate) mod cpu_clock;
 mod ensemble;
 mod factor;
 mod fitted;
