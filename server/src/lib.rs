@@ -17,8 +17,8 @@
 //! - [`dashboard`]: the read-only web page (`--dashboard-listen`), through the same calls.
 //! - [`metrics`]: Prometheus metrics (`--metrics-listen`): RPCs, fits, the store.
 //! - [`error`]: the one error type and its mapping to gRPC status codes.
-//! - [`run`]: wires the service, auth, limits, reflection and health into a tonic server and
-//!   runs it until a shutdown signal, then flushes the store.
+//! - [`serve`]: opens the store and wires the service, auth, limits, reflection and health
+//!   into a tonic server, runs it until a shutdown signal, then flushes the store.
 //!
 //! **Architecture invariant:** only this crate touches sled; the engine is called with owned
 //! snapshots on a bounded CPU pool.
@@ -36,11 +36,12 @@ pub mod spec;
 pub mod store;
 pub mod trials;
 
-use service::{Limits, OptimizerService};
+pub use service::Limits;
+use service::OptimizerService;
 use std::future::Future;
 use std::sync::Arc;
 use std::time::Duration;
-use store::Store;
+pub use store::Store;
 use subtle::ConstantTimeEq;
 use tokio::net::TcpListener;
 use tokio_stream::wrappers::TcpListenerStream;
@@ -130,15 +131,18 @@ fn oversize_is_resource_exhausted<B>(mut response: http::Response<B>) -> http::R
 /// How often health probes the store when nobody writes (a write and an fsync each).
 const HEALTH_PROBE_INTERVAL: Duration = Duration::from_secs(2);
 
-/// Serves on `listener` until `shutdown` completes, then finishes in-flight calls and
-/// flushes the store. Tests call this directly with an ephemeral port.
-pub async fn run(
+/// The one way to run a server: serves gRPC on `listener` and `endpoints` on theirs, over
+/// `store` ([`Store::open`] a data directory first, so that a bad directory fails before the
+/// port is announced), until `shutdown` completes; then finishes in-flight calls and flushes
+/// the store. `robopt-server` and the CLI's embedded server both call it.
+pub async fn serve(
     listener: TcpListener,
+    endpoints: Endpoints,
     store: Store,
     config: ServerConfig,
     shutdown: impl Future<Output = ()> + Send,
 ) -> anyhow::Result<()> {
-    run_with(listener, Endpoints::default(), store, config, shutdown).await
+    run_with(listener, endpoints, store, config, shutdown).await
 }
 
 /// The HTTP endpoints a server may serve beside gRPC, each on its own listener.
@@ -151,8 +155,8 @@ pub struct Endpoints {
     pub metrics: Option<TcpListener>,
 }
 
-/// As [`run`], and serves `endpoints` while the gRPC server runs.
-pub async fn run_with(
+/// [`serve`] on an opened store.
+async fn run_with(
     listener: TcpListener,
     endpoints: Endpoints,
     store: Store,

@@ -1,11 +1,10 @@
 //! `robopt-server`: parses flags, opens the store, binds the socket and runs the server until
-//! SIGINT or SIGTERM. All the logic lives in the library (`robopt_server::run`).
+//! SIGINT or SIGTERM. All the logic lives in the library (`robopt_server::serve`).
 
 use anyhow::Context;
 use clap::Parser;
-use robopt_server::service::Limits;
-use robopt_server::store::Store;
 use robopt_server::ServerConfig;
+use robopt_server::{Limits, Store};
 use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -136,7 +135,7 @@ async fn serve() -> anyhow::Result<()> {
         metrics: bind_http(args.metrics_listen, "--metrics-listen", "metrics on http://{}/metrics").await?,
     };
     tracing::info!(%addr, data_dir = %args.data_dir.display(), "robopt-server ready");
-    robopt_server::run_with(listener, endpoints, store, config, shutdown_signal()).await
+    robopt_server::serve(listener, endpoints, store, config, shutdown_signal()).await
 }
 
 /// Binds an HTTP endpoint's address, if given, and prints `line` with the bound address

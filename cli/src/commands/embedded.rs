@@ -5,8 +5,8 @@
 use std::time::Duration;
 
 use anyhow::Context;
-use robopt_server::store::Store;
 use robopt_server::ServerConfig;
+use robopt_server::Store;
 use tokio::net::TcpListener;
 use tokio::sync::oneshot;
 use tokio::task::JoinHandle;
@@ -33,9 +33,15 @@ impl EmbeddedServer {
         let (stop, stopped) = oneshot::channel::<()>();
         // Nothing outlives the process, so a short grace period is enough at shutdown.
         let config = ServerConfig { shutdown_grace: Duration::from_secs(1), ..ServerConfig::default() };
-        let task = tokio::spawn(robopt_server::run(listener, store, config, async move {
-            let _ = stopped.await;
-        }));
+        let task = tokio::spawn(robopt_server::serve(
+            listener,
+            robopt_server::Endpoints::default(),
+            store,
+            config,
+            async move {
+                let _ = stopped.await;
+            },
+        ));
         Ok(EmbeddedServer { url: format!("http://{address}"), stop, task, data })
     }
 
