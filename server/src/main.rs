@@ -135,7 +135,7 @@ async fn serve() -> anyhow::Result<()> {
         metrics: bind_http(args.metrics_listen, "--metrics-listen", "metrics on http://{}/metrics").await?,
     };
     tracing::info!(%addr, data_dir = %args.data_dir.display(), "robopt-server ready");
-    robopt_server::serve(listener, endpoints, store, config, shutdown_signal()).await
+    robopt_server::serve(listener, endpoints, store, config, robopt_process::shutdown_signal("server")).await
 }
 
 /// Binds an HTTP endpoint's address, if given, and prints `line` with the bound address
@@ -150,28 +150,4 @@ async fn bind_http(
         tokio::net::TcpListener::bind(address).await.with_context(|| format!("binding {flag} {address}"))?;
     println!("{}", line.replace("{}", &listener.local_addr()?.to_string()));
     Ok(Some(listener))
-}
-
-/// Completes on SIGINT or SIGTERM.
-async fn shutdown_signal() {
-    let interrupt = tokio::signal::ctrl_c();
-    #[cfg(unix)]
-    {
-        let mut terminate = match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(signal) => signal,
-            Err(err) => {
-                tracing::warn!(error = %err, "cannot listen for SIGTERM; only SIGINT stops the server");
-                let _ = interrupt.await;
-                return;
-            }
-        };
-        tokio::select! {
-            _ = interrupt => {}
-            _ = terminate.recv() => {}
-        }
-    }
-    #[cfg(not(unix))]
-    {
-        let _ = interrupt.await;
-    }
 }

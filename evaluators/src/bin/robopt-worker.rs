@@ -349,37 +349,13 @@ async fn run_async(args: RunArgs, progress: ProgressBar) -> Result<ExitCode> {
 /// Completes on the first SIGINT or SIGTERM; a second one exits the process at once (the
 /// running trials' leases then expire on the server, which is safe, just slower).
 async fn shutdown_signal() {
-    wait_for_signal().await;
+    robopt_process::shutdown_signal("worker").await;
     tracing::warn!("stopping: finishing and reporting running evaluations (signal again to exit now)");
     tokio::spawn(async {
-        wait_for_signal().await;
+        robopt_process::shutdown_signal("worker").await;
         eprintln!("robopt-worker: second signal; exiting without reporting");
         std::process::exit(130);
     });
-}
-
-/// One SIGINT or (on Unix) SIGTERM.
-async fn wait_for_signal() {
-    #[cfg(unix)]
-    {
-        use tokio::signal::unix::{signal, SignalKind};
-        match signal(SignalKind::terminate()) {
-            Ok(mut terminate) => {
-                tokio::select! {
-                    _ = tokio::signal::ctrl_c() => {}
-                    _ = terminate.recv() => {}
-                }
-            }
-            Err(error) => {
-                tracing::warn!(%error, "cannot listen for SIGTERM; only SIGINT stops the worker");
-                let _ = tokio::signal::ctrl_c().await;
-            }
-        }
-    }
-    #[cfg(not(unix))]
-    {
-        let _ = tokio::signal::ctrl_c().await;
-    }
 }
 
 /// Draws progress on a terminal: completed trials (of --max-trials, if given), failures, and

@@ -315,7 +315,7 @@ pub async fn execute(
     };
     let result = tokio::select! {
         result = work => result,
-        _ = tokio::signal::ctrl_c() => Err(usage(format!(
+        _ = robopt_process::shutdown_signal("experiment") => Err(usage(format!(
             "interrupted; finished runs are kept in {} — run the same command again to resume",
             out.root().display()
         ))),
