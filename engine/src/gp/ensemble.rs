@@ -5,7 +5,8 @@
 //! sample — 100 as the paper does, or the robust preset's 10 — or 100 from the prior means when
 //! there is none, then 10 kept sweeps, consecutive as the paper keeps them or every 5th under
 //! the robust preset: docs/design.md §4.4) or finds its MAP, then factorizes one GP per kept
-//! vector. Predictions are per sample, in the dataset's units; acquisitions average over samples ([`GpEnsemble::mean_all`] does it for the mean).
+//! vector. Predictions are per sample, in the dataset's units; acquisitions average over
+//! samples ([`GpEnsemble::mean_all`] does it for the mean).
 
 use super::{FactorizedGp, OutputTransform, PredictWorkspace};
 use crate::config::{AlgorithmSettings, HyperparameterMethod, OutputScaling};
