@@ -22,13 +22,12 @@ use robopt_engine::sobol;
 use robopt_engine::strategy::{Dataset, Observation, WarmStart};
 use std::time::Instant;
 
-/// This thread's CPU seconds, so refit costs stay comparable on a loaded machine.
+// The benches' thread-CPU clock, so refit costs stay comparable on a loaded machine.
+#[path = "../benches/common/mod.rs"]
+mod common;
+
 fn thread_cpu_seconds() -> f64 {
-    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: `ts` is a valid, writable timespec; the call writes only it.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    assert_eq!(rc, 0, "clock_gettime");
-    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+    common::thread_cpu_time().as_secs_f64()
 }
 
 const DIM: usize = 4;

@@ -20,8 +20,8 @@ use crate::EngineError;
 use faer::MatRef;
 
 /// Burn-in of a fit with no usable previous sample: the authors' 100 sweeps from the prior
-/// means (docs/design.md §4.4).
-pub const COLD_BURN_IN_SWEEPS: usize = 100;
+/// means (docs/design.md §4.4), under every preset.
+pub const COLD_BURN_IN_SWEEPS: usize = crate::config::PAPER_BURN_IN_SWEEPS;
 
 /// Everything that shapes the GP model, resolved from a study's [`AlgorithmSettings`].
 #[derive(Debug, Clone, PartialEq)]
