@@ -1,7 +1,12 @@
 //! The robopt server: serves `robopt.v1.Optimizer` over gRPC, with server reflection and
 //! gRPC health, on top of a sled store.
 //!
+//! The public surface is small: [`flags`] (the binary's flags, and what they open), [`serve`]
+//! with its [`ServerConfig`] and [`Endpoints`], and [`Store`] and [`Limits`]. Everything else
+//! is private, so the modules below can change without breaking a caller.
+//!
 //! # Layout
+//! - [`flags`]: `robopt-server`'s flags and environment variables → config, store, listeners.
 //! - [`store`]: the durable sled store (studies, trials, schema version).
 //! - [`group_commit`]: one fsync for every write acknowledged meanwhile, across studies.
 //! - [`health`]: gRPC health that turns NOT_SERVING while the store cannot flush.
@@ -23,18 +28,21 @@
 //! **Architecture invariant:** only this crate touches sled; the engine is called with owned
 //! snapshots on a bounded CPU pool.
 
-pub mod dashboard;
-pub mod error;
-pub mod group_commit;
-pub mod health;
-pub mod metrics;
-pub mod model_cache;
-pub mod paging;
-pub mod points;
-pub mod service;
-pub mod spec;
-pub mod store;
-pub mod trials;
+mod dashboard;
+mod error;
+pub mod flags;
+mod group_commit;
+mod health;
+mod metrics;
+mod model_cache;
+#[cfg(test)]
+mod model_cache_tests;
+mod paging;
+mod points;
+mod service;
+mod spec;
+mod store;
+mod trials;
 
 pub use service::Limits;
 use service::OptimizerService;

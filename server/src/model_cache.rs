@@ -240,7 +240,8 @@ impl ModelCache {
         })
     }
 
-    /// The counters.
+    /// The counters (read by the cache's tests).
+    #[cfg(test)]
     pub fn stats(&self) -> &CacheStats {
         &self.stats
     }

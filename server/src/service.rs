@@ -186,7 +186,8 @@ impl OptimizerService {
         self.cpu.close();
     }
 
-    /// The model cache's counters (fits, conditionings, evictions).
+    /// The model cache's counters (fits, conditionings, evictions), read by its tests.
+    #[cfg(test)]
     pub fn cache_stats(&self) -> &crate::model_cache::CacheStats {
         self.models.stats()
     }

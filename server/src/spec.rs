@@ -11,7 +11,7 @@ use robopt_engine::space::{Parameter, ParameterKind, Scale, SearchSpace};
 use robopt_proto::v1 as pb;
 use robopt_proto::validate::{self, FieldViolation};
 
-pub use robopt_rules::{DEFAULT_LEASE_SECONDS, MAX_LEASE_SECONDS};
+pub use robopt_rules::DEFAULT_LEASE_SECONDS;
 
 /// The engine's search space of a spec that passed [`validate::study_spec`]; `Err` names
 /// what broke only if a stored spec does not (a corrupted store or a rule made stricter).

@@ -305,7 +305,8 @@ async fn with_auth_on_a_missing_or_wrong_token_is_unauthenticated() {
     let token_file = dir.path().join("token");
     std::fs::write(&token_file, "s3cret-token\n").expect("write token");
     let data = dir.path().join("data");
-    let server = ServerProcess::start_in(&data, &["--auth-token-file", token_file.to_str().expect("utf-8")]);
+    let server =
+        InProcessServer::start_in(&data, &["--auth-token-file", token_file.to_str().expect("utf-8")]);
     let channel =
         tonic::transport::Endpoint::from_shared(server.url()).expect("url").connect().await.expect("connect");
 

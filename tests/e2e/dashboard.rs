@@ -67,7 +67,7 @@ async fn headless_chromium_renders_a_live_study_behind_the_token() {
     let token_file = dir.path().join("token");
     std::fs::write(&token_file, TOKEN).expect("write token");
     let data = dir.path().join("data");
-    let server = ServerProcess::start_in(
+    let server = InProcessServer::start_in(
         &data,
         &["--auth-token-file", token_file.to_str().expect("utf-8"), "--dashboard-listen", "127.0.0.1:0"],
     );

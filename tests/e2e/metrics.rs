@@ -14,7 +14,7 @@ fn sample(text: &str, series: &str) -> Option<f64> {
 
 #[tokio::test]
 async fn metrics_count_calls_by_method_and_code_fits_and_the_store() {
-    let (server, _dir) = start_server(&["--metrics-listen", "127.0.0.1:0"]);
+    let (server, _dir) = start_server_process(&["--metrics-listen", "127.0.0.1:0"]);
     let metrics = server.metrics.clone().expect("metrics address");
     let mut c = server.client().await;
     create(&mut c, sobol_spec("plain")).await;

@@ -1,5 +1,12 @@
-//! Shared machinery of the end-to-end tests: a real `robopt-server` process on an ephemeral
-//! port with a temporary data directory, and helpers to build studies.
+//! Shared machinery of the end-to-end tests: a real server on an ephemeral port with a
+//! temporary data directory, and helpers to build studies.
+//!
+//! Two kinds of server, with the same flags:
+//! - [`start_server`]: in this process, on its own thread and runtime, configured by the
+//!   library's own flag parser (`robopt_server::flags`). `cargo test` needs nothing built
+//!   beforehand for the tests that use it.
+//! - [`ServerProcess`]: the `robopt-server` binary, for tests that kill, signal or restart the
+//!   process, read what it prints, or count process-global metrics.
 
 use robopt_proto::v1 as pb;
 use robopt_proto::v1::optimizer_client::OptimizerClient;
@@ -27,8 +34,6 @@ pub fn bin(name: &str) -> PathBuf {
 pub struct ServerProcess {
     pub child: Child,
     pub addr: String,
-    /// The dashboard's `host:port`, when started with `--dashboard-listen`.
-    pub dashboard: Option<String>,
     /// The metrics endpoint's `host:port`, when started with `--metrics-listen`.
     pub metrics: Option<String>,
 }
@@ -68,9 +73,10 @@ impl ServerProcess {
                     .to_string()
             })
         };
-        let dashboard = endpoint("--dashboard-listen", "dashboard on http://", "/");
+        // The dashboard's line comes first; in-process tests read the dashboard.
+        let _dashboard = endpoint("--dashboard-listen", "dashboard on http://", "/");
         let metrics = endpoint("--metrics-listen", "metrics on http://", "/metrics");
-        Self { child, addr, dashboard, metrics }
+        Self { child, addr, metrics }
     }
 
     /// The server's URL for tonic clients.
@@ -102,6 +108,82 @@ impl Drop for ServerProcess {
     }
 }
 
+/// A server running in this process on its own thread and multi-threaded runtime (so tests
+/// that block, e.g. on a child process, cannot starve it). Shut down gracefully — in-flight
+/// calls finished, the store flushed — when dropped.
+pub struct InProcessServer {
+    pub addr: String,
+    /// The dashboard's `host:port`, when started with `--dashboard-listen`.
+    pub dashboard: Option<String>,
+    shutdown: Option<tokio::sync::oneshot::Sender<()>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl InProcessServer {
+    /// Starts a server on 127.0.0.1:0 with `data_dir` and extra `robopt-server` flags; returns
+    /// once it is bound.
+    pub fn start_in(data_dir: &Path, extra: &[&str]) -> Self {
+        use clap::Parser;
+        let mut args = vec!["robopt-server", "--listen", "127.0.0.1:0", "--data-dir"];
+        let data_dir = data_dir.to_str().expect("a UTF-8 data directory");
+        args.push(data_dir);
+        args.extend_from_slice(extra);
+        let flags = robopt_server::flags::ServerFlags::try_parse_from(&args)
+            .unwrap_or_else(|error| panic!("bad server flags {extra:?}: {error}"));
+        let (bound_tx, bound_rx) = std::sync::mpsc::channel();
+        let (shutdown, shutdown_rx) = tokio::sync::oneshot::channel::<()>();
+        let thread = std::thread::spawn(move || {
+            let runtime = tokio::runtime::Builder::new_multi_thread()
+                .worker_threads(2)
+                .enable_all()
+                .build()
+                .expect("a server runtime");
+            runtime.block_on(async move {
+                let opened = flags.open().await.expect("open the store and bind the listeners");
+                let addr = opened.listener.local_addr().expect("bound address").to_string();
+                let dashboard =
+                    opened.endpoints.dashboard.as_ref().map(|l| l.local_addr().expect("bound").to_string());
+                bound_tx.send((addr, dashboard)).expect("the test waits for the address");
+                opened
+                    .serve(async {
+                        let _ = shutdown_rx.await;
+                    })
+                    .await
+                    .expect("the server runs until shut down");
+            });
+            // Like `robopt-server`: a fit still running after the flush is not waited for.
+            runtime.shutdown_timeout(Duration::from_millis(200));
+        });
+        let (addr, dashboard) = bound_rx.recv().expect("the server thread binds or panics");
+        Self { addr, dashboard, shutdown: Some(shutdown), thread: Some(thread) }
+    }
+
+    /// The server's URL for tonic clients.
+    pub fn url(&self) -> String {
+        format!("http://{}", self.addr)
+    }
+
+    /// A connected client.
+    pub async fn client(&self) -> OptimizerClient<Channel> {
+        connect(&self.url()).await
+    }
+}
+
+impl Drop for InProcessServer {
+    fn drop(&mut self) {
+        if let Some(shutdown) = self.shutdown.take() {
+            let _ = shutdown.send(());
+        }
+        if let Some(thread) = self.thread.take() {
+            // A panic on the server thread fails the test that owned it, unless it is already
+            // failing.
+            if thread.join().is_err() && !std::thread::panicking() {
+                panic!("the in-process server panicked");
+            }
+        }
+    }
+}
+
 /// One plain HTTP/1.1 GET: the status code and the body.
 pub fn http_get(addr: &str, path: &str, token: Option<&str>) -> (u16, String) {
     use std::io::{Read, Write};
@@ -115,8 +197,15 @@ pub fn http_get(addr: &str, path: &str, token: Option<&str>) -> (u16, String) {
     (status, body)
 }
 
-/// A server on a fresh temporary data directory (kept alive by the returned guard).
-pub fn start_server(extra: &[&str]) -> (ServerProcess, tempfile::TempDir) {
+/// An in-process server on a fresh temporary data directory (kept alive by the returned
+/// guard), with extra `robopt-server` flags.
+pub fn start_server(extra: &[&str]) -> (InProcessServer, tempfile::TempDir) {
+    let dir = tempfile::tempdir().expect("tempdir");
+    (InProcessServer::start_in(dir.path(), extra), dir)
+}
+
+/// The `robopt-server` binary on a fresh temporary data directory.
+pub fn start_server_process(extra: &[&str]) -> (ServerProcess, tempfile::TempDir) {
     let dir = tempfile::tempdir().expect("tempdir");
     (ServerProcess::start_in(dir.path(), extra), dir)
 }

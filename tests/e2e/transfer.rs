@@ -10,7 +10,7 @@ use std::path::Path;
 use std::process::Command;
 
 /// Runs the CLI against `server`; panics with its stderr unless it succeeds.
-fn robopt(server: &ServerProcess, args: &[&str], stdin_file: Option<&Path>) -> String {
+fn robopt(server: &InProcessServer, args: &[&str], stdin_file: Option<&Path>) -> String {
     let mut command = Command::new(bin("robopt"));
     command.arg("--server").arg(server.url()).args(args);
     if let Some(path) = stdin_file {
@@ -28,7 +28,7 @@ type Entries<T> = Vec<(String, T)>;
 type Essence = (Entries<u64>, Entries<String>, Entries<u64>, Option<u64>, Entries<String>);
 
 /// Creates the study the test moves, `name`, through the CLI.
-fn create_study(server: &ServerProcess, name: &str) {
+fn create_study(server: &InProcessServer, name: &str) {
     let mut args = vec!["study", "create", "--name", name, "--param", "kp=double:0.1:10:log"];
     args.extend(["--param", "gait=cat:walk,trot", "--strategy", "sobol", "--input-noise", "0.02"]);
     robopt(server, &args, None);

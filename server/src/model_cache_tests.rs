@@ -3,10 +3,10 @@
 //! study's unchanged data gets one fit, and a BACKGROUND Suggest on changed data is served by
 //! conditioning while SYNCHRONOUS waits for a fit.
 
+use crate::service::{Limits, OptimizerService};
+use crate::store::Store;
 use robopt_proto::v1 as pb;
 use robopt_proto::v1::optimizer_server::Optimizer;
-use robopt_server::service::{Limits, OptimizerService};
-use robopt_server::store::Store;
 use std::collections::HashMap;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
