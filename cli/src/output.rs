@@ -354,6 +354,34 @@ pub fn recommendation_details(recommendation: &pb::Recommendation, order: &[Stri
     key_values(&pairs)
 }
 
+/// `best --history`: one row per model fit, oldest first.
+pub fn recommendation_history_table(snapshots: &[pb::RecommendationSnapshot]) -> String {
+    let columns = [
+        ("COMPLETED", true),
+        ("TRIAL", true),
+        ("ROBUST", true),
+        ("STD_DEV", true),
+        ("OBSERVED", true),
+        ("METHOD", false),
+        ("TIME", false),
+    ];
+    let mut table = Table::new(columns.iter().map(|&(h, n)| (h.to_string(), n)).collect());
+    let or_dash = |v: Option<f64>| v.map(human_number).unwrap_or_else(|| "-".to_string());
+    for snapshot in snapshots {
+        let r = snapshot.recommendation.clone().unwrap_or_default();
+        table.push(vec![
+            snapshot.completed_trials.to_string(),
+            r.trial_id.to_string(),
+            or_dash(r.robust_value),
+            or_dash(r.robust_std_dev),
+            human_number(r.observed_value),
+            r.method,
+            timestamp(snapshot.time.as_ref(), false),
+        ]);
+    }
+    table.render()
+}
+
 /// A parameter's cell: its number, formatted by `format`, or its categorical value; empty when
 /// the trial has neither.
 fn parameter_cell(
@@ -592,6 +620,29 @@ n:               2
         assert_eq!(recommendation_details(&recommendation, &order()), expected);
         let without_model = pb::Recommendation { robust_value: None, ..recommendation };
         assert!(recommendation_details(&without_model, &order()).contains("robust value:    -\n"));
+    }
+
+    #[test]
+    fn the_recommendation_history_is_a_row_per_fit() {
+        let snapshot = |completed, trial_id, robust_value| pb::RecommendationSnapshot {
+            completed_trials: completed,
+            time: Some(prost_types::Timestamp { seconds: 1_700_000_000, nanos: 0 }),
+            recommendation: Some(pb::Recommendation {
+                trial_id,
+                robust_value,
+                robust_std_dev: robust_value.map(|_| 0.05),
+                observed_value: 0.25,
+                method: if robust_value.is_some() { "robust_incumbent" } else { "best_observed" }.into(),
+                ..Default::default()
+            }),
+        };
+        let expected = "\
+COMPLETED  TRIAL  ROBUST  STD_DEV  OBSERVED  METHOD            TIME
+       10      3       -        -      0.25  best_observed     2023-11-14T22:13:20Z
+       12     11   0.375     0.05      0.25  robust_incumbent  2023-11-14T22:13:20Z
+";
+        let table = recommendation_history_table(&[snapshot(10, 3, None), snapshot(12, 11, Some(0.375))]);
+        assert_eq!(table, expected);
     }
 
     #[test]

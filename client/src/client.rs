@@ -11,8 +11,9 @@ use robopt_proto::v1::optimizer_client::OptimizerClient;
 use robopt_proto::v1::{
     report_request, AddTrialsRequest, CompletedTrial, CreateStudyRequest, DeleteStudyRequest,
     DeleteStudyResponse, Failure, GetRecommendationRequest, GetStudyRequest, GetTrialRequest,
-    HeartbeatRequest, ListStudiesRequest, ListStudiesResponse, ListTrialsRequest, ListTrialsResponse,
-    Recommendation, ReportRequest, Study, StudySpec, SuggestRequest, Trial, TrialState,
+    HeartbeatRequest, ListRecommendationsRequest, ListStudiesRequest, ListStudiesResponse, ListTrialsRequest,
+    ListTrialsResponse, Recommendation, RecommendationSnapshot, ReportRequest, Study, StudySpec,
+    SuggestRequest, Trial, TrialState,
 };
 use tonic::service::interceptor::InterceptedService;
 use tonic::transport::Channel;
@@ -194,6 +195,25 @@ impl Client {
     pub async fn get_recommendation(&self, study: &str) -> Result<Recommendation, Status> {
         let request = GetRecommendationRequest { study: study.to_string() };
         Ok(self.inner.clone().get_recommendation(request).await?.into_inner())
+    }
+
+    /// The recommendation after each model fit of `study`, oldest first, following all pages.
+    pub async fn list_recommendations(&self, study: &str) -> Result<Vec<RecommendationSnapshot>, Status> {
+        let mut snapshots = Vec::new();
+        let mut token = String::new();
+        loop {
+            let request = ListRecommendationsRequest {
+                study: study.to_string(),
+                page_size: FOLLOW_PAGE_SIZE,
+                page_token: token.clone(),
+            };
+            let page = self.inner.clone().list_recommendations(request).await?.into_inner();
+            snapshots.extend(page.snapshots);
+            match next_token(&token, page.next_page_token)? {
+                Some(next) => token = next,
+                None => return Ok(snapshots),
+            }
+        }
     }
 }
 

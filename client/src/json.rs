@@ -58,6 +58,9 @@ proto_messages!(
     GetTrialRequest,
     GetRecommendationRequest,
     Recommendation,
+    ListRecommendationsRequest,
+    ListRecommendationsResponse,
+    RecommendationSnapshot,
 );
 
 /// Why a message could not be converted.

@@ -159,6 +159,22 @@ impl Optimizer for Fake {
             ..Default::default()
         }))
     }
+    async fn list_recommendations(
+        &self,
+        request: Request<pb::ListRecommendationsRequest>,
+    ) -> Result<Response<pb::ListRecommendationsResponse>, Status> {
+        check_token(&request)?;
+        let request = request.into_inner();
+        let history: Vec<pb::RecommendationSnapshot> = (1..=N_TRIALS)
+            .map(|completed| pb::RecommendationSnapshot {
+                completed_trials: completed,
+                recommendation: Some(pb::Recommendation { trial_id: completed, ..Default::default() }),
+                ..Default::default()
+            })
+            .collect();
+        let (snapshots, next_page_token) = page(&history, request.page_size, &request.page_token)?;
+        Ok(Response::new(pb::ListRecommendationsResponse { snapshots, next_page_token }))
+    }
 }
 
 async fn serve(listener: TcpListener) {
@@ -221,6 +237,14 @@ async fn list_trials_follows_every_page_and_sends_the_state_filter() {
     let completed: Vec<u64> =
         client.list_trials("s", &[pb::TrialState::Completed]).await.unwrap().iter().map(|t| t.id).collect();
     assert_eq!(completed, [2, 4, 6]);
+}
+
+#[tokio::test]
+async fn list_recommendations_follows_every_page() {
+    let client = Client::connect(fast_retries(&start_fake().await, 0)).await.unwrap();
+    let history = client.list_recommendations("s").await.unwrap();
+    let completed: Vec<u64> = history.iter().map(|s| s.completed_trials).collect();
+    assert_eq!(completed, (1..=N_TRIALS).collect::<Vec<_>>());
 }
 
 #[tokio::test]

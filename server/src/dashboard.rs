@@ -3,7 +3,7 @@
 //! workers holding leases, refreshed every two seconds while workers report.
 //!
 //! It reads through the same [`OptimizerService`] calls a gRPC client makes (ListStudies,
-//! ListTrials, GetRecommendation), in process, so it shows exactly what clients see and
+//! ListTrials, GetRecommendation, ListRecommendations), in process, so it shows exactly what clients see and
 //! adds no second path to the store. The page itself holds no data; the JSON under `/api`
 //! wants the server's bearer token when it has one (`Authorization: Bearer`, which the page
 //! sends from the token given in its address, `#token=...`).
@@ -185,9 +185,25 @@ async fn study(
         Err(status) if status.code() == tonic::Code::FailedPrecondition => Value::Null,
         Err(status) => return Err(failure(status)),
     };
+    // ĝ over completed trials, as the server recorded it after every fit.
+    let mut history = Vec::new();
+    let mut page_token = String::new();
+    loop {
+        let request = pb::ListRecommendationsRequest { study: name.clone(), page_size: 1000, page_token };
+        let page = service.list_recommendations(Request::new(request)).await.map_err(failure)?.into_inner();
+        history.extend(page.snapshots.iter().filter_map(|s| {
+            let r = s.recommendation.as_ref()?;
+            Some(json!([s.completed_trials, r.robust_value?, r.robust_std_dev]))
+        }));
+        if page.next_page_token.is_empty() {
+            break;
+        }
+        page_token = page.next_page_token;
+    }
     Ok(Json(json!({
         "study": study_summary(&study),
         "trials": trials.iter().map(trial_json).collect::<Vec<_>>(),
         "recommendation": recommendation,
+        "history": history,
     })))
 }

@@ -18,6 +18,7 @@
 //! - [`model_cache`]: which model a call uses; detached single-flight refits, conditioning
 //!   for BACKGROUND studies, memory-bounded eviction.
 //! - [`paging`]: page tokens, page sizes and ListTrials' state filter.
+//! - [`recommendation`]: the study's answer, and its history (one snapshot per model fit).
 //! - [`points`]: parameter maps ↔ engine points, trials → the engine's dataset.
 //! - [`dashboard`]: the read-only web page (`--dashboard-listen`), through the same calls.
 //! - [`metrics`]: Prometheus metrics (`--metrics-listen`): RPCs, fits, the store.
@@ -39,6 +40,7 @@ mod model_cache;
 mod model_cache_tests;
 mod paging;
 mod points;
+mod recommendation;
 mod service;
 mod spec;
 mod store;

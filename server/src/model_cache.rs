@@ -463,7 +463,18 @@ impl ModelCache {
             .await
             .map_err(fail)?
             .map_err(|err| fail(err.into()))?;
-        Ok(Some(CachedModel { data_version: version, model, trial_ids, fit_generation: 0 }))
+        let fitted = CachedModel { data_version: version, model, trial_ids, fit_generation: 0 };
+        // The history of answers, one per fit, kept whether or not anyone asks (a few store
+        // reads and a write; the incumbent is the fit's own, already computed or cached).
+        let (store, history) = (self.store.clone(), fitted.clone());
+        let recorded = self
+            .cpu
+            .run(move || crate::recommendation::record_fit(&store, &record, parts.maximize, &history))
+            .await;
+        if let Err(error) = recorded {
+            tracing::warn!(study = %name, %error, "the fit's recommendation was not recorded");
+        }
+        Ok(Some(fitted))
     }
 
     /// Evicts least recently used models (never `keep`'s) until the cache fits its budget.

@@ -155,3 +155,63 @@ async fn models_beyond_the_memory_budget_are_evicted_and_refit_when_used_again()
     suggest(&service, "first", "w/1").await.expect("first again");
     assert_eq!(stats.fits_started.load(Ordering::Relaxed), 3);
 }
+
+async fn history(service: &OptimizerService, study: &str, page_size: u32) -> Vec<pb::RecommendationSnapshot> {
+    let mut snapshots = Vec::new();
+    let mut page_token = String::new();
+    loop {
+        let request = pb::ListRecommendationsRequest { study: study.into(), page_size, page_token };
+        let page = service.list_recommendations(Request::new(request)).await.expect("list").into_inner();
+        assert!(page.snapshots.len() <= page_size as usize);
+        snapshots.extend(page.snapshots);
+        if page.next_page_token.is_empty() {
+            return snapshots;
+        }
+        page_token = page.next_page_token;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_fit_appends_its_recommendation_to_the_history_which_dies_with_the_study() {
+    let (_dir, service) = service();
+    let name = "history";
+    seeded_study(&service, name, 20, pb::RefitMode::Synchronous).await;
+    assert!(history(&service, name, 10).await.is_empty(), "no fit, no history");
+    let mut answers = Vec::new();
+    for round in 0..3 {
+        // A SYNCHRONOUS Suggest waits for a fit on the data it saw: one fit per round.
+        let trial = suggest(&service, name, "w").await.expect("suggest");
+        let x: Vec<f64> = (0..DIM).map(|i| trial.parameters[&format!("x{i}")]).collect();
+        let answer = service
+            .get_recommendation(Request::new(pb::GetRecommendationRequest { study: name.into() }))
+            .await
+            .expect("recommendation")
+            .into_inner();
+        answers.push(answer);
+        let report = pb::ReportRequest {
+            study: name.into(),
+            trial_id: trial.id,
+            outcome: Some(pb::report_request::Outcome::Value(objective(&x) + f64::from(round))),
+            ..Default::default()
+        };
+        service.report(Request::new(report)).await.expect("report");
+    }
+    let snapshots = history(&service, name, 1).await;
+    let completed: Vec<u64> = snapshots.iter().map(|s| s.completed_trials).collect();
+    assert_eq!(completed, [20, 21, 22], "one snapshot per fit, oldest first, over pages of one");
+    for (snapshot, answer) in snapshots.iter().zip(&answers) {
+        assert_eq!(snapshot.recommendation.as_ref(), Some(answer), "the answer GetRecommendation gave then");
+        assert!(snapshot.time.is_some());
+    }
+    assert!(answers.iter().all(|a| a.robust_value.is_some()), "a UBO model backs every answer");
+
+    service.delete_study(Request::new(pb::DeleteStudyRequest { name: name.into() })).await.expect("delete");
+    seeded_study(&service, name, 20, pb::RefitMode::Synchronous).await;
+    assert!(history(&service, name, 10).await.is_empty(), "a namesake starts with no history");
+    let bad = pb::ListRecommendationsRequest { study: name.into(), page_size: 0, page_token: "zz".into() };
+    let error = service.list_recommendations(Request::new(bad)).await.expect_err("a foreign token");
+    assert_eq!(error.code(), tonic::Code::InvalidArgument);
+    let missing = pb::ListRecommendationsRequest { study: "nope".into(), ..Default::default() };
+    let error = service.list_recommendations(Request::new(missing)).await.expect_err("no such study");
+    assert_eq!(error.code(), tonic::Code::NotFound);
+}

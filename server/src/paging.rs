@@ -69,6 +69,17 @@ pub fn decode_page_token(token: &str) -> Result<Option<String>, ServiceError> {
     String::from_utf8(bytes.map_err(|_| invalid())?).map(Some).map_err(|_| invalid())
 }
 
+/// Where a page of a numbered range (trial ids, data versions) starts: `first` for the first
+/// page, else the number a token of this server encodes; INVALID_ARGUMENT for anything else.
+pub fn decode_numbered_page_token(token: &str, first: u64) -> Result<u64, ServiceError> {
+    match decode_page_token(token)? {
+        Some(number) => number.parse::<u64>().map_err(|_| {
+            ServiceError::InvalidArgument("page_token is not a token this server issued".into())
+        }),
+        None => Ok(first),
+    }
+}
+
 /// The opaque token of a page that stops at `value` (hex of its bytes).
 pub fn encode_page_token(value: &str) -> String {
     value.bytes().map(|b| format!("{b:02x}")).collect()

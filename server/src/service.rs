@@ -26,7 +26,9 @@
 
 use crate::error::ServiceError;
 use crate::model_cache::{blocking, read_dataset, CachedModel, CpuPool, EngineParts, ModelCache};
-use crate::paging::{decode_page_token, encode_page_token, page_size, state_filter};
+use crate::paging::{
+    decode_numbered_page_token, decode_page_token, encode_page_token, page_size, state_filter,
+};
 use crate::points::{pending_points, sorted, trial_values, user_point};
 use crate::spec;
 use crate::store::{Store, StudyRecord};
@@ -643,12 +645,7 @@ impl OptimizerService {
         let record = self.load(&request.study)?;
         let size = page_size(request.page_size, &self.limits)?;
         let wanted = state_filter(&request.states)?;
-        let from_id = match decode_page_token(&request.page_token)? {
-            Some(id) => id.parse::<u64>().map_err(|_| {
-                ServiceError::InvalidArgument("page_token is not a token this server issued".into())
-            })?,
-            None => 1,
-        };
+        let from_id = decode_numbered_page_token(&request.page_token, 1)?;
         let store = self.store.clone();
         blocking(move || {
             let now = SystemTime::now();
@@ -690,30 +687,31 @@ impl OptimizerService {
         let parts = EngineParts::of(&record)?;
         let maximize = parts.maximize;
         let cached = self.models.fitted_model(&record, &parts).await?;
-        let recommendation = cached.model.recommend().ok_or_else(|| {
-            ServiceError::FailedPrecondition(format!("study {name:?} has no completed trials yet"))
-        })?;
-        let trial_id = *cached.trial_ids.get(recommendation.index).ok_or_else(|| {
-            ServiceError::Internal(format!(
-                "recommendation index {} outside the {} observations",
-                recommendation.index,
-                cached.trial_ids.len()
-            ))
-        })?;
-        let trial = self
-            .store
-            .trial(record.id, trial_id)?
-            .ok_or(ServiceError::TrialNotFound { study: name.to_string(), trial_id })?;
-        let orient = |v: f64| if maximize { -v } else { v };
-        Ok(pb::Recommendation {
-            trial_id,
-            parameters: trial.parameters,
-            categories: trial.categories,
-            robust_value: recommendation.robust_value.map(orient),
-            observed_value: trial.value.unwrap_or(f64::NAN),
-            method: recommendation.method.name().to_string(),
-            robust_std_dev: recommendation.robust_std_dev,
+        crate::recommendation::answer(&self.store, &record, maximize, &cached)
+    }
+
+    async fn list_recommendations(
+        &self,
+        request: pb::ListRecommendationsRequest,
+    ) -> Result<pb::ListRecommendationsResponse, ServiceError> {
+        let record = self.load(&request.study)?;
+        let size = page_size(request.page_size, &self.limits)?;
+        let from_version = decode_numbered_page_token(&request.page_token, 0)?;
+        let store = self.store.clone();
+        blocking(move || {
+            let mut snapshots = Vec::with_capacity(size.min(1024));
+            let mut next_page_token = String::new();
+            store.recommendations_from(record.id, from_version, |version, snapshot| {
+                if snapshots.len() == size {
+                    next_page_token = encode_page_token(&version.to_string());
+                    return false;
+                }
+                snapshots.push(snapshot);
+                true
+            })?;
+            Ok(pb::ListRecommendationsResponse { snapshots, next_page_token })
         })
+        .await
     }
 }
 
@@ -798,6 +796,14 @@ impl pb::optimizer_server::Optimizer for OptimizerService {
         request: Request<pb::GetRecommendationRequest>,
     ) -> RpcResult<pb::Recommendation> {
         reply(OptimizerService::recommendation(self, &request.get_ref().study).await)
+    }
+
+    #[tracing::instrument(skip_all, fields(study = %request.get_ref().study))]
+    async fn list_recommendations(
+        &self,
+        request: Request<pb::ListRecommendationsRequest>,
+    ) -> RpcResult<pb::ListRecommendationsResponse> {
+        reply(OptimizerService::list_recommendations(self, request.into_inner()).await)
     }
 }
 

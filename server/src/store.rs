@@ -4,7 +4,9 @@
 //! id BE → [`TrialRecord`], so a prefix scan returns one study's trials in id order), `pending`
 //! (the same keys, empty values: the trials whose stored state is PENDING, so the calls every
 //! worker makes — Suggest's expiry and affinity, the pending points — read those few trials
-//! instead of decoding the whole study), `meta` (schema version and the study-id counter). Records are versioned protobuf. Every mutation is
+//! instead of decoding the whole study), `recommendations` (study id BE ‖ data version BE →
+//! `pb::RecommendationSnapshot`, one per model fit: derived data, written without a flush of
+//! its own and rebuilt by the next fit if a crash loses it), `meta` (schema version and the study-id counter). Records are versioned protobuf. Every mutation is
 //! one sled transaction; callers flush ([`Store::flush`]) before acknowledging it, because sled
 //! only guarantees durability after a flush.
 //!
@@ -101,13 +103,16 @@ pub struct Store {
     studies: sled::Tree,
     trials: sled::Tree,
     pending: sled::Tree,
+    recommendations: sled::Tree,
     meta: sled::Tree,
 }
 
-fn trial_key(study_id: u64, trial_id: u64) -> [u8; 16] {
+/// The key of a study's entry `n` (a trial id, a data version): study id BE ‖ n BE, so a
+/// prefix scan returns one study's entries in order.
+fn scoped_key(study_id: u64, n: u64) -> [u8; 16] {
     let mut key = [0; 16];
     key[..8].copy_from_slice(&study_id.to_be_bytes());
-    key[8..].copy_from_slice(&trial_id.to_be_bytes());
+    key[8..].copy_from_slice(&n.to_be_bytes());
     key
 }
 
@@ -155,6 +160,7 @@ impl Store {
             studies: db.open_tree("studies")?,
             trials: db.open_tree("trials")?,
             pending: db.open_tree("pending")?,
+            recommendations: db.open_tree("recommendations")?,
             meta: db.open_tree("meta")?,
             db,
         };
@@ -276,7 +282,7 @@ impl Store {
         let study_bytes = prost::Message::encode_to_vec(study);
         let trial_rows: Vec<([u8; 16], Vec<u8>, bool)> = trials
             .iter()
-            .map(|t| (trial_key(study.id, t.id), encode_trial(t), t.state == pb::TrialState::Pending as i32))
+            .map(|t| (scoped_key(study.id, t.id), encode_trial(t), t.state == pb::TrialState::Pending as i32))
             .collect();
         (&self.studies, &self.trials, &self.pending)
             .transaction(|(studies, trials_tree, pending)| {
@@ -328,8 +334,8 @@ impl Store {
         from_id: u64,
         mut visit: impl FnMut(pb::Trial) -> bool,
     ) -> Result<(), StoreError> {
-        let start = trial_key(study_id, from_id);
-        let end = trial_key(study_id, u64::MAX);
+        let start = scoped_key(study_id, from_id);
+        let end = scoped_key(study_id, u64::MAX);
         for entry in self.trials.range(start..=end) {
             let (key, value) = entry?;
             let record: TrialRecord = decode(&key, &value)?;
@@ -342,28 +348,82 @@ impl Store {
 
     /// One trial.
     pub fn trial(&self, study_id: u64, trial_id: u64) -> Result<Option<pb::Trial>, StoreError> {
-        let key = trial_key(study_id, trial_id);
+        let key = scoped_key(study_id, trial_id);
         self.trials
             .get(key)?
             .map(|bytes| decode::<TrialRecord>(&key, &bytes).map(|r| r.trial.unwrap_or_default()))
             .transpose()
     }
 
-    /// Deletes a study and all its trials in one transaction. Returns the trial count.
+    /// Deletes a study, all its trials and its recommendation history in one transaction.
+    /// Returns the trial count.
     pub fn delete_study(&self, study: &StudyRecord) -> Result<u64, StoreError> {
+        let prefix = study.id.to_be_bytes();
         let keys: Vec<sled::IVec> =
-            self.trials.scan_prefix(study.id.to_be_bytes()).keys().collect::<Result<_, sled::Error>>()?;
-        (&self.studies, &self.trials, &self.pending)
-            .transaction(|(studies, trials, pending)| {
+            self.trials.scan_prefix(prefix).keys().collect::<Result<_, sled::Error>>()?;
+        let snapshots: Vec<sled::IVec> =
+            self.recommendations.scan_prefix(prefix).keys().collect::<Result<_, sled::Error>>()?;
+        (&self.studies, &self.trials, &self.pending, &self.recommendations)
+            .transaction(|(studies, trials, pending, recommendations)| {
                 studies.remove(study.name.as_bytes())?;
                 for key in &keys {
                     trials.remove(key)?;
                     pending.remove(key)?;
                 }
+                for key in &snapshots {
+                    recommendations.remove(key)?;
+                }
                 Ok(())
             })
             .map_err(flatten)?;
         Ok(keys.len() as u64)
+    }
+
+    /// Records the recommendation a fit on `data_version` of a study gave. Not flushed here:
+    /// the history is derived data, made durable by the next acknowledged write's fsync. A
+    /// study deleted meanwhile (its record gone or re-created under a new id) gets nothing,
+    /// so no orphan outlives it.
+    pub fn record_recommendation(
+        &self,
+        study: &StudyRecord,
+        data_version: u64,
+        snapshot: &pb::RecommendationSnapshot,
+    ) -> Result<(), StoreError> {
+        let bytes = prost::Message::encode_to_vec(snapshot);
+        (&self.studies, &self.recommendations)
+            .transaction(|(studies, recommendations)| {
+                let current = studies.get(study.name.as_bytes())?;
+                let alive = current
+                    .map(|b| decode::<StudyRecord>(study.name.as_bytes(), &b).map(|r| r.id == study.id))
+                    .transpose()
+                    .map_err(sled::transaction::ConflictableTransactionError::Abort)?
+                    .unwrap_or(false);
+                if alive {
+                    recommendations.insert(&scoped_key(study.id, data_version), bytes.as_slice())?;
+                }
+                Ok(())
+            })
+            .map_err(flatten)
+    }
+
+    /// A study's recommendation snapshots from `from_version` on, oldest first, while
+    /// `visit` says so; `visit` also gets each snapshot's data version.
+    pub fn recommendations_from(
+        &self,
+        study_id: u64,
+        from_version: u64,
+        mut visit: impl FnMut(u64, pb::RecommendationSnapshot) -> bool,
+    ) -> Result<(), StoreError> {
+        let start = scoped_key(study_id, from_version);
+        let end = scoped_key(study_id, u64::MAX);
+        for entry in self.recommendations.range(start..=end) {
+            let (key, value) = entry?;
+            let version = key.get(8..16).and_then(|b| b.try_into().ok()).map_or(0, u64::from_be_bytes);
+            if !visit(version, decode(&key, &value)?) {
+                break;
+            }
+        }
+        Ok(())
     }
 }
 

@@ -1,4 +1,5 @@
-//! End-to-end tests: every test talks to a real `robopt-server` process over a real socket.
+//! End-to-end tests: every test talks to a real server (in this process, or the
+//! `robopt-server` binary; see `support`) over a real socket.
 
 mod support;
 

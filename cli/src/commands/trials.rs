@@ -92,6 +92,10 @@ pub struct BestArgs {
     /// Study name.
     #[arg(long)]
     pub study: String,
+    /// The recommendation after every model fit instead, oldest first: how the answer and its
+    /// robust value moved as trials completed.
+    #[arg(long)]
+    pub history: bool,
 }
 
 /// `--state`.
@@ -202,6 +206,13 @@ pub async fn list(cli: &Cli, args: &TrialsArgs, format: Format) -> anyhow::Resul
 
 /// `best`: the current recommendation.
 pub async fn best(client: &Client, args: &BestArgs, format: Format) -> anyhow::Result<String> {
+    if args.history {
+        let snapshots = client.list_recommendations(&args.study).await?;
+        return match format {
+            Format::Json => output::json_list(&snapshots),
+            _ => Ok(output::recommendation_history_table(&snapshots)),
+        };
+    }
     let recommendation = client.get_recommendation(&args.study).await?;
     if format == Format::Json {
         return output::json_one(&recommendation);

@@ -6,7 +6,7 @@ import socket
 import sys
 import threading
 import time
-from typing import Callable, Dict, Iterable, List, Optional, Sequence, Union
+from typing import Callable, Dict, Iterable, List, Optional, Sequence, Tuple, Union
 
 import grpc
 
@@ -271,6 +271,22 @@ class Study:
         """The current answer (raises `FailedPrecondition` before any trial completed)."""
         rec = self._client._call("GetRecommendation", pb.GetRecommendationRequest(study=self.name))
         return Recommendation.from_proto(rec, self._integers)
+
+    def recommendation_history(self) -> List[Tuple[int, Recommendation]]:
+        """`(completed_trials, recommendation)` after each model fit, oldest first: how the
+        answer and its `robust_value` moved as trials completed. The server records one per
+        fit, whether or not anyone asked then."""
+        out, token = [], ""
+        while True:
+            request = pb.ListRecommendationsRequest(study=self.name, page_size=1000, page_token=token)
+            page = self._client._call("ListRecommendations", request)
+            out.extend(
+                (s.completed_trials, Recommendation.from_proto(s.recommendation, self._integers))
+                for s in page.snapshots
+            )
+            token = page.next_page_token
+            if not token:
+                return out
 
     def optimize(
         self,

@@ -74,6 +74,14 @@ def test_optimize_runs_concurrent_workers_and_recommends(server):
     best = min(t.value for t in trials if t.value is not None)
     assert rec.observed_value <= best + 0.5
     assert isinstance(rec.params["n"], int)
+    # The server kept the answer of every fit: completed counts grow, the last is the
+    # current answer.
+    history = study.recommendation_history()
+    assert history, "fits ran, so the history has snapshots"
+    counts = [completed for completed, _ in history]
+    assert counts == sorted(counts) and counts[-1] <= 24
+    assert all(r.robust_value is not None for _, r in history)
+    assert history[-1][1] == study.recommendation()
 
 
 def test_trials_dataframe_has_a_column_per_parameter(server):

@@ -90,6 +90,11 @@ class OptimizerStub:
                 request_serializer=robopt_dot_v1_dot_optimizer__pb2.GetRecommendationRequest.SerializeToString,
                 response_deserializer=robopt_dot_v1_dot_optimizer__pb2.Recommendation.FromString,
                 _registered_method=True)
+        self.ListRecommendations = channel.unary_unary(
+                '/robopt.v1.Optimizer/ListRecommendations',
+                request_serializer=robopt_dot_v1_dot_optimizer__pb2.ListRecommendationsRequest.SerializeToString,
+                response_deserializer=robopt_dot_v1_dot_optimizer__pb2.ListRecommendationsResponse.FromString,
+                _registered_method=True)
 
 
 class OptimizerServicer:
@@ -179,6 +184,15 @@ class OptimizerServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def ListRecommendations(self, request, context):
+        """The recommendation as it was after each model fit, oldest first: how the
+        answer and its ĝ moved as trials completed. The server records one per
+        fit, whether or not anyone asked for a recommendation then.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_OptimizerServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -236,6 +250,11 @@ def add_OptimizerServicer_to_server(servicer, server):
                     servicer.GetRecommendation,
                     request_deserializer=robopt_dot_v1_dot_optimizer__pb2.GetRecommendationRequest.FromString,
                     response_serializer=robopt_dot_v1_dot_optimizer__pb2.Recommendation.SerializeToString,
+            ),
+            'ListRecommendations': grpc.unary_unary_rpc_method_handler(
+                    servicer.ListRecommendations,
+                    request_deserializer=robopt_dot_v1_dot_optimizer__pb2.ListRecommendationsRequest.FromString,
+                    response_serializer=robopt_dot_v1_dot_optimizer__pb2.ListRecommendationsResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -536,6 +555,33 @@ class Optimizer:
             '/robopt.v1.Optimizer/GetRecommendation',
             robopt_dot_v1_dot_optimizer__pb2.GetRecommendationRequest.SerializeToString,
             robopt_dot_v1_dot_optimizer__pb2.Recommendation.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ListRecommendations(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/robopt.v1.Optimizer/ListRecommendations',
+            robopt_dot_v1_dot_optimizer__pb2.ListRecommendationsRequest.SerializeToString,
+            robopt_dot_v1_dot_optimizer__pb2.ListRecommendationsResponse.FromString,
             options,
             channel_credentials,
             insecure,

@@ -1,0 +1,55 @@
+//! The study's answer: what GetRecommendation sends, and the history of it that every model
+//! fit appends to (ListRecommendations, the dashboard's convergence plot).
+
+use crate::error::ServiceError;
+use crate::model_cache::CachedModel;
+use crate::store::{Store, StudyRecord};
+use robopt_proto::v1 as pb;
+
+/// The recommendation `cached` (a model of `record`'s data) gives, in the objective's units
+/// and orientation, with the recommended trial's parameters.
+pub fn answer(
+    store: &Store,
+    record: &StudyRecord,
+    maximize: bool,
+    cached: &CachedModel,
+) -> Result<pb::Recommendation, ServiceError> {
+    let name = &record.name;
+    let recommendation = cached.model.recommend().ok_or_else(|| {
+        ServiceError::FailedPrecondition(format!("study {name:?} has no completed trials yet"))
+    })?;
+    let trial_id = *cached.trial_ids.get(recommendation.index).ok_or_else(|| {
+        ServiceError::Internal(format!(
+            "recommendation index {} outside the {} observations",
+            recommendation.index,
+            cached.trial_ids.len()
+        ))
+    })?;
+    let trial = store
+        .trial(record.id, trial_id)?
+        .ok_or(ServiceError::TrialNotFound { study: name.to_string(), trial_id })?;
+    let orient = |v: f64| if maximize { -v } else { v };
+    Ok(pb::Recommendation {
+        trial_id,
+        parameters: trial.parameters,
+        categories: trial.categories,
+        robust_value: recommendation.robust_value.map(orient),
+        observed_value: trial.value.unwrap_or(f64::NAN),
+        method: recommendation.method.name().to_string(),
+        robust_std_dev: recommendation.robust_std_dev,
+    })
+}
+
+/// Appends the answer of a fit of `record` (read when the fit read its data) to the study's
+/// history. A failure is logged, never raised: the history must not cost a study its fit.
+pub fn record_fit(store: &Store, record: &StudyRecord, maximize: bool, fitted: &CachedModel) {
+    let snapshot = answer(store, record, maximize, fitted).map(|recommendation| pb::RecommendationSnapshot {
+        completed_trials: record.completed_count,
+        time: Some(prost_types::Timestamp::from(std::time::SystemTime::now())),
+        recommendation: Some(recommendation),
+    });
+    let recorded = snapshot.and_then(|s| Ok(store.record_recommendation(record, fitted.data_version, &s)?));
+    if let Err(error) = recorded {
+        tracing::warn!(study = %record.name, %error, "the fit's recommendation was not recorded");
+    }
+}
