@@ -273,4 +273,11 @@ async fn one_open_page_follows_new_reports_and_the_servers_recommendation_histor
     assert_eq!(history.last().map(|h| h[0].clone()), Some(json!(13)), "{history:?}");
     let completed: Vec<u64> = history.iter().filter_map(|h| h[0].as_u64()).collect();
     assert!(completed.windows(2).all(|w| w[0] < w[1]), "one snapshot per fit, in order: {completed:?}");
+
+    // The picture in docs/usage.md: a model-based study with its ĝ line.
+    let shot = Path::new(env!("CARGO_TARGET_TMPDIR")).join("dashboard-live.png");
+    let profile = tempfile::tempdir().expect("profile dir");
+    let url = format!("http://{dashboard}/#study=live");
+    headless(&url, profile.path(), &["--window-size=1280,1400", &format!("--screenshot={}", shot.display())]);
+    assert!(std::fs::metadata(&shot).expect("screenshot written").len() > 20_000);
 }
