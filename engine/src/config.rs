@@ -213,7 +213,9 @@ pub const PAPER_BURN_IN_SWEEPS: usize = 100;
 /// Measured (`cargo run --release -p robopt-engine --example hyper_mixing`, docs/performance.md
 /// "The refit"): at n = 100, d = 4 the hyperparameters' integrated autocorrelation times are
 /// 1–8 sweeps, and after a study's 40 warm refits the kept samples match a long reference
-/// chain as well with 10 or 20 burn-in sweeps as with the paper's 100.
+/// chain as well with 10 or 20 burn-in sweeps as with the paper's 100. Per report since the
+/// warm fit ([`crate::gp::warm_burn_in`]): a BACKGROUND refit after a burst of k
+/// reports burns in 10·k, at most 100.
 pub const ROBUST_WARM_BURN_IN_SWEEPS: usize = 10;
 
 /// The robust preset's sweeps per kept hyperparameter sample. The paper keeps 10 consecutive

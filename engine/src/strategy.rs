@@ -185,6 +185,9 @@ pub struct Recommendation {
 pub struct WarmStart {
     /// Hyperparameter vectors of the previous fit, last sample last.
     pub hyperparameter_samples: Vec<Vec<f64>>,
+    /// Observations the previous fit saw (0: unknown, taken as one report before this fit),
+    /// so a refit after a burst of reports burns in for each of them.
+    pub fitted_observations: usize,
 }
 
 /// A way of choosing trials. Stateless: everything it needs is in its arguments.

@@ -42,9 +42,10 @@ pub struct ModelSettings {
     /// Slice-sampling sweeps discarded by a fit that starts from the prior means (100).
     pub burn_in_sweeps: usize,
     /// Slice-sampling sweeps discarded by a fit that starts from the previous fit's last
-    /// sample: that point is already a draw from a posterior one report or a few away, so the
-    /// chain only has to follow the change (the paper: 100, the same as a cold start; the
-    /// robust preset: [`crate::config::ROBUST_WARM_BURN_IN_SWEEPS`]).
+    /// sample, per report since that fit ([`warm_burn_in`]): that point is already a draw
+    /// from a posterior a few reports away, so the chain only has to follow the change (the
+    /// paper: 100, the same as a cold start; the robust preset:
+    /// [`crate::config::ROBUST_WARM_BURN_IN_SWEEPS`]).
     pub warm_burn_in_sweeps: usize,
     /// Slice-sampling sweeps kept, one GP each (10). MAP always gives one GP.
     pub n_samples: usize,
@@ -119,6 +120,9 @@ pub struct GpEnsemble {
     samples: Vec<Vec<f64>>,
     members: Vec<FactorizedGp>,
     transform: OutputTransform,
+    /// Observations the hyperparameters were sampled on (a conditioned ensemble keeps its
+    /// fit's), handed to the next fit's warm start.
+    sampled_observations: usize,
     /// Log-posterior evaluations the fit made (0 after [`GpEnsemble::condition_on`]), and how
     /// many needed no factorization.
     evaluations: usize,
@@ -178,6 +182,27 @@ fn factorize_members(
     samples.iter().map(|hyper| FactorizedGp::fit(&mut kernel, layout, hyper, residual, transform)).collect()
 }
 
+/// The burn-in of a warm-started chain on `observations` points whose start was fitted on
+/// `warm`'s: [`ModelSettings::warm_burn_in_sweeps`] per report since (one for a refit on
+/// the same data or an unknown count), never more than a cold start's (unless the warm
+/// budget itself is larger). A dataset smaller than the warm start's was replaced (a large
+/// study's subset moved to a new epoch), so it gets the cold start's count.
+///
+/// Why per report: a BACKGROUND study refits once per burst of reports, and with instant
+/// evaluators a burst is several reports, each moving the posterior. 10 sweeps after 4
+/// reports left push4 with four workers resolved worse than one worker (+0.219 ± 0.186 on the
+/// full protocol); 50 sweeps made it level (+0.007 ± 0.172) — docs/quality.md. A refit one
+/// report after the last (every SYNCHRONOUS one-worker refit) keeps exactly the old budget.
+pub fn warm_burn_in(settings: &ModelSettings, warm: &WarmStart, observations: usize) -> usize {
+    let reports = match warm.fitted_observations {
+        0 => 1,
+        fitted if observations >= fitted => (observations - fitted).max(1),
+        _ => usize::MAX,
+    };
+    let cap = settings.burn_in_sweeps.max(settings.warm_burn_in_sweeps);
+    settings.warm_burn_in_sweeps.saturating_mul(reports).min(cap)
+}
+
 /// Fits the GP model to `data` (≥ 1 observation, points with `dim` coordinates, finite
 /// values). `warm_start` is the previous fit's [`GpEnsemble::warm_start`]; its last sample
 /// starts the chain (or the MAP search) when it has the right length and a finite posterior
@@ -200,7 +225,10 @@ pub fn fit_ensemble(
         .filter(|last| last.len() == layout.len() && last.iter().all(|v| v.is_finite()));
     let initial = warm.unwrap_or(&prior_means);
     let mut target = HyperTarget::new(layout.clone(), points.clone(), residual.clone(), initial);
-    let mut burn_in = if warm.is_some() { settings.warm_burn_in_sweeps } else { settings.burn_in_sweeps };
+    let mut burn_in = match (warm, warm_start) {
+        (Some(_), Some(start)) => warm_burn_in(settings, start, data.observations.len()),
+        _ => settings.burn_in_sweeps,
+    };
     if !target.log_density().is_finite() {
         target.set_state(&prior_means);
         burn_in = settings.burn_in_sweeps;
@@ -220,6 +248,7 @@ pub fn fit_ensemble(
         samples,
         members,
         transform,
+        sampled_observations: data.observations.len(),
         evaluations: target.evaluations(),
         cached_evaluations: target.cached_evaluations(),
     })
@@ -252,6 +281,7 @@ impl GpEnsemble {
             samples,
             members,
             transform,
+            sampled_observations: data.observations.len(),
             evaluations: 0,
             cached_evaluations: 0,
         })
@@ -259,7 +289,10 @@ impl GpEnsemble {
 
     /// The state that warm-starts the next fit: every kept sample, last sample last.
     pub fn warm_start(&self) -> WarmStart {
-        WarmStart { hyperparameter_samples: self.samples.clone() }
+        WarmStart {
+            hyperparameter_samples: self.samples.clone(),
+            fitted_observations: self.sampled_observations,
+        }
     }
 
     /// The same hyperparameters conditioned on new data (≥ 1 observation): for a stale fit
@@ -274,6 +307,7 @@ impl GpEnsemble {
             samples: self.samples.clone(),
             members,
             transform,
+            sampled_observations: self.sampled_observations,
             evaluations: 0,
             cached_evaluations: 0,
         })
@@ -715,9 +749,12 @@ mod tests {
         assert_eq!(fit(3, None), fit(3, None));
         assert_ne!(fit(3, None), fit(4, None));
         assert_eq!(fit(3, None).len(), 4);
-        let warm = WarmStart { hyperparameter_samples: vec![vec![0.9, 0.1, -3.0, -3.0, 2.0, 2.0]] };
+        let warm = WarmStart {
+            hyperparameter_samples: vec![vec![0.9, 0.1, -3.0, -3.0, 2.0, 2.0]],
+            ..Default::default()
+        };
         assert_ne!(fit(3, Some(&warm)), fit(3, None));
-        let wrong_length = WarmStart { hyperparameter_samples: vec![vec![0.5; 4]] };
+        let wrong_length = WarmStart { hyperparameter_samples: vec![vec![0.5; 4]], ..Default::default() };
         assert_eq!(fit(3, Some(&wrong_length)), fit(3, None));
         let ensemble = fit_ensemble(&data, 2, &model, None, &mut rng(3)).expect("fit");
         assert_eq!(ensemble.warm_start().hyperparameter_samples, ensemble.hyperparameter_samples());
@@ -743,9 +780,55 @@ mod tests {
         );
         // A start with zero posterior density on this data is no warm start: the chain restarts
         // from the prior means with the cold burn-in, exactly as with no warm start at all.
-        let impossible = WarmStart { hyperparameter_samples: vec![vec![1e300; cold.layout().len()]] };
+        let impossible = WarmStart {
+            hyperparameter_samples: vec![vec![1e300; cold.layout().len()]],
+            ..Default::default()
+        };
         let restarted = fit_ensemble(&data, 2, &model, Some(&impossible), &mut rng(3)).expect("restart");
         assert_eq!(restarted.hyperparameter_samples(), cold.hyperparameter_samples());
+    }
+
+    #[test]
+    fn a_warm_burn_in_covers_every_report_since_the_warm_fit_up_to_a_cold_one() {
+        let model =
+            ModelSettings { burn_in_sweeps: 100, warm_burn_in_sweeps: 10, ..small_mcmc(KernelKind::Spartan) };
+        let after = |fitted_observations, observations| {
+            let warm = WarmStart { hyperparameter_samples: vec![], fitted_observations };
+            warm_burn_in(&model, &warm, observations)
+        };
+        assert_eq!(after(40, 41), 10, "one report: the configured budget, as before");
+        assert_eq!(after(40, 40), 10, "the same data (a refit after eviction)");
+        assert_eq!(after(0, 41), 10, "an unknown count is taken as one report");
+        assert_eq!(after(40, 44), 40, "a burst of four reports");
+        assert_eq!(after(40, 90), 100, "never more than a cold start");
+        assert_eq!(after(250, 200), 100, "a replaced (smaller) dataset gets the cold count");
+        let paper = ModelSettings { warm_burn_in_sweeps: 100, ..model.clone() };
+        let warm = WarmStart { hyperparameter_samples: vec![], fitted_observations: 40 };
+        assert_eq!(warm_burn_in(&paper, &warm, 45), 100, "the paper's budget is unchanged");
+        let long = ModelSettings { warm_burn_in_sweeps: 300, ..model };
+        assert_eq!(warm_burn_in(&long, &warm, 41), 300, "a warm budget above the cold one stands");
+        // The fit itself: a warm start four reports old burns in four times as long.
+        let data = known_function_data(24, 2, 5);
+        let fewer = Dataset { observations: data.observations[..20].to_vec() };
+        let settings = ModelSettings {
+            burn_in_sweeps: 60,
+            warm_burn_in_sweeps: 4,
+            n_samples: 2,
+            ..small_mcmc(KernelKind::Spartan)
+        };
+        let start = fit_ensemble(&fewer, 2, &settings, None, &mut rng(1)).expect("fit on 20").warm_start();
+        assert_eq!(start.fitted_observations, 20);
+        let one_back = Dataset { observations: data.observations[..21].to_vec() };
+        let short = fit_ensemble(&one_back, 2, &settings, Some(&start), &mut rng(2)).expect("one report");
+        let long = fit_ensemble(&data, 2, &settings, Some(&start), &mut rng(2)).expect("four reports");
+        assert!(
+            long.evaluations() > short.evaluations() * 2,
+            "{} vs {}",
+            long.evaluations(),
+            short.evaluations()
+        );
+        // A conditioned ensemble hands on its fit's count, not its new data's.
+        assert_eq!(short.condition_on(&data).expect("condition").warm_start().fitted_observations, 21);
     }
 
     /// Per-coordinate two-sample Kolmogorov–Smirnov distances.
@@ -823,7 +906,7 @@ mod tests {
         };
         let prior = model.layout(2).prior();
         let poor_start = prior.means.iter().zip(&prior.stds).map(|(m, s)| m + 2.5 * s).collect();
-        let start = WarmStart { hyperparameter_samples: vec![poor_start] };
+        let start = WarmStart { hyperparameter_samples: vec![poor_start], ..Default::default() };
         let stuck: Vec<Vec<f64>> = (0..20)
             .flat_map(|rep| {
                 fit_ensemble(&data, 2, &unburnt, Some(&start), &mut rng(300 + rep)).expect("fit").samples

@@ -21,7 +21,7 @@ mod fitted;
 mod moments;
 mod scaling;
 
-pub use ensemble::{fit_ensemble, GpEnsemble, ModelSettings};
+pub use ensemble::{fit_ensemble, warm_burn_in, GpEnsemble, ModelSettings};
 pub use factor::{zeroed_matrix, Factorization, JITTER_LADDER};
 pub use fitted::{FactorizedGp, PredictWorkspace};
 pub use moments::{MomentSet, QueryMoments};
