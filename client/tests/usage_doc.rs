@@ -38,6 +38,7 @@ fn check(method: &str, body: &str) -> Result<(), json::JsonError> {
         "ListTrials" => json::from_str::<pb::ListTrialsRequest>(body).map(drop),
         "GetTrial" => json::from_str::<pb::GetTrialRequest>(body).map(drop),
         "GetRecommendation" => json::from_str::<pb::GetRecommendationRequest>(body).map(drop),
+        "ListRecommendations" => json::from_str::<pb::ListRecommendationsRequest>(body).map(drop),
         other => panic!("docs/usage.md calls unknown RPC {other}"),
     }
 }
