@@ -2,7 +2,10 @@
 //! warm-started refit needs: the evidence behind the robust preset's
 //! `warm_burn_in_sweeps` (docs/performance.md, "The refit").
 //!
-//! `cargo run --release -p robopt-engine --example hyper_mixing [-- reps=8]`
+//! `cargo run --release -p robopt-engine --example hyper_mixing [-- reps=8] [variants=10:5,10:5:4]`
+//! (each variant: burn-in sweeps B, sweeps per kept sample k, and optionally a warm refit's
+//! slice bracket in standard deviations of the previous fit's samples, with no step-out —
+//! the authors' w = 6 with step-out otherwise)
 //!
 //! 1. **Autocorrelation.** Long chains (robust preset: Spartan kernel, learned noise) on a
 //!    fixed n = 100, d = 4 dataset; the integrated autocorrelation time τ of every
@@ -162,10 +165,25 @@ fn main() {
     // 2. Sequential warm-started refits.
     println!("\n## Final-fit samples after warm-started refits n = {N_START} → {N_FINAL}, {reps} repetitions × 10 kept\n");
     println!(
-        "| burn-in sweeps B, sweeps per kept sample | CPU ms per refit | max \\|Δ median\\| / sd | max KS distance | max share outside the reference's 99% range (expected 1%) | KS / share outside, per hyperparameter |"
+        "| burn-in sweeps B, sweeps per kept sample, bracket width | CPU ms per refit | log-posterior evaluations per refit | max \\|Δ median\\| / sd | max KS distance | max share outside the reference's 99% range (expected 1%) | KS / share outside, per hyperparameter |"
     );
-    println!("|---|---|---|---|---|---|");
-    for (burn_in, thinning) in [(100usize, 1usize), (20, 1), (10, 1), (10, 5), (20, 5)] {
+    println!("|---|---|---|---|---|---|---|");
+    let variants: Vec<(usize, usize, Option<f64>)> = std::env::args()
+        .filter_map(|a| a.strip_prefix("variants=").map(str::to_owned))
+        .next()
+        .map(|list| {
+            list.split(',')
+                .map(|v| {
+                    let mut parts = v.split(':');
+                    let mut next = || parts.next().unwrap_or("");
+                    let burn_in = next().parse().expect("variants=B:K[:W],... (W: bracket in sds)");
+                    let thinning = next().parse().expect("variants=B:K[:W],...");
+                    (burn_in, thinning, next().parse().ok())
+                })
+                .collect()
+        })
+        .unwrap_or_else(|| vec![(100, 1, None), (10, 5, None), (10, 5, Some(4.0)), (10, 5, Some(3.0))]);
+    for (burn_in, thinning, per_sd) in variants {
         let mut settings = ModelSettings {
             burn_in_sweeps: 100,
             warm_burn_in_sweeps: burn_in,
@@ -173,6 +191,8 @@ fn main() {
             ..model.clone()
         };
         settings.slice.sweeps_per_sample = thinning;
+        settings.slice.adaptive_width_per_sd = per_sd;
+        let mut evaluations = 0usize;
         let mut pooled: Vec<Vec<f64>> = Vec::new();
         let mut seconds = 0.0;
         let mut refits = 0usize;
@@ -187,6 +207,7 @@ fn main() {
                 let fit = fit_ensemble(&data, DIM, &settings, Some(&warm), &mut rng).expect("fit");
                 seconds += thread_cpu_seconds() - started;
                 refits += 1;
+                evaluations += fit.evaluations();
                 warm = fit.warm_start();
                 if n == N_FINAL {
                     pooled.extend(fit.hyperparameter_samples().iter().cloned());
@@ -212,8 +233,10 @@ fn main() {
             per.push(format!("{ks:.2}/{:.0}%", outside * 100.0));
         }
         println!(
-            "| {burn_in}, {thinning} | {:.1} | {worst_shift:.2} | {worst_ks:.2} | {:.0}% | {} |",
+            "| {burn_in}, {thinning}, {} | {:.1} | {:.0} | {worst_shift:.2} | {worst_ks:.2} | {:.0}% | {} |",
+            per_sd.map_or("6, step-out".to_owned(), |k| format!("{k} sd, no step-out")),
             seconds * 1e3 / refits as f64,
+            evaluations as f64 / refits as f64,
             worst_outside * 100.0,
             per.join(" ")
         );

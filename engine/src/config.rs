@@ -176,6 +176,9 @@ pub struct AlgorithmSettings {
     pub warm_burn_in_sweeps: usize,
     /// Slice-sampling sweeps per kept hyperparameter sample (1: consecutive sweeps).
     pub mcmc_thinning: usize,
+    /// A warm refit's slice bracket per coordinate, in standard deviations of the previous
+    /// fit's samples (0: the authors' fixed width 6 for every coordinate).
+    pub slice_width_sds: f64,
     /// The unit-cube axes of each categorical parameter (see `space`), whose proposals are
     /// evaluated at one-hot vertices. Set from the search space by
     /// [`crate::strategy::build_strategy`]; empty for all-numeric spaces.
@@ -227,6 +230,16 @@ pub const ROBUST_WARM_BURN_IN_SWEEPS: usize = 10;
 /// +0.03 ± 0.16, docs/quality.md).
 pub const ROBUST_MCMC_THINNING: usize = 5;
 
+/// The robust preset's slice bracket for a warm refit: this many standard deviations of
+/// each hyperparameter over the previous fit's samples, with no stepping out
+/// ([`crate::mcmc::Brackets::from_samples`]). The authors' w = 6 with step-out suits a cold
+/// start from the prior; on a posterior whose standard deviations are 0.1–0.5 it costs about
+/// six log-density evaluations per update, against 1.6 here. Any fixed bracket samples the
+/// same posterior. Measured (`hyper_mixing`, docs/performance.md "Slice brackets from the
+/// previous fit"): 3.8× fewer evaluations per refit at n = 100, d = 4, with the final
+/// samples as close to a long reference chain as under the authors' brackets.
+pub const ROBUST_SLICE_WIDTH_SDS: f64 = 4.0;
+
 /// κ of the robust preset's recommendation ĝ + κ·s_g: one posterior standard deviation of
 /// pessimism, so a point the model has seen once, and luckily, does not win on its mean.
 pub const ROBUST_RECOMMENDATION_KAPPA: f64 = 1.0;
@@ -256,6 +269,7 @@ impl AlgorithmSettings {
             use_executed_parameters: false,
             warm_burn_in_sweeps: PAPER_BURN_IN_SWEEPS,
             mcmc_thinning: 1,
+            slice_width_sds: 0.0,
             categorical_blocks: Vec::new(),
         }
     }
@@ -278,6 +292,7 @@ impl AlgorithmSettings {
             use_executed_parameters: true,
             warm_burn_in_sweeps: ROBUST_WARM_BURN_IN_SWEEPS,
             mcmc_thinning: ROBUST_MCMC_THINNING,
+            slice_width_sds: ROBUST_SLICE_WIDTH_SDS,
             ..Self::paper_defaults(strategy, dim)
         }
     }

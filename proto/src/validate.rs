@@ -119,6 +119,9 @@ fn algorithm_config(
     if let Some(Err(why)) = algorithm.mcmc_thinning.map(robopt_rules::mcmc_thinning) {
         violations.push(FieldViolation::new("algorithm.mcmc_thinning", why));
     }
+    if let Some(Err(why)) = algorithm.slice_width_sds.map(robopt_rules::slice_width_sds) {
+        violations.push(FieldViolation::new("algorithm.slice_width_sds", why));
+    }
     if let Some(share) =
         algorithm.boltzmann_ess_share_per_axis.filter(|s| !(s.is_finite() && *s > 0.0 && *s <= 1.0))
     {
@@ -207,6 +210,7 @@ mod tests {
                 boltzmann_ess_share_per_axis: Some(1.5),
                 warm_burn_in_sweeps: Some(1_001),
                 mcmc_thinning: Some(0),
+                slice_width_sds: Some(-1.0),
                 preset: 9,
                 ..Default::default()
             }),
@@ -227,6 +231,7 @@ mod tests {
                 "algorithm.recommendation_kappa",
                 "algorithm.warm_burn_in_sweeps",
                 "algorithm.mcmc_thinning",
+                "algorithm.slice_width_sds",
                 "algorithm.boltzmann_ess_share_per_axis",
                 "lease_seconds",
             ]

@@ -62,6 +62,10 @@ pub const MAX_EXACT_INTEGER: f64 = 9_007_199_254_740_992.0;
 pub const MAX_WARM_BURN_IN_SWEEPS: u32 = 1_000;
 /// Most slice-sampling sweeps per kept hyperparameter sample a spec may ask for.
 pub const MAX_MCMC_THINNING: u32 = 100;
+
+/// The widest slice bracket a study may ask for, in standard deviations of the previous
+/// fit's samples (wider than 100 only costs evaluations; the fixed width caps it anyway).
+pub const MAX_SLICE_WIDTH_SDS: f64 = 100.0;
 /// Lease of a suggested trial when the spec gives none, in seconds (one hour).
 pub const DEFAULT_LEASE_SECONDS: u32 = 3600;
 /// Longest lease a study may ask for (30 days).
@@ -296,6 +300,18 @@ pub fn mcmc_thinning(sweeps: u32) -> Result<(), String> {
     }
 }
 
+/// Whether a slice bracket in standard deviations of the previous fit's samples is allowed:
+/// 0 (the authors' fixed width) to [`MAX_SLICE_WIDTH_SDS`].
+pub fn slice_width_sds(sds: f64) -> Result<(), String> {
+    if sds.is_finite() && (0.0..=MAX_SLICE_WIDTH_SDS).contains(&sds) {
+        Ok(())
+    } else {
+        Err(format!(
+            "must be in [0, {MAX_SLICE_WIDTH_SDS}] standard deviations (0: fixed width 6), got {sds}"
+        ))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -413,6 +429,10 @@ mod tests {
         assert!(warm_burn_in_sweeps(MAX_WARM_BURN_IN_SWEEPS + 1).unwrap_err().contains("at most 1000"));
         assert!(mcmc_thinning(1).is_ok() && mcmc_thinning(MAX_MCMC_THINNING).is_ok());
         assert!(mcmc_thinning(0).is_err() && mcmc_thinning(MAX_MCMC_THINNING + 1).is_err());
+        assert!(slice_width_sds(0.0).is_ok() && slice_width_sds(MAX_SLICE_WIDTH_SDS).is_ok());
+        for bad in [-0.5, MAX_SLICE_WIDTH_SDS + 1.0, f64::NAN, f64::INFINITY] {
+            assert!(slice_width_sds(bad).unwrap_err().contains("standard deviations"), "{bad}");
+        }
     }
 
     #[test]

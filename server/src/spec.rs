@@ -96,6 +96,7 @@ pub fn resolve(raw: &pb::StudySpec) -> Result<pb::StudySpec, Vec<FieldViolation>
     algorithm.use_executed_parameters.get_or_insert(defaults.use_executed_parameters);
     algorithm.warm_burn_in_sweeps.get_or_insert(defaults.warm_burn_in_sweeps as u32);
     algorithm.mcmc_thinning.get_or_insert(defaults.mcmc_thinning as u32);
+    algorithm.slice_width_sds.get_or_insert(defaults.slice_width_sds);
     if algorithm.kernel == pb::Kernel::Unspecified as i32 {
         algorithm.kernel = match defaults.kernel {
             KernelKind::Spartan => pb::Kernel::Spartan,
@@ -227,6 +228,8 @@ pub fn engine_view(spec: &pb::StudySpec) -> Result<(SearchSpace, AlgorithmSettin
     settings.warm_burn_in_sweeps =
         algorithm.warm_burn_in_sweeps.map_or(PAPER_BURN_IN_SWEEPS, |sweeps| sweeps as usize);
     settings.mcmc_thinning = algorithm.mcmc_thinning.map_or(1, |sweeps| sweeps as usize);
+    // ... and used the authors' fixed slice width.
+    settings.slice_width_sds = algorithm.slice_width_sds.unwrap_or(0.0);
     settings.glie_schedule = algorithm.glie_schedule;
     settings.output_scaling = match pb::OutputScaling::try_from(algorithm.output_scaling) {
         Ok(pb::OutputScaling::None) => OutputScaling::None,
@@ -317,13 +320,25 @@ mod tests {
         expected.initial_trials = 10;
         assert_eq!(settings, expected);
         // A robust spec stored before the refit options existed keeps the refits it ran: the
-        // paper's 100 burn-in sweeps, consecutive samples.
+        // paper's 100 burn-in sweeps, consecutive samples, the fixed slice width.
         let mut before = spec.clone();
         let stored = before.algorithm.as_mut().expect("filled");
-        (stored.warm_burn_in_sweeps, stored.mcmc_thinning) = (None, None);
+        (stored.warm_burn_in_sweeps, stored.mcmc_thinning, stored.slice_width_sds) = (None, None, None);
         let (_, settings) = engine_view(&before).expect("valid");
         assert_eq!((settings.warm_burn_in_sweeps, settings.mcmc_thinning), (PAPER_BURN_IN_SWEEPS, 1));
-        assert_eq!(settings, AlgorithmSettings { warm_burn_in_sweeps: 100, mcmc_thinning: 1, ..expected });
+        assert_eq!(
+            settings,
+            AlgorithmSettings {
+                warm_burn_in_sweeps: 100,
+                mcmc_thinning: 1,
+                slice_width_sds: 0.0,
+                ..expected
+            }
+        );
+        // A spec stored with the refit options but before slice widths keeps the fixed width.
+        let mut widthless = spec.clone();
+        widthless.algorithm.as_mut().expect("filled").slice_width_sds = None;
+        assert_eq!(engine_view(&widthless).expect("valid").1.slice_width_sds, 0.0);
         // A fixed noise level given under the robust preset turns learning off.
         let fixed =
             resolve(&spec_with(pb::AlgorithmConfig { observation_noise: Some(1e-3), ..Default::default() }))
@@ -355,7 +370,8 @@ mod tests {
         algorithm.recommendation_kappa = None;
         algorithm.separate_draws = None;
         algorithm.use_executed_parameters = None;
-        (algorithm.warm_burn_in_sweeps, algorithm.mcmc_thinning) = (None, None);
+        (algorithm.warm_burn_in_sweeps, algorithm.mcmc_thinning, algorithm.slice_width_sds) =
+            (None, None, None);
         algorithm.boltzmann_form = pb::BoltzmannForm::Power as i32;
         let (_, settings) = engine_view(&legacy).expect("valid");
         assert_eq!(settings.boltzmann_sampler, BoltzmannSampler::ImportanceResampling);

@@ -12,7 +12,7 @@ use super::{FactorizedGp, OutputTransform, PredictWorkspace};
 use crate::config::{AlgorithmSettings, HyperparameterMethod, OutputScaling};
 use crate::hyper::{maximize_posterior, HyperLayout, HyperTarget, MapSettings, NoiseModel};
 use crate::kernel::{KernelSpec, PointSet, TrainingKernel};
-use crate::mcmc::{run_chain, CoordinateTarget, SliceSettings};
+use crate::mcmc::{run_chain_within, Brackets, CoordinateTarget, SliceSettings};
 use crate::posterior::Posterior;
 use crate::rng::EngineRng;
 use crate::strategy::{Dataset, WarmStart};
@@ -49,7 +49,8 @@ pub struct ModelSettings {
     pub warm_burn_in_sweeps: usize,
     /// Slice-sampling sweeps kept, one GP each (10). MAP always gives one GP.
     pub n_samples: usize,
-    /// Slice-sampler constants (width 6, ≤ 10 step-out steps per side).
+    /// Slice-sampler constants (width 6, ≤ 10 step-out steps per side, adaptive widths for
+    /// warm refits under the robust preset).
     pub slice: SliceSettings,
     /// MAP search budget.
     pub map: MapSettings,
@@ -68,7 +69,11 @@ impl ModelSettings {
             burn_in_sweeps: COLD_BURN_IN_SWEEPS,
             warm_burn_in_sweeps: settings.warm_burn_in_sweeps,
             n_samples: 10,
-            slice: SliceSettings { sweeps_per_sample: settings.mcmc_thinning, ..SliceSettings::default() },
+            slice: SliceSettings {
+                sweeps_per_sample: settings.mcmc_thinning,
+                adaptive_width_per_sd: Some(settings.slice_width_sds).filter(|k| *k > 0.0),
+                ..SliceSettings::default()
+            },
             map: MapSettings::default(),
         }
     }
@@ -225,17 +230,21 @@ pub fn fit_ensemble(
         .filter(|last| last.len() == layout.len() && last.iter().all(|v| v.is_finite()));
     let initial = warm.unwrap_or(&prior_means);
     let mut target = HyperTarget::new(layout.clone(), points.clone(), residual.clone(), initial);
-    let mut burn_in = match (warm, warm_start) {
-        (Some(_), Some(start)) => warm_burn_in(settings, start, data.observations.len()),
-        _ => settings.burn_in_sweeps,
+    let (mut burn_in, mut brackets) = match (warm, warm_start) {
+        (Some(_), Some(start)) => (
+            warm_burn_in(settings, start, data.observations.len()),
+            Brackets::from_samples(&start.hyperparameter_samples, layout.len(), &settings.slice),
+        ),
+        _ => (settings.burn_in_sweeps, Brackets::fixed(layout.len(), &settings.slice)),
     };
     if !target.log_density().is_finite() {
         target.set_state(&prior_means);
         burn_in = settings.burn_in_sweeps;
+        brackets = Brackets::fixed(layout.len(), &settings.slice);
     }
     let samples = match settings.hyperparameters {
         HyperparameterMethod::Mcmc => {
-            run_chain(&mut target, &settings.slice, burn_in, settings.n_samples, rng)
+            run_chain_within(&mut target, &settings.slice, &brackets, burn_in, settings.n_samples, rng)
         }
         HyperparameterMethod::Map => {
             vec![maximize_posterior(&mut target, warm.map(Vec::as_slice), &settings.map, rng)]

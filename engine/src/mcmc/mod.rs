@@ -9,4 +9,7 @@
 
 mod slice;
 
-pub use slice::{run_chain, sweep, CoordinateTarget, FnTarget, SliceSettings};
+pub use slice::{
+    run_chain, run_chain_within, sweep, Brackets, CoordinateTarget, FnTarget, SliceSettings,
+    MIN_ADAPTIVE_WIDTH,
+};

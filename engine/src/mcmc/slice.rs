@@ -6,7 +6,8 @@
 //! 2. a bracket of width w placed at random around x_i: [x_i − v·w, x_i + (1 − v)·w],
 //!    v ~ U(0, 1);
 //! 3. step-out: while the left end is on the slice (f > z) and fewer than `max_steps_out`
-//!    steps were taken, move it left by w; the same, independently, on the right;
+//!    steps were taken, move it left by w; the same, independently, on the right (a chain
+//!    with [`Brackets::from_samples`] sized near the posterior's own width skips it);
 //! 4. shrinkage: draw x′_i uniformly in the bracket; if f(x′) > z accept it, otherwise move
 //!    the bracket end on x′_i's side of x_i to x′_i and draw again.
 //!
@@ -53,12 +54,81 @@ pub struct SliceSettings {
     pub max_shrinks: usize,
     /// Sweeps per kept sample (thinning): 1 keeps consecutive sweeps, as the authors do.
     pub sweeps_per_sample: usize,
+    /// When set, a chain that continues a previous fit sizes each coordinate's bracket as
+    /// this many standard deviations of that fit's samples, with no stepping out
+    /// ([`Brackets::from_samples`]), instead of using `width` for all (the authors'). Off by
+    /// default.
+    pub adaptive_width_per_sd: Option<f64>,
 }
 
 impl Default for SliceSettings {
     /// w = 6, at most 10 step-out steps per side (the authors' `mSigma`, `n_limit`).
     fn default() -> Self {
-        Self { width: 6.0, max_steps_out: 10, max_shrinks: 200, sweeps_per_sample: 1 }
+        Self {
+            width: 6.0,
+            max_steps_out: 10,
+            max_shrinks: 200,
+            sweeps_per_sample: 1,
+            adaptive_width_per_sd: None,
+        }
+    }
+}
+
+/// The narrowest adaptive bracket: a floor for coordinates whose previous samples barely
+/// moved (ten nearly equal draws). A chain of 50 sweeps random-walks several widths, so a
+/// bracket that was too narrow widens at the next refit.
+pub const MIN_ADAPTIVE_WIDTH: f64 = 0.1;
+
+/// The bracket of every coordinate for one chain: its initial width and how far step-out
+/// may extend it. Fixed for the whole chain.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Brackets {
+    /// Initial bracket width of coordinate i.
+    pub widths: Vec<f64>,
+    /// At most this many steps of the width on each side during step-out.
+    pub max_steps_out: usize,
+}
+
+impl Brackets {
+    /// The authors' brackets: `settings.width` for every coordinate, with step-out.
+    pub fn fixed(dim: usize, settings: &SliceSettings) -> Self {
+        Self { widths: vec![settings.width; dim], max_steps_out: settings.max_steps_out }
+    }
+
+    /// Brackets for a chain that continues a fit whose kept samples are `samples` (each of
+    /// length `dim`): [`SliceSettings::adaptive_width_per_sd`] × each coordinate's standard
+    /// deviation over them, within [[`MIN_ADAPTIVE_WIDTH`], `settings.width`], placed at
+    /// random around the current value with no stepping out. Fewer than three usable
+    /// samples, or adaptive widths off, give [`Self::fixed`].
+    ///
+    /// Why it is exact: slice sampling leaves its target invariant for any fixed bracket
+    /// width, and a bracket of width w placed uniformly at random around the current point
+    /// with no step-out is Neal's (2003, §4) interval procedure with m = 1; these widths
+    /// are chosen before the chain starts, from an earlier fit, and stay fixed for all its
+    /// sweeps. They change what an update costs, not the distribution sampled. With the
+    /// authors' w = 6 (and step-out) on log hyperparameters whose posterior standard
+    /// deviations are 0.1–0.5, an update costs about six log-density evaluations, two of them
+    /// the bracket's ends and most of the rest shrinkage; a bracket of a few posterior
+    /// standard deviations costs about 1.5 (measured: docs/performance.md, "Slice brackets
+    /// from the previous fit").
+    pub fn from_samples(samples: &[Vec<f64>], dim: usize, settings: &SliceSettings) -> Self {
+        let usable: Vec<&Vec<f64>> =
+            samples.iter().filter(|s| s.len() == dim && s.iter().all(|v| v.is_finite())).collect();
+        let Some(per_sd) = settings.adaptive_width_per_sd.filter(|k| k.is_finite() && *k > 0.0) else {
+            return Self::fixed(dim, settings);
+        };
+        if usable.len() < 3 {
+            return Self::fixed(dim, settings);
+        }
+        let count = usable.len() as f64;
+        let widths = (0..dim)
+            .map(|c| {
+                let mean = usable.iter().map(|s| s[c]).sum::<f64>() / count;
+                let variance = usable.iter().map(|s| (s[c] - mean).powi(2)).sum::<f64>() / (count - 1.0);
+                (per_sd * variance.sqrt()).clamp(MIN_ADAPTIVE_WIDTH.min(settings.width), settings.width)
+            })
+            .collect();
+        Self { widths, max_steps_out: 0 }
     }
 }
 
@@ -71,10 +141,12 @@ fn sanitize(log_density: f64) -> f64 {
     }
 }
 
-/// One sweep: every coordinate once, in a fresh random order. `order` is a reusable buffer.
+/// One sweep: every coordinate once, in a fresh random order, each within its bracket.
+/// `order` is a reusable buffer.
 pub fn sweep<T: CoordinateTarget + ?Sized>(
     target: &mut T,
     settings: &SliceSettings,
+    brackets: &Brackets,
     order: &mut Vec<usize>,
     rng: &mut EngineRng,
 ) {
@@ -82,14 +154,18 @@ pub fn sweep<T: CoordinateTarget + ?Sized>(
     order.extend(0..target.dim());
     order.shuffle(rng);
     for &coord in order.iter() {
-        update_coordinate(target, coord, settings, rng);
+        let width = brackets.widths.get(coord).copied().unwrap_or(settings.width);
+        update_coordinate(target, coord, width, brackets.max_steps_out, settings, rng);
     }
 }
 
-/// One slice-sampling update of coordinate `coord`.
+/// One slice-sampling update of coordinate `coord` with initial bracket width `width`,
+/// stepped out at most `max_steps_out` times per side.
 fn update_coordinate<T: CoordinateTarget + ?Sized>(
     target: &mut T,
     coord: usize,
+    width: f64,
+    max_steps_out: usize,
     settings: &SliceSettings,
     rng: &mut EngineRng,
 ) {
@@ -97,17 +173,16 @@ fn update_coordinate<T: CoordinateTarget + ?Sized>(
     let current = sanitize(target.log_density());
     // u in (0, 1], so ln u is finite.
     let level = current + (1.0 - rng.random::<f64>()).ln();
-    let width = settings.width;
     let offset: f64 = rng.random();
     let mut left = x0 - offset * width;
     let mut right = left + width;
     let mut steps = 0;
-    while steps < settings.max_steps_out && sanitize(target.propose(coord, left)) > level {
+    while steps < max_steps_out && sanitize(target.propose(coord, left)) > level {
         left -= width;
         steps += 1;
     }
     steps = 0;
-    while steps < settings.max_steps_out && sanitize(target.propose(coord, right)) > level {
+    while steps < max_steps_out && sanitize(target.propose(coord, right)) > level {
         right += width;
         steps += 1;
     }
@@ -128,7 +203,7 @@ fn update_coordinate<T: CoordinateTarget + ?Sized>(
 /// Runs `burn_in` sweeps, then keeps the state after every
 /// [`SliceSettings::sweeps_per_sample`]-th of `n_samples` × that many further sweeps (1:
 /// consecutive sweeps, no thinning), starting from the target's committed state. Returns the
-/// kept states in order, last sample last.
+/// kept states in order, last sample last. Brackets are the authors' ([`Brackets::fixed`]).
 pub fn run_chain<T: CoordinateTarget + ?Sized>(
     target: &mut T,
     settings: &SliceSettings,
@@ -136,14 +211,28 @@ pub fn run_chain<T: CoordinateTarget + ?Sized>(
     n_samples: usize,
     rng: &mut EngineRng,
 ) -> Vec<Vec<f64>> {
+    let brackets = Brackets::fixed(target.dim(), settings);
+    run_chain_within(target, settings, &brackets, burn_in, n_samples, rng)
+}
+
+/// [`run_chain`] within given brackets (e.g. [`Brackets::from_samples`]), fixed for the
+/// whole chain.
+pub fn run_chain_within<T: CoordinateTarget + ?Sized>(
+    target: &mut T,
+    settings: &SliceSettings,
+    brackets: &Brackets,
+    burn_in: usize,
+    n_samples: usize,
+    rng: &mut EngineRng,
+) -> Vec<Vec<f64>> {
     let mut order = Vec::with_capacity(target.dim());
     for _ in 0..burn_in {
-        sweep(target, settings, &mut order, rng);
+        sweep(target, settings, brackets, &mut order, rng);
     }
     (0..n_samples)
         .map(|_| {
             for _ in 0..settings.sweeps_per_sample.max(1) {
-                sweep(target, settings, &mut order, rng);
+                sweep(target, settings, brackets, &mut order, rng);
             }
             target.state().to_vec()
         })
@@ -258,6 +347,105 @@ mod tests {
         let mut thinned: Vec<f64> = samples.iter().step_by(2).map(|s| s[0]).collect();
         let statistic = ks_statistic(&mut thinned, |x| normal_cdf((x - mu) / sigma));
         assert!(statistic < 1.95 / (thinned.len() as f64).sqrt() * 1.3, "KS statistic {statistic}");
+    }
+
+    #[test]
+    fn adaptive_widths_are_a_multiple_of_each_coordinates_spread_within_their_bounds() {
+        // Coordinate 0 spreads with sample sd 0.2 ({−s, 0, s} has sample sd s), coordinate 1
+        // not at all, coordinate 2 widely; the fourth sample is unusable.
+        let spread = 0.2;
+        let samples = vec![
+            vec![1.0 - spread, 5.0, -40.0],
+            vec![1.0, 5.0, 0.0],
+            vec![1.0 + spread, 5.0, 40.0],
+            vec![f64::NAN, 0.0, 0.0],
+        ];
+        let settings = SliceSettings { adaptive_width_per_sd: Some(3.0), ..SliceSettings::default() };
+        let brackets = Brackets::from_samples(&samples, 3, &settings);
+        // Sample sd of {−s, 0, s} is s, so 3·s; the constant coordinate gets the floor; the
+        // wide one is capped at the fixed width. No stepping out.
+        let widths = &brackets.widths;
+        assert!((widths[0] - 3.0 * spread).abs() < 1e-12, "{widths:?}");
+        assert_eq!(widths[1], MIN_ADAPTIVE_WIDTH);
+        assert_eq!(widths[2], settings.width);
+        assert_eq!(brackets.max_steps_out, 0);
+        // Off, or fewer than three finite samples of the right length: the authors' brackets.
+        let fixed = |dim| Brackets { widths: vec![6.0; dim], max_steps_out: 10 };
+        assert_eq!(Brackets::from_samples(&samples, 3, &SliceSettings::default()), fixed(3));
+        assert_eq!(Brackets::from_samples(&samples[..2], 3, &settings), fixed(3));
+        assert_eq!(Brackets::from_samples(&samples, 2, &settings), fixed(2));
+    }
+
+    #[test]
+    fn any_fixed_brackets_sample_the_same_gaussian_and_adaptive_ones_cost_fewer_evaluations() {
+        // A 2-D Gaussian with sds 0.7 and 0.05: the same moments and KS bounds as the 1-D
+        // test under the authors' brackets (w = 6, step-out), brackets of 4 sds with no
+        // step-out (what `from_samples` gives), and brackets far too narrow with no step-out
+        // (more sweeps: each update then moves at most a width) — and the 4-sd brackets need
+        // fewer log-density evaluations than the authors'.
+        let (mu, sigma) = ([1.5, -0.3], [0.7, 0.05]);
+        let density = |x: &[f64]| -0.5 * (0..2).map(|i| ((x[i] - mu[i]) / sigma[i]).powi(2)).sum::<f64>();
+        let mut evaluations = Vec::new();
+        let cases = [
+            ("fixed", Brackets { widths: vec![6.0, 6.0], max_steps_out: 10 }, 1),
+            ("4 sds", Brackets { widths: vec![2.8, 0.2], max_steps_out: 0 }, 1),
+            ("narrow", Brackets { widths: vec![0.35, 0.025], max_steps_out: 0 }, 10),
+        ];
+        for (label, brackets, sweeps_per_sample) in cases {
+            let count = std::cell::Cell::new(0usize);
+            let mut target = FnTarget::new(
+                |x: &[f64]| {
+                    count.set(count.get() + 1);
+                    density(x)
+                },
+                &mu,
+            );
+            let settings = SliceSettings { sweeps_per_sample, ..SliceSettings::default() };
+            let samples = run_chain_within(&mut target, &settings, &brackets, 100, N_DRAWS, &mut rng(11));
+            for coord in 0..2 {
+                let (mean, var) = moments(&samples, coord);
+                let (m, sd) = (mu[coord], sigma[coord]);
+                assert!((mean - m).abs() < 0.04 * sd, "{label} coordinate {coord}: mean {mean}");
+                assert!((var / (sd * sd) - 1.0).abs() < 0.06, "{label} coordinate {coord}: variance {var}");
+                let mut thinned: Vec<f64> = samples.iter().step_by(2).map(|s| s[coord]).collect();
+                let statistic = ks_statistic(&mut thinned, |x| normal_cdf((x - m) / sd));
+                assert!(statistic < 1.95 / (thinned.len() as f64).sqrt() * 1.3, "{label}: KS {statistic}");
+            }
+            evaluations.push(count.get());
+        }
+        assert!(2 * evaluations[1] < evaluations[0], "evaluations fixed / 4 sds / narrow: {evaluations:?}");
+    }
+
+    #[test]
+    fn brackets_sized_from_a_stuck_chain_widen_again_over_a_few_refits() {
+        // The previous fit's samples barely moved (sd 1e-4) on a target with sd 1: the first
+        // brackets are the floor, and each refit's chain random-walks several widths, so its
+        // samples' spread, and the next brackets, grow until they match the target.
+        let density = |x: &[f64]| -0.5 * (x[0] * x[0] + x[1] * x[1]);
+        let settings = SliceSettings {
+            adaptive_width_per_sd: Some(4.0),
+            sweeps_per_sample: 5,
+            ..SliceSettings::default()
+        };
+        let mut samples: Vec<Vec<f64>> = (0..10).map(|i| vec![1e-4 * i as f64, -1e-4 * i as f64]).collect();
+        let mut history = Vec::new();
+        let mut generator = rng(12);
+        for _ in 0..5 {
+            let brackets = Brackets::from_samples(&samples, 2, &settings);
+            history.push(brackets.widths.clone());
+            let start = samples.last().cloned().unwrap_or_default();
+            samples = run_chain_within(
+                &mut FnTarget::new(density, &start),
+                &settings,
+                &brackets,
+                10,
+                10,
+                &mut generator,
+            );
+        }
+        assert_eq!(history[0], vec![MIN_ADAPTIVE_WIDTH; 2]);
+        let last = history.last().cloned().unwrap_or_default();
+        assert!(last.iter().all(|w| *w > 1.5), "widths per refit: {history:?}");
     }
 
     #[test]
