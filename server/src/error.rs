@@ -80,6 +80,9 @@ impl From<ServiceError> for Status {
             ServiceError::FailedPrecondition(_) => Status::failed_precondition(message),
             ServiceError::ResourceExhausted(_) => Status::resource_exhausted(message),
             ServiceError::ShuttingDown => Status::unavailable(message),
+            // A lost compare-and-set: nothing was written, and the same call again reads the
+            // new state (ABORTED is gRPC's code for a concurrency conflict to retry).
+            ServiceError::Storage(StoreError::Conflict { .. }) => Status::aborted(message),
             ServiceError::Storage(err) => {
                 tracing::error!(error = %err, "storage failure");
                 Status::internal("storage error; see the server log")
@@ -114,6 +117,8 @@ mod tests {
             (ServiceError::FailedPrecondition("stale".into()), tonic::Code::FailedPrecondition),
             (ServiceError::ResourceExhausted("limit".into()), tonic::Code::ResourceExhausted),
             (ServiceError::ShuttingDown, tonic::Code::Unavailable),
+            (ServiceError::from(StoreError::Conflict { study: "s".into() }), tonic::Code::Aborted),
+            (ServiceError::from(StoreError::Flush("disk full".into())), tonic::Code::Internal),
             (ServiceError::Internal("bug".into()), tonic::Code::Internal),
             (ServiceError::from(EngineError::Numerical("nan".into())), tonic::Code::Internal),
         ];

@@ -210,9 +210,8 @@ async fn run_with(
             axum::routing::get(move || {
                 let store = store.clone();
                 async move {
-                    let text = tokio::task::spawn_blocking(move || metrics::render(&store))
-                        .await
-                        .unwrap_or_default();
+                    // The store scans its studies off the reactor.
+                    let text = metrics::render(&store).await;
                     ([(http::header::CONTENT_TYPE, "text/plain; version=0.0.4")], text)
                 }
             }),

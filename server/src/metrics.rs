@@ -89,12 +89,12 @@ pub fn observe_fit(strategy: &str, seconds: f64, ok: bool) {
 }
 
 /// The text exposition of every metric, with the store's gauges read now.
-pub fn render(store: &Store) -> String {
+pub async fn render(store: &Store) -> String {
     let Some(metrics) = global() else { return String::new() };
     let (mut studies, mut total, mut completed) = (0i64, 0u64, 0u64);
     let mut after: Option<String> = None;
     loop {
-        let Ok(page) = store.studies_after(after.as_deref(), 1000) else { break };
+        let Ok(page) = store.studies_after(after.as_deref(), 1000).await else { break };
         for record in &page {
             studies += 1;
             total += record.trial_count();
@@ -105,7 +105,7 @@ pub fn render(store: &Store) -> String {
             _ => break,
         }
     }
-    let pending = store.pending_count() as u64;
+    let pending = store.pending_count().await.unwrap_or(0) as u64;
     let as_gauge = |v: u64| i64::try_from(v).unwrap_or(i64::MAX);
     metrics.trials.with_label_values(&["COMPLETED"]).set(as_gauge(completed));
     metrics.trials.with_label_values(&["PENDING"]).set(as_gauge(pending));
@@ -117,7 +117,7 @@ pub fn render(store: &Store) -> String {
     metrics
         .gauges
         .with_label_values(&["size_on_disk_bytes"])
-        .set(as_gauge(store.size_on_disk().unwrap_or(0)));
+        .set(as_gauge(store.size_on_disk().await.unwrap_or(0)));
     let mut out = Vec::new();
     if let Err(error) = TextEncoder::new().encode(&metrics.registry.gather(), &mut out) {
         tracing::error!(%error, "encoding metrics");

@@ -135,14 +135,15 @@ pub async fn blocking<T: Send + 'static>(
 }
 
 /// The study's completed trials as the model's dataset ([`dataset`]), with their trial ids:
-/// a scan and decode of every trial, so on the blocking pool.
+/// a scan of every trial (the store keeps it off the reactor), mapped on the blocking pool.
 pub async fn read_dataset(
     store: &Store,
     study_id: u64,
     parts: &EngineParts,
 ) -> Result<(robopt_engine::strategy::Dataset, Vec<u64>), ServiceError> {
-    let (store, space, maximize) = (store.clone(), parts.space.clone(), parts.maximize);
-    blocking(move || Ok(dataset(&space, maximize, &store.trials(study_id)?))).await
+    let trials = store.trials(study_id).await?;
+    let (space, maximize) = (parts.space.clone(), parts.maximize);
+    blocking(move || Ok(dataset(&space, maximize, &trials))).await
 }
 
 /// Counters for tests and logs.
@@ -167,6 +168,10 @@ struct SlotState {
     /// The hyperparameter samples of the newest fit; outlives eviction.
     warm_start: Option<WarmStart>,
     fit_running: bool,
+    /// The newest data version a caller asked a model for: a running fit loop goes on
+    /// until it has fitted at least this (callers record it under the slot lock before
+    /// they look for a running fit, so none is left waiting on a loop that stopped early).
+    wanted: u64,
     /// Data version and message of the last fit that failed.
     failure: Option<(u64, String)>,
     /// Fits installed so far.
@@ -298,6 +303,7 @@ impl ModelCache {
             let condition_from = {
                 let mut state = slot.lock();
                 state.last_used = self.clock.fetch_add(1, Ordering::Relaxed);
+                state.wanted = state.wanted.max(wanted);
                 let fitted_version = state.fitted.as_ref().map(|f| f.data_version);
                 let fresh_enough = fitted_version
                     .is_some_and(|v| wanted.saturating_sub(v) <= max_staleness(record.completed_count));
@@ -383,6 +389,10 @@ impl ModelCache {
     async fn fit_loop(self: Arc<Self>, slot: Arc<Slot>, study_id: u64, name: String) {
         loop {
             let outcome = self.fit_once(&slot, study_id, &name).await;
+            // Read before the slot lock (a store read may wait on I/O); a caller that
+            // committed newer data since has raised `wanted` by then, or will find this loop
+            // stopped and start its own.
+            let current = self.store.study(&name).await.ok().flatten().filter(|r| r.id == study_id);
             let mut state = slot.lock();
             match outcome {
                 Ok(Some(fitted)) => {
@@ -397,11 +407,12 @@ impl ModelCache {
             }
             // Decided under the slot lock, so a caller that saw newer data either finds
             // this loop still running or starts its own.
-            let current = self.store.study(&name).ok().flatten().filter(|r| r.id == study_id);
             let behind = match (&current, &state.fitted, &state.failure) {
                 (None, ..) => false,
                 (Some(_), _, Some(_)) => false,
-                (Some(record), Some(fitted), None) => fitted.data_version < record.data_version,
+                (Some(record), Some(fitted), None) => {
+                    fitted.data_version < record.data_version.max(state.wanted)
+                }
                 (Some(_), None, None) => true,
             };
             if !behind {
@@ -424,7 +435,7 @@ impl ModelCache {
         study_id: u64,
         name: &str,
     ) -> Result<Option<CachedModel>, (u64, ServiceError)> {
-        let record = match self.store.study(name) {
+        let record = match self.store.study(name).await {
             Ok(Some(record)) if record.id == study_id => record,
             Ok(_) => return Ok(None),
             Err(err) => return Err((0, err.into())),
@@ -466,13 +477,11 @@ impl ModelCache {
         let fitted = CachedModel { data_version: version, model, trial_ids, fit_generation: 0 };
         // The history of answers, one per fit, kept whether or not anyone asks (a few store
         // reads and a write; the incumbent is the fit's own, already computed or cached).
-        let (store, history) = (self.store.clone(), fitted.clone());
-        let recorded = self
-            .cpu
-            .run(move || crate::recommendation::record_fit(&store, &record, parts.maximize, &history))
-            .await;
-        if let Err(error) = recorded {
-            tracing::warn!(study = %name, %error, "the fit's recommendation was not recorded");
+        // The incumbent is computed once per model and kept: on the CPU pool, not the reactor
+        // (a SYNCHRONOUS fit has not prepared it).
+        let model = fitted.model.clone();
+        if self.cpu.run(move || model.recommend().map(drop)).await.is_ok() {
+            crate::recommendation::record_fit(&self.store, &record, parts.maximize, &fitted).await;
         }
         Ok(Some(fitted))
     }

@@ -8,7 +8,7 @@ use robopt_proto::v1 as pb;
 
 /// The recommendation `cached` (a model of `record`'s data) gives, in the objective's units
 /// and orientation, with the recommended trial's parameters.
-pub fn answer(
+pub async fn answer(
     store: &Store,
     record: &StudyRecord,
     maximize: bool,
@@ -26,7 +26,8 @@ pub fn answer(
         ))
     })?;
     let trial = store
-        .trial(record.id, trial_id)?
+        .trial(record.id, trial_id)
+        .await?
         .ok_or(ServiceError::TrialNotFound { study: name.to_string(), trial_id })?;
     let orient = |v: f64| if maximize { -v } else { v };
     Ok(pb::Recommendation {
@@ -42,13 +43,18 @@ pub fn answer(
 
 /// Appends the answer of a fit of `record` (read when the fit read its data) to the study's
 /// history. A failure is logged, never raised: the history must not cost a study its fit.
-pub fn record_fit(store: &Store, record: &StudyRecord, maximize: bool, fitted: &CachedModel) {
-    let snapshot = answer(store, record, maximize, fitted).map(|recommendation| pb::RecommendationSnapshot {
-        completed_trials: record.completed_count,
-        time: Some(prost_types::Timestamp::from(std::time::SystemTime::now())),
-        recommendation: Some(recommendation),
-    });
-    let recorded = snapshot.and_then(|s| Ok(store.record_recommendation(record, fitted.data_version, &s)?));
+pub async fn record_fit(store: &Store, record: &StudyRecord, maximize: bool, fitted: &CachedModel) {
+    let recorded = async {
+        let recommendation = answer(store, record, maximize, fitted).await?;
+        let snapshot = pb::RecommendationSnapshot {
+            completed_trials: record.completed_count,
+            time: Some(prost_types::Timestamp::from(std::time::SystemTime::now())),
+            recommendation: Some(recommendation),
+        };
+        store.record_recommendation(record, fitted.data_version, &snapshot).await?;
+        Ok::<_, ServiceError>(())
+    }
+    .await;
     if let Err(error) = recorded {
         tracing::warn!(study = %record.name, %error, "the fit's recommendation was not recorded");
     }

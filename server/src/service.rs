@@ -25,7 +25,7 @@
 //! the study persist it, so the stored state catches up at the next mutation.
 
 use crate::error::ServiceError;
-use crate::model_cache::{blocking, read_dataset, CachedModel, CpuPool, EngineParts, ModelCache};
+use crate::model_cache::{read_dataset, CachedModel, CpuPool, EngineParts, ModelCache};
 use crate::paging::{
     decode_numbered_page_token, decode_page_token, encode_page_token, page_size, state_filter,
 };
@@ -199,15 +199,16 @@ impl OptimizerService {
         studies.entry(study_id).or_default().clone()
     }
 
-    fn load(&self, name: &str) -> Result<StudyRecord, ServiceError> {
-        self.store.study(name)?.ok_or_else(|| ServiceError::StudyNotFound(name.to_string()))
+    async fn load(&self, name: &str) -> Result<StudyRecord, ServiceError> {
+        self.store.study(name).await?.ok_or_else(|| ServiceError::StudyNotFound(name.to_string()))
     }
 
     /// The study again after waiting for its lock: NOT_FOUND if it was deleted meanwhile,
     /// even if a study of the same name was created since (that one is another study).
-    fn reload(&self, name: &str, id: u64) -> Result<StudyRecord, ServiceError> {
+    async fn reload(&self, name: &str, id: u64) -> Result<StudyRecord, ServiceError> {
         self.store
-            .study(name)?
+            .study(name)
+            .await?
             .filter(|record| record.id == id)
             .ok_or_else(|| ServiceError::StudyNotFound(format!("{name} (deleted while this call waited)")))
     }
@@ -249,8 +250,8 @@ impl OptimizerService {
 
     /// The study's PENDING trials with lease expiry applied (expired ones come back STALE),
     /// from the pending index.
-    fn pending_trials(&self, study_id: u64, now: SystemTime) -> Result<Vec<pb::Trial>, ServiceError> {
-        let mut trials = self.store.pending_trials(study_id)?;
+    async fn pending_trials(&self, study_id: u64, now: SystemTime) -> Result<Vec<pb::Trial>, ServiceError> {
+        let mut trials = self.store.pending_trials(study_id).await?;
         trials.iter_mut().for_each(|trial| {
             expire(trial, now);
         });
@@ -263,7 +264,7 @@ impl OptimizerService {
         trials: &[pb::Trial],
         guard: tokio::sync::MutexGuard<'_, ()>,
     ) -> Result<(), ServiceError> {
-        self.store.commit(record, trials)?;
+        self.store.commit(record, trials).await?;
         drop(guard);
         self.store.flush().await?;
         Ok(())
@@ -283,11 +284,12 @@ impl OptimizerService {
             next_trial_id: 1,
             completed_count: 0,
             data_version: 0,
+            revision: 0,
         };
         // Refuse strategies the engine lacks now, not at the first Suggest.
         EngineParts::of(&record)?;
         let _guard = self.create_lock.lock().await;
-        if let Some(existing) = self.store.study(&record.name)? {
+        if let Some(existing) = self.store.study(&record.name).await? {
             return if existing.spec == record.spec {
                 // An identical retry: answer only once the first call's write is durable.
                 self.store.flush().await?;
@@ -296,22 +298,25 @@ impl OptimizerService {
                 Err(ServiceError::StudyConflict(record.name))
             };
         }
-        if self.store.study_count() >= self.limits.max_studies {
+        if self.store.study_count().await? >= self.limits.max_studies {
             return Err(ServiceError::ResourceExhausted(format!(
                 "the server holds its limit of {} studies; delete some first",
                 self.limits.max_studies
             )));
         }
-        let stored = self.store.insert_study(record)?;
+        let stored = self.store.insert_study(record).await?;
         self.store.flush().await?;
         tracing::info!(study = %stored.name, id = stored.id, "study created");
         Ok(Self::study_message(&stored))
     }
 
-    fn list_studies(&self, request: pb::ListStudiesRequest) -> Result<pb::ListStudiesResponse, ServiceError> {
+    async fn list_studies(
+        &self,
+        request: pb::ListStudiesRequest,
+    ) -> Result<pb::ListStudiesResponse, ServiceError> {
         let size = page_size(request.page_size, &self.limits)?;
         let after = decode_page_token(&request.page_token)?;
-        let mut records = self.store.studies_after(after.as_deref(), size + 1)?;
+        let mut records = self.store.studies_after(after.as_deref(), size + 1).await?;
         let next_page_token = if records.len() > size {
             records.truncate(size);
             records.last().map(|r| encode_page_token(&r.name)).unwrap_or_default()
@@ -325,11 +330,11 @@ impl OptimizerService {
     }
 
     async fn delete_study(&self, name: &str) -> Result<pb::DeleteStudyResponse, ServiceError> {
-        let record = self.load(name)?;
+        let record = self.load(name).await?;
         let state = self.state(record.id);
         let _guard = state.mutation.lock().await;
-        let record = self.reload(name, record.id)?;
-        let deleted_trials = self.store.delete_study(&record)?;
+        let record = self.reload(name, record.id).await?;
+        let deleted_trials = self.store.delete_study(&record).await?;
         self.store.flush().await?;
         self.studies.lock().unwrap_or_else(|p| p.into_inner()).remove(&record.id);
         self.models.forget(record.id);
@@ -351,13 +356,13 @@ impl OptimizerService {
             )));
         }
         let count = request.count as usize;
-        let record = self.load(&request.study)?;
+        let record = self.load(&request.study).await?;
         let parts = EngineParts::of(&record)?;
         let lease = lease(&record);
         let state = self.state(record.id);
 
         // Affinity first: a worker that still holds trials gets them back without a model.
-        let fitted = if self.holds_enough(&record, &request.worker_id, count)? {
+        let fitted = if self.holds_enough(&record, &request.worker_id, count).await? {
             None
         } else {
             Some(self.suggest_model(&record, &parts).await?)
@@ -368,11 +373,11 @@ impl OptimizerService {
         };
 
         let guard = state.mutation.lock().await;
-        let mut record = self.reload(&request.study, record.id)?;
+        let mut record = self.reload(&request.study, record.id).await?;
         // Only PENDING trials can expire, be leased again or repel a proposal: the pending
         // index holds them, so this reads a handful of trials, not the whole study.
         let now = SystemTime::now();
-        let mut trials = self.store.pending_trials(record.id)?;
+        let mut trials = self.store.pending_trials(record.id).await?;
         let trials::Renewal { mut leased, mut changed } =
             trials::expire_and_renew(&mut trials, &request.worker_id, count, now, lease);
         let need = count - leased.len();
@@ -455,14 +460,15 @@ impl OptimizerService {
     /// Whether `worker_id` already holds at least `count` unexpired PENDING trials. A read of
     /// the pending index: as many trials as are leased out (about one per worker), whatever
     /// the study's length, so it runs in place rather than on the blocking pool.
-    fn holds_enough(
+    async fn holds_enough(
         &self,
         record: &StudyRecord,
         worker_id: &str,
         count: usize,
     ) -> Result<bool, ServiceError> {
         let held = self
-            .pending_trials(record.id, SystemTime::now())?
+            .pending_trials(record.id, SystemTime::now())
+            .await?
             .iter()
             .filter(|trial| trial.state == pb::TrialState::Pending as i32 && trial.worker_id == worker_id)
             .count();
@@ -486,7 +492,7 @@ impl OptimizerService {
             return Ok(None);
         }
         let cached = self.condition(cached.clone(), record, parts).await?;
-        let trials = self.pending_trials(record.id, SystemTime::now())?;
+        let trials = self.pending_trials(record.id, SystemTime::now()).await?;
         let pending = pending_points(&parts.space, &trials);
         let salt = state.proposals.fetch_add(1, Ordering::Relaxed) + 1;
         let (model, seed) = (cached.model, parts.seed);
@@ -502,11 +508,11 @@ impl OptimizerService {
     }
 
     async fn heartbeat(&self, request: pb::HeartbeatRequest) -> Result<pb::Trial, ServiceError> {
-        let record = self.load(&request.study)?;
+        let record = self.load(&request.study).await?;
         let state = self.state(record.id);
         let guard = state.mutation.lock().await;
-        let record = self.reload(&request.study, record.id)?;
-        let trial = self.store.trial(record.id, request.trial_id)?.ok_or_else(|| {
+        let record = self.reload(&request.study, record.id).await?;
+        let trial = self.store.trial(record.id, request.trial_id).await?.ok_or_else(|| {
             ServiceError::TrialNotFound { study: record.name.clone(), trial_id: request.trial_id }
         })?;
         match trials::heartbeat(&trial, &request.worker_id, SystemTime::now(), lease(&record))? {
@@ -542,13 +548,13 @@ impl OptimizerService {
             }
         }
         check_metadata(&request.metadata)?;
-        let record = self.load(&request.study)?;
+        let record = self.load(&request.study).await?;
         let space = EngineParts::of(&record)?.space;
         check_executed(&space, &request.executed_parameters, "executed_parameters")?;
         let state = self.state(record.id);
         let guard = state.mutation.lock().await;
-        let mut record = self.reload(&request.study, record.id)?;
-        let trial = self.store.trial(record.id, request.trial_id)?.ok_or_else(|| {
+        let mut record = self.reload(&request.study, record.id).await?;
+        let trial = self.store.trial(record.id, request.trial_id).await?.ok_or_else(|| {
             ServiceError::TrialNotFound { study: record.name.clone(), trial_id: request.trial_id }
         })?;
         let effect = trials::report(
@@ -579,7 +585,7 @@ impl OptimizerService {
     }
 
     async fn add_trials(&self, request: pb::AddTrialsRequest) -> Result<Vec<pb::Trial>, ServiceError> {
-        let record = self.load(&request.study)?;
+        let record = self.load(&request.study).await?;
         let space = EngineParts::of(&record)?.space;
         let mut points = Vec::with_capacity(request.trials.len());
         for (idx, trial) in request.trials.iter().enumerate() {
@@ -603,7 +609,7 @@ impl OptimizerService {
         }
         let state = self.state(record.id);
         let guard = state.mutation.lock().await;
-        let mut record = self.reload(&request.study, record.id)?;
+        let mut record = self.reload(&request.study, record.id).await?;
         if record.trial_count() + request.trials.len() as u64 > self.limits.max_trials_per_study {
             return Err(ServiceError::ResourceExhausted(format!(
                 "adding {} trials would exceed the limit of {} per study",
@@ -642,35 +648,41 @@ impl OptimizerService {
         &self,
         request: pb::ListTrialsRequest,
     ) -> Result<pb::ListTrialsResponse, ServiceError> {
-        let record = self.load(&request.study)?;
+        let record = self.load(&request.study).await?;
         let size = page_size(request.page_size, &self.limits)?;
         let wanted = state_filter(&request.states)?;
         let from_id = decode_numbered_page_token(&request.page_token, 1)?;
-        let store = self.store.clone();
-        blocking(move || {
-            let now = SystemTime::now();
-            let mut trials = Vec::with_capacity(size.min(1024));
-            let mut next_page_token = String::new();
-            store.trials_from(record.id, from_id, |mut trial| {
+        let now = SystemTime::now();
+        let mut trials = Vec::with_capacity(size.min(1024));
+        let mut next_page_token = String::new();
+        // Read in chunks: a state filter may pass over many trials before a page is full.
+        let chunk = (size + 1).clamp(64, 1024);
+        let mut from = from_id;
+        'scan: loop {
+            let batch = self.store.trials_from(record.id, from, chunk).await?;
+            let exhausted = batch.len() < chunk;
+            for mut trial in batch {
+                from = trial.id.saturating_add(1);
                 expire(&mut trial, now);
                 if !wanted.admits(trial.state) {
-                    return true;
+                    continue;
                 }
                 if trials.len() == size {
                     next_page_token = encode_page_token(&trial.id.to_string());
-                    return false;
+                    break 'scan;
                 }
                 trials.push(trial);
-                true
-            })?;
-            Ok(pb::ListTrialsResponse { trials, next_page_token })
-        })
-        .await
+            }
+            if exhausted {
+                break;
+            }
+        }
+        Ok(pb::ListTrialsResponse { trials, next_page_token })
     }
 
-    fn get_trial(&self, request: pb::GetTrialRequest) -> Result<pb::Trial, ServiceError> {
-        let record = self.load(&request.study)?;
-        let mut trial = self.store.trial(record.id, request.trial_id)?.ok_or_else(|| {
+    async fn get_trial(&self, request: pb::GetTrialRequest) -> Result<pb::Trial, ServiceError> {
+        let record = self.load(&request.study).await?;
+        let mut trial = self.store.trial(record.id, request.trial_id).await?.ok_or_else(|| {
             ServiceError::TrialNotFound { study: record.name.clone(), trial_id: request.trial_id }
         })?;
         expire(&mut trial, SystemTime::now());
@@ -678,7 +690,7 @@ impl OptimizerService {
     }
 
     async fn recommendation(&self, name: &str) -> Result<pb::Recommendation, ServiceError> {
-        let record = self.load(name)?;
+        let record = self.load(name).await?;
         if record.completed_count == 0 {
             return Err(ServiceError::FailedPrecondition(format!(
                 "study {name:?} has no completed trials yet; report some first"
@@ -687,31 +699,24 @@ impl OptimizerService {
         let parts = EngineParts::of(&record)?;
         let maximize = parts.maximize;
         let cached = self.models.fitted_model(&record, &parts).await?;
-        crate::recommendation::answer(&self.store, &record, maximize, &cached)
+        crate::recommendation::answer(&self.store, &record, maximize, &cached).await
     }
 
     async fn list_recommendations(
         &self,
         request: pb::ListRecommendationsRequest,
     ) -> Result<pb::ListRecommendationsResponse, ServiceError> {
-        let record = self.load(&request.study)?;
+        let record = self.load(&request.study).await?;
         let size = page_size(request.page_size, &self.limits)?;
         let from_version = decode_numbered_page_token(&request.page_token, 0)?;
-        let store = self.store.clone();
-        blocking(move || {
-            let mut snapshots = Vec::with_capacity(size.min(1024));
-            let mut next_page_token = String::new();
-            store.recommendations_from(record.id, from_version, |version, snapshot| {
-                if snapshots.len() == size {
-                    next_page_token = encode_page_token(&version.to_string());
-                    return false;
-                }
-                snapshots.push(snapshot);
-                true
-            })?;
-            Ok(pb::ListRecommendationsResponse { snapshots, next_page_token })
-        })
-        .await
+        let mut page = self.store.recommendations_from(record.id, from_version, size + 1).await?;
+        let next_page_token = match page.get(size) {
+            Some((version, _)) => encode_page_token(&version.to_string()),
+            None => String::new(),
+        };
+        page.truncate(size);
+        let snapshots = page.into_iter().map(|(_, snapshot)| snapshot).collect();
+        Ok(pb::ListRecommendationsResponse { snapshots, next_page_token })
     }
 }
 
@@ -730,7 +735,7 @@ impl pb::optimizer_server::Optimizer for OptimizerService {
 
     #[tracing::instrument(skip_all, fields(study = %request.get_ref().name))]
     async fn get_study(&self, request: Request<pb::GetStudyRequest>) -> RpcResult<pb::Study> {
-        reply(self.load(&request.get_ref().name).map(|r| Self::study_message(&r)))
+        reply(self.load(&request.get_ref().name).await.map(|r| Self::study_message(&r)))
     }
 
     #[tracing::instrument(skip_all)]
@@ -738,7 +743,7 @@ impl pb::optimizer_server::Optimizer for OptimizerService {
         &self,
         request: Request<pb::ListStudiesRequest>,
     ) -> RpcResult<pb::ListStudiesResponse> {
-        reply(OptimizerService::list_studies(self, request.into_inner()))
+        reply(OptimizerService::list_studies(self, request.into_inner()).await)
     }
 
     #[tracing::instrument(skip_all, fields(study = %request.get_ref().name))]
@@ -787,7 +792,7 @@ impl pb::optimizer_server::Optimizer for OptimizerService {
 
     #[tracing::instrument(skip_all, fields(study = %request.get_ref().study, trial = request.get_ref().trial_id))]
     async fn get_trial(&self, request: Request<pb::GetTrialRequest>) -> RpcResult<pb::Trial> {
-        reply(OptimizerService::get_trial(self, request.into_inner()))
+        reply(OptimizerService::get_trial(self, request.into_inner()).await)
     }
 
     #[tracing::instrument(skip_all, fields(study = %request.get_ref().study))]
@@ -840,7 +845,7 @@ mod tests {
         let service = OptimizerService::new(Store::open(dir.path()).expect("store"), Limits::default(), 2);
         let create = |spec| service.create_study(pb::CreateStudyRequest { spec: Some(spec) });
         create(spec("race", &["x"])).await.expect("create the old study");
-        let old = service.load("race").expect("old record");
+        let old = service.load("race").await.expect("old record");
         // Hold the old study's lock, as a long write would, while Suggests queue behind it.
         let state = service.state(old.id);
         let guard = state.mutation.lock().await;
@@ -856,7 +861,7 @@ mod tests {
             .collect();
         tokio::time::sleep(Duration::from_millis(50)).await;
         // Delete as DeleteStudy does (it would wait for the lock we hold), then re-create.
-        service.store.delete_study(&old).expect("delete");
+        service.store.delete_study(&old).await.expect("delete");
         service.studies.lock().unwrap_or_else(|p| p.into_inner()).remove(&old.id);
         create(spec("race", &["a", "b"])).await.expect("create the new study");
         drop(guard);
@@ -866,9 +871,9 @@ mod tests {
                 Err(status) => assert_eq!(status.code(), tonic::Code::NotFound, "{status:?}"),
             }
         }
-        let new = service.load("race").expect("new record");
+        let new = service.load("race").await.expect("new record");
         assert_ne!(new.id, old.id);
-        for trial in service.store.trials(new.id).expect("trials") {
+        for trial in service.store.trials(new.id).await.expect("trials") {
             let mut names: Vec<&str> = trial.parameters.keys().map(String::as_str).collect();
             names.sort_unstable();
             assert_eq!(names, ["a", "b"], "the new study holds only its own kind of trial");
