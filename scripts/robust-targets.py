@@ -5,11 +5,13 @@ at 100 evaluations, paired by repetition (mean difference ± 95% half-width, Stu
 the mean g of `robust` against its target.
 
     scripts/robust-targets.py            # markdown table from docs/results/*/runs
+    scripts/robust-targets.py docs/results/slice-brackets   # `robust` runs from there instead
 """
 import json
 import math
 import pathlib
 import statistics
+import sys
 
 root = pathlib.Path(__file__).resolve().parent.parent / "docs" / "results"
 # (directory, target on robust's mean g: (comparison, threshold), extra check)
@@ -28,9 +30,13 @@ T95 = {n: t for n, t in zip(range(1, 31), [12.706, 4.303, 3.182, 2.776, 2.571, 2
                                             2.048, 2.045, 2.042])}
 
 
-def final_g(directory, method):
+# Where the `robust` runs come from (the baselines always come from docs/results).
+robust_root = pathlib.Path(sys.argv[1]).resolve() if len(sys.argv) > 1 else root
+
+
+def final_g(directory, method, base=None):
     runs = {}
-    for path in (root / directory / "runs").glob(f"{method}-rep*.json"):
+    for path in ((base or root) / directory / "runs").glob(f"{method}-rep*.json"):
         run = json.loads(path.read_text())
         runs[run["rep"]] = run["checkpoints"][-1]["g"]
     return runs
@@ -52,7 +58,8 @@ print("|---|---|---|---|---|---|---|---|---|---|")
 for directory, (op, threshold) in SETTINGS:
     settings = json.loads((root / directory / "experiment.json").read_text())
     sign = 1.0 if settings["goal"] == "maximize" else -1.0
-    robust, bo, paper = (final_g(directory, m) for m in ("robust", "bo", "ubo-boltz"))
+    robust = final_g(directory, "robust", robust_root)
+    bo, paper = (final_g(directory, m) for m in ("bo", "ubo-boltz"))
     if not robust:
         continue
     mean = statistics.fmean(robust.values())
