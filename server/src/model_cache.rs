@@ -480,8 +480,9 @@ impl ModelCache {
         // The incumbent is computed once per model and kept: on the CPU pool, not the reactor
         // (a SYNCHRONOUS fit has not prepared it).
         let model = fitted.model.clone();
-        if self.cpu.run(move || model.recommend().map(drop)).await.is_ok() {
-            crate::recommendation::record_fit(&self.store, &record, parts.maximize, &fitted).await;
+        match self.cpu.run(move || model.recommend().map(drop)).await {
+            Ok(_) => crate::recommendation::record_fit(&self.store, &record, parts.maximize, &fitted).await,
+            Err(error) => tracing::warn!(study = %name, %error, "the fit's recommendation was not recorded"),
         }
         Ok(Some(fitted))
     }
