@@ -83,6 +83,12 @@ impl From<ServiceError> for Status {
             // A lost compare-and-set: nothing was written, and the same call again reads the
             // new state (ABORTED is gRPC's code for a concurrency conflict to retry).
             ServiceError::Storage(StoreError::Conflict { .. }) => Status::aborted(message),
+            // The database is down or out of connections: nothing was acknowledged, and the
+            // same call succeeds once it is back (UNAVAILABLE is what clients retry).
+            ServiceError::Storage(StoreError::Database(detail)) => {
+                tracing::warn!(%detail, "database unavailable");
+                Status::unavailable(format!("database unavailable, retry: {detail}"))
+            }
             ServiceError::Storage(err) => {
                 tracing::error!(error = %err, "storage failure");
                 Status::internal("storage error; see the server log")
@@ -118,6 +124,7 @@ mod tests {
             (ServiceError::ResourceExhausted("limit".into()), tonic::Code::ResourceExhausted),
             (ServiceError::ShuttingDown, tonic::Code::Unavailable),
             (ServiceError::from(StoreError::Conflict { study: "s".into() }), tonic::Code::Aborted),
+            (ServiceError::from(StoreError::Database("connection refused".into())), tonic::Code::Unavailable),
             (ServiceError::from(StoreError::Flush("disk full".into())), tonic::Code::Internal),
             (ServiceError::Internal("bug".into()), tonic::Code::Internal),
             (ServiceError::from(EngineError::Numerical("nan".into())), tonic::Code::Internal),

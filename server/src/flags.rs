@@ -18,9 +18,17 @@ pub struct ServerFlags {
     /// Address to listen on. Binds loopback unless told otherwise; port 0 picks a free port.
     #[arg(long, env = "ROBOPT_LISTEN", default_value = "127.0.0.1:50051")]
     pub listen: SocketAddr,
-    /// Directory of the sled database (created if missing).
+    /// Directory of the sled database (created if missing). Ignored with --database.
     #[arg(long, env = "ROBOPT_DATA_DIR", default_value = "./robopt-data")]
     pub data_dir: PathBuf,
+    /// Keep studies in this PostgreSQL database instead of --data-dir
+    /// (`postgres://user:password@host:port/db`), so several replicas can share them; the
+    /// schema is created or migrated on start. See docs/deployment.md.
+    #[arg(long, env = "ROBOPT_DATABASE")]
+    pub database: Option<String>,
+    /// Most connections to --database this server opens at once.
+    #[arg(long, env = "ROBOPT_DATABASE_CONNECTIONS", default_value_t = 16)]
+    pub database_connections: usize,
     /// File holding the bearer token clients must send; no auth if omitted.
     #[arg(long, env = "ROBOPT_AUTH_TOKEN_FILE")]
     pub auth_token_file: Option<PathBuf>,
@@ -124,8 +132,14 @@ impl ServerFlags {
     /// a bad file or directory fails before any port is announced.
     pub async fn open(&self) -> anyhow::Result<Opened> {
         let config = self.config()?;
-        let store = Store::open(&self.data_dir)
-            .with_context(|| format!("opening the store in --data-dir {}", self.data_dir.display()))?;
+        let store = match &self.database {
+            Some(url) => Store::open_postgres(url, self.database_connections)
+                .await
+                // The URL may hold a password: name the flag, not its value.
+                .context("opening the PostgreSQL store given by --database")?,
+            None => Store::open(&self.data_dir)
+                .with_context(|| format!("opening the store in --data-dir {}", self.data_dir.display()))?,
+        };
         let listener = TcpListener::bind(self.listen)
             .await
             .with_context(|| format!("binding --listen {}", self.listen))?;

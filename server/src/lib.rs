@@ -1,5 +1,5 @@
 //! The robopt server: serves `robopt.v1.Optimizer` over gRPC, with server reflection and
-//! gRPC health, on top of a sled store.
+//! gRPC health, on top of a store: sled in one process, or PostgreSQL shared by replicas.
 //!
 //! The public surface is small: [`flags`] (the binary's flags, and what they open), [`serve`]
 //! with its [`ServerConfig`] and [`Endpoints`], and [`Store`] and [`Limits`]. Everything else
@@ -7,7 +7,9 @@
 //!
 //! # Layout
 //! - [`flags`]: `robopt-server`'s flags and environment variables → config, store, listeners.
-//! - [`store`]: the durable sled store (studies, trials, schema version).
+//! - [`store`]: the durable store (studies, trials, schema version): sled by default,
+//!   PostgreSQL with `--database`, behind one async interface with a compare-and-set commit.
+//! - [`testing`]: fresh PostgreSQL databases for the tests (`ROBOPT_TEST_POSTGRES`).
 //! - [`group_commit`]: one fsync for every write acknowledged meanwhile, across studies.
 //! - [`health`]: gRPC health that turns NOT_SERVING while the store cannot flush.
 //! - [`spec`]: validation of study specs at the edge, and their engine view.
@@ -26,7 +28,7 @@
 //! - [`serve`]: opens the store and wires the service, auth, limits, reflection and health
 //!   into a tonic server, runs it until a shutdown signal, then flushes the store.
 //!
-//! **Architecture invariant:** only this crate touches sled; the engine is called with owned
+//! **Architecture invariant:** only this crate touches sled and PostgreSQL; the engine is called with owned
 //! snapshots on a bounded CPU pool.
 
 mod dashboard;
@@ -44,6 +46,7 @@ mod recommendation;
 mod service;
 mod spec;
 mod store;
+pub mod testing;
 mod trials;
 
 pub use service::Limits;

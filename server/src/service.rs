@@ -31,7 +31,7 @@ use crate::paging::{
 };
 use crate::points::{pending_points, sorted, trial_values, user_point};
 use crate::spec;
-use crate::store::{Store, StudyRecord};
+use crate::store::{Store, StoreError, StudyRecord};
 use crate::trials::{self, expire, timestamp, HeartbeatEffect, ReportEffect};
 use robopt_engine::rng::{stage_rng, Stage};
 use robopt_engine::space::{SearchSpace, UnitPoint};
@@ -368,7 +368,9 @@ impl OptimizerService {
             Some(self.suggest_model(&record, &parts).await?)
         };
         let drawn = match &fitted {
-            Some(cached) => self.draw_unlocked(&record, &parts, &state, cached, count).await?,
+            Some(cached) => {
+                self.draw_unlocked(&record, &parts, &state, cached, count, &request.worker_id).await?
+            }
             None => None,
         };
 
@@ -486,6 +488,7 @@ impl OptimizerService {
         state: &StudyState,
         cached: &CachedModel,
         count: usize,
+        worker_id: &str,
     ) -> Result<Option<Vec<UnitPoint>>, ServiceError> {
         let next_trial_index = record.trial_count();
         if parts.synchronous || !cached.model.independent_proposals(next_trial_index) {
@@ -494,7 +497,10 @@ impl OptimizerService {
         let cached = self.condition(cached.clone(), record, parts).await?;
         let trials = self.pending_trials(record.id, SystemTime::now()).await?;
         let pending = pending_points(&parts.space, &trials);
-        let salt = state.proposals.fetch_add(1, Ordering::Relaxed) + 1;
+        // The worker's name is in the salt too: replicas sharing a database count their draws
+        // separately, and two of them drawing for two workers at the same trial count must
+        // not propose the same point.
+        let salt = worker_salt(worker_id).wrapping_add(state.proposals.fetch_add(1, Ordering::Relaxed) + 1);
         let (model, seed) = (cached.model, parts.seed);
         let points = self
             .cpu
@@ -722,6 +728,50 @@ impl OptimizerService {
 
 type RpcResult<T> = Result<Response<T>, Status>;
 
+/// A stable 64-bit FNV-1a hash of a worker's name (the same in every process and build), so
+/// unlocked draws stay reproducible for a given worker.
+fn worker_salt(worker_id: &str) -> u64 {
+    worker_id.bytes().fold(0xcbf2_9ce4_8422_2325, |hash, byte| {
+        (hash ^ u64::from(byte)).wrapping_mul(0x0000_0100_0000_01b3)
+    })
+}
+
+/// Attempts a mutation gets before a lost compare-and-set reaches the client as ABORTED.
+const CONFLICT_ATTEMPTS: u32 = 12;
+
+/// Runs a mutating call again while it loses the store's compare-and-set
+/// ([`StoreError::Conflict`]): another writer — a replica on the same database, or a
+/// deletion — committed the study between this call's read and its write. A conflict wrote
+/// nothing, so running the whole call again, on the new state, is safe; a short random
+/// pause, growing with each attempt, keeps two replicas from colliding in step.
+async fn retry_conflicts<T, F, Fut>(mut call: F) -> Result<T, ServiceError>
+where
+    F: FnMut() -> Fut,
+    Fut: std::future::Future<Output = Result<T, ServiceError>>,
+{
+    let mut attempt = 1;
+    loop {
+        match call().await {
+            Err(ServiceError::Storage(StoreError::Conflict { .. })) if attempt < CONFLICT_ATTEMPTS => {
+                let ceiling_us = 500u64 << attempt.min(7);
+                tokio::time::sleep(Duration::from_micros(jitter(ceiling_us))).await;
+                attempt += 1;
+            }
+            outcome => return outcome,
+        }
+    }
+}
+
+/// A uniform-ish pause in `[0, ceiling)` microseconds, from the process's random hasher
+/// keys and the clock: no RNG crate needed for a backoff.
+fn jitter(ceiling: u64) -> u64 {
+    use std::hash::{BuildHasher, Hasher};
+    let mut hasher = std::collections::hash_map::RandomState::new().build_hasher();
+    hasher
+        .write_u128(SystemTime::now().duration_since(SystemTime::UNIX_EPOCH).unwrap_or_default().as_nanos());
+    hasher.finish() % ceiling.max(1)
+}
+
 fn reply<T>(result: Result<T, ServiceError>) -> RpcResult<T> {
     result.map(Response::new).map_err(Status::from)
 }
@@ -730,7 +780,7 @@ fn reply<T>(result: Result<T, ServiceError>) -> RpcResult<T> {
 impl pb::optimizer_server::Optimizer for OptimizerService {
     #[tracing::instrument(skip_all, fields(study = request.get_ref().spec.as_ref().map(|s| s.name.as_str()).unwrap_or("")))]
     async fn create_study(&self, request: Request<pb::CreateStudyRequest>) -> RpcResult<pb::Study> {
-        reply(OptimizerService::create_study(self, request.into_inner()).await)
+        reply(retry_conflicts(|| OptimizerService::create_study(self, request.get_ref().clone())).await)
     }
 
     #[tracing::instrument(skip_all, fields(study = %request.get_ref().name))]
@@ -757,7 +807,7 @@ impl pb::optimizer_server::Optimizer for OptimizerService {
     #[tracing::instrument(skip_all, fields(study = %request.get_ref().study, worker = %request.get_ref().worker_id, count = request.get_ref().count))]
     async fn suggest(&self, request: Request<pb::SuggestRequest>) -> RpcResult<pb::SuggestResponse> {
         reply(
-            OptimizerService::suggest(self, request.into_inner())
+            retry_conflicts(|| OptimizerService::suggest(self, request.get_ref().clone()))
                 .await
                 .map(|trials| pb::SuggestResponse { trials }),
         )
@@ -765,18 +815,18 @@ impl pb::optimizer_server::Optimizer for OptimizerService {
 
     #[tracing::instrument(skip_all, fields(study = %request.get_ref().study, trial = request.get_ref().trial_id))]
     async fn heartbeat(&self, request: Request<pb::HeartbeatRequest>) -> RpcResult<pb::Trial> {
-        reply(OptimizerService::heartbeat(self, request.into_inner()).await)
+        reply(retry_conflicts(|| OptimizerService::heartbeat(self, request.get_ref().clone())).await)
     }
 
     #[tracing::instrument(skip_all, fields(study = %request.get_ref().study, trial = request.get_ref().trial_id))]
     async fn report(&self, request: Request<pb::ReportRequest>) -> RpcResult<pb::Trial> {
-        reply(OptimizerService::report(self, request.into_inner()).await)
+        reply(retry_conflicts(|| OptimizerService::report(self, request.get_ref().clone())).await)
     }
 
     #[tracing::instrument(skip_all, fields(study = %request.get_ref().study, n = request.get_ref().trials.len()))]
     async fn add_trials(&self, request: Request<pb::AddTrialsRequest>) -> RpcResult<pb::AddTrialsResponse> {
         reply(
-            OptimizerService::add_trials(self, request.into_inner())
+            retry_conflicts(|| OptimizerService::add_trials(self, request.get_ref().clone()))
                 .await
                 .map(|trials| pb::AddTrialsResponse { trials }),
         )

@@ -1,9 +1,12 @@
 //! The durable store: studies, trials and recommendation histories.
 //!
-//! [`Store`] is what the service calls; its backend does the storing. Today that is
-//! [`SledStore`]: sled in the server's own data directory, one process (docs/design.md §2).
-//! The interface is the contract any backend must keep, so that a shared database can join
-//! without touching the service:
+//! [`Store`] is what the service calls; its backend does the storing:
+//! - [`SledStore`], the default: sled in the server's own data directory, one process
+//!   (docs/design.md §2);
+//! - [`PgStore`]: PostgreSQL (`--database`), shared by any number of server replicas
+//!   (docs/deployment.md).
+//!
+//! The interface is the contract both keep, so the service is the same over either:
 //! - every method is async: a networked backend waits on I/O, sled runs its scans on the
 //!   blocking pool so they never stall the reactor;
 //! - a write is durable once [`Store::flush`] returns (sled: group commit; a backend whose
@@ -14,9 +17,11 @@
 //! - trial ids are dense per study because only a commit that read the latest revision can
 //!   hand out `next_trial_id`.
 
+mod pg_store;
 mod sled_store;
 
-pub use sled_store::{SledStore, SCHEMA_VERSION};
+pub use pg_store::PgStore;
+pub use sled_store::SledStore;
 
 use robopt_proto::v1 as pb;
 use std::path::Path;
@@ -88,8 +93,8 @@ pub enum StoreError {
         /// The decode error.
         source: prost::DecodeError,
     },
-    /// The data directory was written by a newer robopt.
-    #[error("data directory has schema version {found}, newer than this server's {SCHEMA_VERSION}; upgrade robopt-server or use another --data-dir")]
+    /// The data directory or database was written by a newer robopt.
+    #[error("the store has schema version {found}, newer than this server's; upgrade robopt-server or use another --data-dir or --database")]
     NewerSchema {
         /// The version on disk.
         found: u32,
@@ -107,6 +112,10 @@ pub enum StoreError {
     /// A blocking storage task did not finish (the runtime is shutting down).
     #[error("storage task failed: {0}")]
     Task(String),
+    /// PostgreSQL failed or could not be reached: transient as a rule (a restart, a
+    /// failover, a full pool), so the call is worth retrying.
+    #[error("database error: {0}")]
+    Database(String),
 }
 
 /// Where the service's data lives. Cheap to clone (handles share one database).
@@ -114,6 +123,8 @@ pub enum StoreError {
 pub enum Store {
     /// sled in a local data directory.
     Sled(SledStore),
+    /// A PostgreSQL database, possibly shared with other replicas.
+    Postgres(PgStore),
 }
 
 /// Runs a sled call that scans or deletes on the blocking pool, off the async reactor.
@@ -133,6 +144,12 @@ impl Store {
         SledStore::open(dir).map(Self::Sled)
     }
 
+    /// Connects to the PostgreSQL database at `url` with a pool of at most `connections`,
+    /// migrating its schema, refusing a newer one.
+    pub async fn open_postgres(url: &str, connections: usize) -> Result<Self, StoreError> {
+        PgStore::open(url, connections).await.map(Self::Postgres)
+    }
+
     /// The sled store with its flushes run by `flush`: lets tests inject storage faults.
     #[cfg(test)]
     pub(crate) fn open_with_flush(
@@ -146,6 +163,7 @@ impl Store {
     pub async fn flush(&self) -> Result<(), StoreError> {
         match self {
             Self::Sled(store) => store.flush().await,
+            Self::Postgres(store) => store.flush().await,
         }
     }
 
@@ -154,6 +172,7 @@ impl Store {
     pub async fn probe(&self) -> Result<(), StoreError> {
         match self {
             Self::Sled(store) => store.probe().await,
+            Self::Postgres(store) => store.probe().await,
         }
     }
 
@@ -162,6 +181,7 @@ impl Store {
     pub fn flush_failures(&self) -> tokio::sync::watch::Receiver<Option<String>> {
         match self {
             Self::Sled(store) => store.flush_failures(),
+            Self::Postgres(store) => store.flush_failures(),
         }
     }
 
@@ -169,6 +189,7 @@ impl Store {
     pub async fn study(&self, name: &str) -> Result<Option<StudyRecord>, StoreError> {
         match self {
             Self::Sled(store) => store.study(name),
+            Self::Postgres(store) => store.study(name).await,
         }
     }
 
@@ -176,6 +197,7 @@ impl Store {
     pub async fn study_count(&self) -> Result<usize, StoreError> {
         match self {
             Self::Sled(store) => Ok(store.study_count()),
+            Self::Postgres(store) => store.study_count().await,
         }
     }
 
@@ -183,6 +205,7 @@ impl Store {
     pub async fn pending_count(&self) -> Result<usize, StoreError> {
         match self {
             Self::Sled(store) => Ok(store.pending_count()),
+            Self::Postgres(store) => store.pending_count().await,
         }
     }
 
@@ -190,6 +213,7 @@ impl Store {
     pub async fn size_on_disk(&self) -> Result<u64, StoreError> {
         match self {
             Self::Sled(store) => store.size_on_disk(),
+            Self::Postgres(store) => store.size_on_disk().await,
         }
     }
 
@@ -204,6 +228,7 @@ impl Store {
                 let after = after.map(str::to_owned);
                 off_reactor(store, move |s| s.studies_after(after.as_deref(), limit)).await
             }
+            Self::Postgres(store) => store.studies_after(after, limit).await,
         }
     }
 
@@ -212,6 +237,7 @@ impl Store {
     pub async fn insert_study(&self, record: StudyRecord) -> Result<StudyRecord, StoreError> {
         match self {
             Self::Sled(store) => store.insert_study(record),
+            Self::Postgres(store) => store.insert_study(record).await,
         }
     }
 
@@ -221,6 +247,7 @@ impl Store {
     pub async fn commit(&self, study: &StudyRecord, trials: &[pb::Trial]) -> Result<(), StoreError> {
         match self {
             Self::Sled(store) => store.commit(study, trials),
+            Self::Postgres(store) => store.commit(study, trials).await,
         }
     }
 
@@ -228,6 +255,7 @@ impl Store {
     pub async fn pending_trials(&self, study_id: u64) -> Result<Vec<pb::Trial>, StoreError> {
         match self {
             Self::Sled(store) => store.pending_trials(study_id),
+            Self::Postgres(store) => store.pending_trials(study_id).await,
         }
     }
 
@@ -235,6 +263,7 @@ impl Store {
     pub async fn trials(&self, study_id: u64) -> Result<Vec<pb::Trial>, StoreError> {
         match self {
             Self::Sled(store) => off_reactor(store, move |s| s.trials(study_id)).await,
+            Self::Postgres(store) => store.trials(study_id).await,
         }
     }
 
@@ -247,6 +276,7 @@ impl Store {
     ) -> Result<Vec<pb::Trial>, StoreError> {
         match self {
             Self::Sled(store) => off_reactor(store, move |s| s.trials_from(study_id, from_id, limit)).await,
+            Self::Postgres(store) => store.trials_from(study_id, from_id, limit).await,
         }
     }
 
@@ -254,6 +284,7 @@ impl Store {
     pub async fn trial(&self, study_id: u64, trial_id: u64) -> Result<Option<pb::Trial>, StoreError> {
         match self {
             Self::Sled(store) => store.trial(study_id, trial_id),
+            Self::Postgres(store) => store.trial(study_id, trial_id).await,
         }
     }
 
@@ -265,6 +296,7 @@ impl Store {
                 let study = study.clone();
                 off_reactor(store, move |s| s.delete_study(&study)).await
             }
+            Self::Postgres(store) => store.delete_study(study).await,
         }
     }
 
@@ -279,6 +311,7 @@ impl Store {
     ) -> Result<(), StoreError> {
         match self {
             Self::Sled(store) => store.record_recommendation(study, data_version, snapshot),
+            Self::Postgres(store) => store.record_recommendation(study, data_version, snapshot).await,
         }
     }
 
@@ -294,6 +327,208 @@ impl Store {
             Self::Sled(store) => {
                 off_reactor(store, move |s| s.recommendations_from(study_id, from_version, limit)).await
             }
+            Self::Postgres(store) => store.recommendations_from(study_id, from_version, limit).await,
         }
+    }
+}
+
+/// The contract every backend keeps, run against each: sled always, PostgreSQL when
+/// `ROBOPT_TEST_POSTGRES` names a server (see [`crate::testing`]).
+#[cfg(test)]
+mod contract {
+    use super::*;
+
+    /// The backends to test: a fresh sled directory (kept alive by the guard) and, when
+    /// available, a fresh PostgreSQL database.
+    async fn backends(test: &str) -> Vec<(Store, Option<tempfile::TempDir>)> {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let mut stores = vec![(Store::open(dir.path()).expect("open sled"), Some(dir))];
+        if let Some(admin) = crate::testing::test_postgres(test) {
+            let url = crate::testing::fresh_database(&admin).await.expect("create a test database");
+            stores.push((Store::open_postgres(&url, 4).await.expect("open postgres"), None));
+        }
+        stores
+    }
+
+    fn backend(store: &Store) -> &'static str {
+        match store {
+            Store::Sled(_) => "sled",
+            Store::Postgres(_) => "postgres",
+        }
+    }
+
+    fn study(name: &str) -> StudyRecord {
+        StudyRecord { version: 1, name: name.into(), next_trial_id: 1, ..Default::default() }
+    }
+
+    fn trial(id: u64, state: pb::TrialState) -> pb::Trial {
+        pb::Trial { id, state: state as i32, value: Some(id as f64), ..Default::default() }
+    }
+
+    /// Commits `trials` to the study as stored now (the service's read-modify-write).
+    async fn commit(store: &Store, name: &str, trials: &[pb::Trial]) {
+        let current = store.study(name).await.expect("read").expect("exists");
+        store.commit(&current, trials).await.expect("commit");
+        store.flush().await.expect("flush");
+    }
+
+    fn ids(trials: &[pb::Trial]) -> Vec<u64> {
+        trials.iter().map(|t| t.id).collect()
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn trials_and_studies_read_back_in_order_and_deletion_takes_everything() {
+        use pb::TrialState::{Completed, Pending};
+        for (store, _guard) in backends("store contract: order and deletion").await {
+            let name = backend(&store);
+            let a = store.insert_study(study("a")).await.expect("insert");
+            let b = store.insert_study(study("b")).await.expect("insert");
+            store.insert_study(study("B")).await.expect("insert");
+            assert_ne!(a.id, b.id, "{name}");
+            let batch: Vec<_> = [3u64, 1, 256, 2].iter().map(|&id| trial(id, Completed)).collect();
+            commit(&store, "a", &batch).await;
+            commit(&store, "b", &[trial(1, Pending)]).await;
+            assert_eq!(ids(&store.trials(a.id).await.expect("scan")), [1, 2, 3, 256], "{name}");
+            assert_eq!(ids(&store.trials_from(a.id, 2, 2).await.expect("range")), [2, 3], "{name}");
+            assert_eq!(store.trial(a.id, 256).await.expect("read").expect("exists").value, Some(256.0));
+            assert!(store.trial(a.id, 4).await.expect("read").is_none(), "{name}");
+            // Names in bytewise order, as sled's keys sort: "B" < "a" < "b".
+            let names = |records: Vec<StudyRecord>| records.into_iter().map(|s| s.name).collect::<Vec<_>>();
+            assert_eq!(names(store.studies_after(None, 10).await.expect("list")), ["B", "a", "b"], "{name}");
+            assert_eq!(names(store.studies_after(Some("a"), 10).await.expect("list")), ["b"], "{name}");
+            assert_eq!(store.study_count().await.expect("count"), 3, "{name}");
+            assert_eq!(store.pending_count().await.expect("count"), 1, "{name}");
+            let snapshot = |n| pb::RecommendationSnapshot { completed_trials: n, ..Default::default() };
+            for version in [2, 1, 3] {
+                store.record_recommendation(&a, version, &snapshot(version)).await.expect("record");
+            }
+            let history = store.recommendations_from(a.id, 2, 10).await.expect("history");
+            let versions: Vec<(u64, u64)> = history.iter().map(|(v, s)| (*v, s.completed_trials)).collect();
+            assert_eq!(versions, [(2, 2), (3, 3)], "{name}");
+
+            let a = store.study("a").await.expect("read").expect("exists");
+            assert_eq!(store.delete_study(&a).await.expect("delete"), 4, "{name}");
+            store.flush().await.expect("flush");
+            assert!(store.study("a").await.expect("read").is_none(), "{name}");
+            assert!(store.trials(a.id).await.expect("scan").is_empty(), "{name}");
+            assert!(store.recommendations_from(a.id, 0, 10).await.expect("history").is_empty(), "{name}");
+            // A fit that finishes after the deletion leaves no orphan.
+            store.record_recommendation(&a, 4, &snapshot(4)).await.expect("record");
+            assert!(store.recommendations_from(a.id, 0, 10).await.expect("history").is_empty(), "{name}");
+            assert_eq!(ids(&store.trials(b.id).await.expect("scan")), [1], "{name}: other studies untouched");
+            let recreated = store.insert_study(study("a")).await.expect("re-create");
+            assert!(recreated.id > b.id, "{name}: ids are never reused");
+            store.probe().await.expect("probe");
+            assert!(store.size_on_disk().await.expect("size") > 0, "{name}");
+        }
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn the_pending_trials_follow_every_state_change() {
+        use pb::TrialState::{Completed, Failed, Pending, Stale};
+        for (store, _guard) in backends("store contract: pending trials").await {
+            let name = backend(&store);
+            let a = store.insert_study(study("a")).await.expect("insert");
+            let b = store.insert_study(study("b")).await.expect("insert");
+            let batch: Vec<_> = (1..=5).map(|id| trial(id, Pending)).collect();
+            commit(&store, "a", &batch).await;
+            commit(&store, "b", &[trial(1, Pending), trial(2, Completed)]).await;
+            let pending = |id| {
+                let store = store.clone();
+                async move { ids(&store.pending_trials(id).await.expect("pending")) }
+            };
+            assert_eq!(pending(a.id).await, [1, 2, 3, 4, 5], "{name}");
+            commit(&store, "a", &[trial(2, Completed), trial(4, Failed), trial(5, Stale)]).await;
+            assert_eq!(pending(a.id).await, [1, 3], "{name}");
+            commit(&store, "a", &[trial(3, Pending)]).await;
+            assert_eq!(pending(a.id).await, [1, 3], "{name}: a renewed lease stays pending");
+            assert_eq!(pending(b.id).await, [1], "{name}");
+            assert_eq!(store.pending_count().await.expect("count"), 3, "{name}");
+        }
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_commit_from_a_stale_read_or_onto_a_deleted_study_writes_nothing() {
+        for (store, _guard) in backends("store contract: compare-and-set").await {
+            let name = backend(&store);
+            let read = store.insert_study(study("a")).await.expect("insert");
+            let mut first = read.clone();
+            first.next_trial_id = 2;
+            store.commit(&first, &[trial(1, pb::TrialState::Pending)]).await.expect("first writer");
+            let stored = store.study("a").await.expect("read").expect("exists");
+            assert_eq!((stored.revision, stored.next_trial_id), (read.revision + 1, 2), "{name}");
+            // A second writer that read the same revision would hand out trial 1 again.
+            let err = store.commit(&first, &[trial(1, pb::TrialState::Completed)]).await.expect_err("stale");
+            assert!(matches!(&err, StoreError::Conflict { study } if study == "a"), "{name}: {err}");
+            let kept = store.trial(read.id, 1).await.expect("read").expect("kept");
+            assert_eq!(
+                kept.state,
+                pb::TrialState::Pending as i32,
+                "{name}: the refused commit wrote nothing"
+            );
+            store.delete_study(&stored).await.expect("delete");
+            assert!(matches!(store.commit(&stored, &[]).await, Err(StoreError::Conflict { .. })), "{name}");
+            assert!(store.study("a").await.expect("read").is_none(), "{name}: nothing re-created");
+            let again = store.insert_study(study("a")).await.expect("re-create");
+            assert!(matches!(store.commit(&stored, &[]).await, Err(StoreError::Conflict { .. })), "{name}");
+            store.commit(&again, &[]).await.expect("the new study's own read");
+        }
+    }
+
+    /// Two pools on one database are two replicas: writers on both, each a
+    /// read-modify-write that retries lost compare-and-sets, hand out every trial id once.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn replicas_racing_on_one_study_hand_out_dense_ids_each_once() {
+        let Some(admin) = crate::testing::test_postgres("store contract: racing replicas") else { return };
+        let url = crate::testing::fresh_database(&admin).await.expect("create a test database");
+        let replicas = [
+            Store::open_postgres(&url, 4).await.expect("replica 1"),
+            Store::open_postgres(&url, 4).await.expect("replica 2"),
+        ];
+        replicas[0].insert_study(study("race")).await.expect("insert");
+        // The same name from the other replica: refused, to be retried as a read.
+        assert!(matches!(replicas[1].insert_study(study("race")).await, Err(StoreError::Conflict { .. })));
+        let mut writers = tokio::task::JoinSet::new();
+        for writer in 0..16 {
+            let store = replicas[writer % 2].clone();
+            writers.spawn(async move {
+                let mut conflicts = 0;
+                for _ in 0..10 {
+                    loop {
+                        let mut record = store.study("race").await.expect("read").expect("exists");
+                        let id = record.next_trial_id;
+                        record.next_trial_id += 1;
+                        match store.commit(&record, &[trial(id, pb::TrialState::Pending)]).await {
+                            Ok(()) => break,
+                            Err(StoreError::Conflict { .. }) => conflicts += 1,
+                            Err(err) => panic!("commit: {err}"),
+                        }
+                    }
+                }
+                conflicts
+            });
+        }
+        let conflicts: u32 = writers.join_all().await.into_iter().sum();
+        let record = replicas[1].study("race").await.expect("read").expect("exists");
+        let trials = replicas[1].trials(record.id).await.expect("scan");
+        assert_eq!(ids(&trials), (1..=160).collect::<Vec<_>>(), "dense ids, each once");
+        assert_eq!(record.next_trial_id, 161);
+        assert!(conflicts > 0, "16 writers on two replicas never collided: the race was not tested");
+    }
+
+    #[tokio::test]
+    async fn a_newer_postgres_schema_is_refused_with_a_clear_message() {
+        let Some(admin) = crate::testing::test_postgres("store contract: newer schema") else { return };
+        let url = crate::testing::fresh_database(&admin).await.expect("create a test database");
+        drop(Store::open_postgres(&url, 1).await.expect("first open migrates"));
+        let (client, connection) =
+            tokio_postgres::connect(&url, tokio_postgres::NoTls).await.expect("connect");
+        tokio::spawn(connection);
+        client.batch_execute("UPDATE robopt_schema SET version = version + 1").await.expect("bump");
+        let err = Store::open_postgres(&url, 1).await.err().expect("refused");
+        assert!(err.to_string().contains("newer"), "{err}");
+        let url_error =
+            Store::open_postgres("postgres://nobody@127.0.0.1:1/none", 1).await.err().map(|e| e.to_string());
+        assert!(url_error.is_some(), "a server that is not there fails the open");
     }
 }

@@ -1,0 +1,458 @@
+//! The shared backend: studies and trials in PostgreSQL, for any number of server replicas.
+//!
+//! The tables (`migrations/`, applied on open) hold the same versioned protobuf records as
+//! the sled store, with the columns the queries need beside them: a study's `revision` for
+//! the compare-and-set, a trial's `pending` flag (a partial index), a snapshot's data
+//! version. Every write is one transaction, committed before the call returns, so
+//! [`PgStore::flush`] has nothing to wait for: PostgreSQL's own commit is the durability
+//! point (with `synchronous_commit` on, its default; the server warns on open when it is
+//! off).
+//!
+//! Why replicas cannot hand out a trial id twice or lose a report: a commit is
+//! `UPDATE studies … WHERE id = $id AND revision = $read` and the trial rows, in one
+//! transaction. Under READ COMMITTED the update waits for a concurrent commit of the same
+//! study and then re-checks the revision, so of two writers that read the same revision,
+//! exactly one commits; the other gets [`StoreError::Conflict`], writes nothing, and the
+//! service runs the call again on the new state.
+
+use super::{StoreError, StudyRecord, TrialRecord};
+use deadpool_postgres::{Manager, ManagerConfig, Pool, RecyclingMethod, Runtime};
+use robopt_proto::v1 as pb;
+use std::sync::Arc;
+use std::time::Duration;
+use tokio_postgres::error::SqlState;
+use tokio_postgres::NoTls;
+
+/// The migrations, in order: migration `i` takes the schema from version `i` to `i + 1`.
+const MIGRATIONS: &[&str] = &[include_str!("../../migrations/0001_studies_trials.sql")];
+
+/// The schema version this build writes: one per migration.
+pub const PG_SCHEMA_VERSION: u32 = MIGRATIONS.len() as u32;
+
+/// Key of the advisory lock that serializes migrations of replicas starting together.
+const MIGRATION_LOCK: i64 = 0x726f_626f_7074; // "robopt"
+
+/// How long a call waits for a pooled connection, or for a new one, before it fails.
+const CONNECT_TIMEOUT: Duration = Duration::from_secs(10);
+
+/// A pool of connections to one PostgreSQL database.
+#[derive(Clone)]
+pub struct PgStore {
+    pool: Pool,
+    failing: Arc<tokio::sync::watch::Sender<Option<String>>>,
+}
+
+impl From<tokio_postgres::Error> for StoreError {
+    fn from(err: tokio_postgres::Error) -> Self {
+        // The server's message, with its SQLSTATE, says more than the client's summary.
+        let detail = match err.as_db_error() {
+            Some(db) => format!("{} ({})", db.message(), db.code().code()),
+            None => err.to_string(),
+        };
+        StoreError::Database(detail)
+    }
+}
+
+impl From<deadpool_postgres::PoolError> for StoreError {
+    fn from(err: deadpool_postgres::PoolError) -> Self {
+        match err {
+            deadpool_postgres::PoolError::Backend(err) => err.into(),
+            other => StoreError::Database(format!("no database connection: {other}")),
+        }
+    }
+}
+
+/// An id or counter as PostgreSQL's BIGINT. Ids are dense from 1 and never near 2⁶³.
+fn bigint(n: u64) -> i64 {
+    i64::try_from(n).unwrap_or(i64::MAX)
+}
+
+fn unsigned(n: i64) -> u64 {
+    u64::try_from(n).unwrap_or(0)
+}
+
+fn decode<M: prost::Message + Default>(what: &str, bytes: &[u8]) -> Result<M, StoreError> {
+    M::decode(bytes).map_err(|source| StoreError::Corrupt { key: what.to_string(), source })
+}
+
+fn decode_trial(study_id: i64, trial_id: i64, bytes: &[u8]) -> Result<pb::Trial, StoreError> {
+    let record: TrialRecord = decode(&format!("trial {study_id}/{trial_id}"), bytes)?;
+    Ok(record.trial.unwrap_or_default())
+}
+
+fn trial_rows(rows: &[tokio_postgres::Row]) -> Result<Vec<pb::Trial>, StoreError> {
+    rows.iter().map(|row| decode_trial(row.get(0), row.get(1), row.get(2))).collect()
+}
+
+impl PgStore {
+    /// Connects to the database at `url` (`postgres://user:password@host:port/db`, or
+    /// libpq's `key=value` form), with at most `connections` open at once, and brings its
+    /// schema up to date; a schema newer than this build's is refused.
+    pub async fn open(url: &str, connections: usize) -> Result<Self, StoreError> {
+        let config: tokio_postgres::Config = url
+            .parse()
+            .map_err(|err| StoreError::Database(format!("--database is not a PostgreSQL URL: {err}")))?;
+        let manager =
+            Manager::from_config(config, NoTls, ManagerConfig { recycling_method: RecyclingMethod::Fast });
+        let pool = Pool::builder(manager)
+            .max_size(connections.max(1))
+            .runtime(Runtime::Tokio1)
+            .wait_timeout(Some(CONNECT_TIMEOUT))
+            .create_timeout(Some(CONNECT_TIMEOUT))
+            .build()
+            .map_err(|err| StoreError::Database(format!("database pool: {err}")))?;
+        let store = Self { pool, failing: Arc::new(tokio::sync::watch::channel(None).0) };
+        store.migrate().await?;
+        Ok(store)
+    }
+
+    /// Applies the migrations this database lacks, one transaction, under an advisory lock so
+    /// that replicas starting together migrate once.
+    async fn migrate(&self) -> Result<(), StoreError> {
+        let mut client = self.pool.get().await?;
+        let tx = client.transaction().await?;
+        tx.execute("SELECT pg_advisory_xact_lock($1)", &[&MIGRATION_LOCK]).await?;
+        tx.batch_execute("CREATE TABLE IF NOT EXISTS robopt_schema (version INTEGER NOT NULL)").await?;
+        let found: Option<i32> =
+            tx.query_opt("SELECT version FROM robopt_schema", &[]).await?.map(|r| r.get(0));
+        let found = found.map_or(0, |v| u32::try_from(v).unwrap_or(0));
+        if found > PG_SCHEMA_VERSION {
+            return Err(StoreError::NewerSchema { found });
+        }
+        for (version, sql) in MIGRATIONS.iter().enumerate().skip(found as usize) {
+            tx.batch_execute(sql).await?;
+            tracing::info!(version = version + 1, "database schema migrated");
+        }
+        let version = PG_SCHEMA_VERSION as i32;
+        if found == 0 {
+            tx.execute("INSERT INTO robopt_schema (version) VALUES ($1)", &[&version]).await?;
+        } else if found < PG_SCHEMA_VERSION {
+            tx.execute("UPDATE robopt_schema SET version = $1", &[&version]).await?;
+        }
+        tx.commit().await?;
+        let synchronous: String = client.query_one("SHOW synchronous_commit", &[]).await?.get(0);
+        if synchronous == "off" {
+            tracing::warn!(
+                "the database has synchronous_commit = off: an acknowledged write can be lost in a \
+                 database crash; set it to on (its default) for the durability robopt promises"
+            );
+        }
+        Ok(())
+    }
+
+    /// Records a write's outcome for [`Self::flush_failures`]: the first failure turns
+    /// health NOT_SERVING, the next success turns it back.
+    fn track<T>(&self, result: Result<T, StoreError>) -> Result<T, StoreError> {
+        match &result {
+            Err(StoreError::Database(detail)) => {
+                let detail = detail.clone();
+                self.failing.send_if_modified(|state| {
+                    let first = state.is_none();
+                    if first {
+                        *state = Some(detail);
+                    }
+                    first
+                });
+            }
+            Ok(_) => {
+                self.failing.send_if_modified(|state| state.take().is_some());
+            }
+            Err(_) => {}
+        }
+        result
+    }
+
+    /// Nothing to wait for: every write was committed, durably, before it returned.
+    pub async fn flush(&self) -> Result<(), StoreError> {
+        Ok(())
+    }
+
+    /// A write to the database: whether it accepts writes right now.
+    pub async fn probe(&self) -> Result<(), StoreError> {
+        let result = async {
+            let client = self.pool.get().await?;
+            client
+                .execute(
+                    "INSERT INTO health_probe (id, at) VALUES (1, now()) \
+                     ON CONFLICT (id) DO UPDATE SET at = EXCLUDED.at",
+                    &[],
+                )
+                .await?;
+            Ok(())
+        }
+        .await;
+        self.track(result)
+    }
+
+    /// Follows whether writes fail (the first failure's error, `None` once one succeeds).
+    pub fn flush_failures(&self) -> tokio::sync::watch::Receiver<Option<String>> {
+        self.failing.subscribe()
+    }
+
+    /// The study named `name`, if any.
+    pub async fn study(&self, name: &str) -> Result<Option<StudyRecord>, StoreError> {
+        let client = self.pool.get().await?;
+        let stmt = client.prepare_cached("SELECT record FROM studies WHERE name = $1").await?;
+        let row = client.query_opt(&stmt, &[&name]).await?;
+        row.map(|row| decode(&format!("study {name:?}"), row.get(0))).transpose()
+    }
+
+    async fn count(&self, sql: &str) -> Result<usize, StoreError> {
+        let client = self.pool.get().await?;
+        let stmt = client.prepare_cached(sql).await?;
+        let n: i64 = client.query_one(&stmt, &[]).await?.get(0);
+        Ok(usize::try_from(n).unwrap_or(0))
+    }
+
+    /// Number of studies.
+    pub async fn study_count(&self) -> Result<usize, StoreError> {
+        self.count("SELECT count(*) FROM studies").await
+    }
+
+    /// Number of PENDING trials across all studies (the partial index's size).
+    pub async fn pending_count(&self) -> Result<usize, StoreError> {
+        self.count("SELECT count(*) FROM trials WHERE pending").await
+    }
+
+    /// Bytes the database takes, for monitoring.
+    pub async fn size_on_disk(&self) -> Result<u64, StoreError> {
+        let client = self.pool.get().await?;
+        let bytes: i64 = client.query_one("SELECT pg_database_size(current_database())", &[]).await?.get(0);
+        Ok(unsigned(bytes))
+    }
+
+    /// Up to `limit` studies with names after `after`, in bytewise name order.
+    pub async fn studies_after(
+        &self,
+        after: Option<&str>,
+        limit: usize,
+    ) -> Result<Vec<StudyRecord>, StoreError> {
+        let client = self.pool.get().await?;
+        let limit = bigint(limit as u64);
+        let rows = match after {
+            Some(after) => {
+                let stmt = client
+                    .prepare_cached("SELECT name, record FROM studies WHERE name > $1 ORDER BY name LIMIT $2")
+                    .await?;
+                client.query(&stmt, &[&after, &limit]).await?
+            }
+            None => {
+                let stmt =
+                    client.prepare_cached("SELECT name, record FROM studies ORDER BY name LIMIT $1").await?;
+                client.query(&stmt, &[&limit]).await?
+            }
+        };
+        rows.iter().map(|row| decode(&format!("study {:?}", row.get::<_, &str>(0)), row.get(1))).collect()
+    }
+
+    /// Stores a new study under a fresh id from the `study_ids` sequence (never reused). A
+    /// name taken meanwhile, by another replica, is a [`StoreError::Conflict`]: the service
+    /// runs CreateStudy again and finds it.
+    pub async fn insert_study(&self, mut record: StudyRecord) -> Result<StudyRecord, StoreError> {
+        let result = async {
+            let client = self.pool.get().await?;
+            let id: i64 = client.query_one("SELECT nextval('study_ids')", &[]).await?.get(0);
+            record.id = unsigned(id);
+            let bytes = prost::Message::encode_to_vec(&record);
+            let stmt = client
+                .prepare_cached(
+                    "INSERT INTO studies (name, id, revision, record) VALUES ($1, $2, $3, $4) \
+                     ON CONFLICT (name) DO NOTHING",
+                )
+                .await?;
+            let inserted =
+                client.execute(&stmt, &[&record.name, &id, &bigint(record.revision), &bytes]).await?;
+            if inserted == 0 {
+                return Err(StoreError::Conflict { study: record.name.clone() });
+            }
+            Ok(record)
+        }
+        .await;
+        self.track(result)
+    }
+
+    /// Writes a study record (as read, changed) and some of its trials in one transaction, if
+    /// the stored study still has the id and revision it was read with; otherwise nothing
+    /// is written and the answer is [`StoreError::Conflict`].
+    pub async fn commit(&self, study: &StudyRecord, trials: &[pb::Trial]) -> Result<(), StoreError> {
+        let next = StudyRecord { revision: study.revision + 1, ..study.clone() };
+        let study_bytes = prost::Message::encode_to_vec(&next);
+        let trial_ids: Vec<i64> = trials.iter().map(|t| bigint(t.id)).collect();
+        let pending: Vec<bool> = trials.iter().map(|t| t.state == pb::TrialState::Pending as i32).collect();
+        let records: Vec<Vec<u8>> = trials
+            .iter()
+            .map(|t| prost::Message::encode_to_vec(&TrialRecord { version: 1, trial: Some(t.clone()) }))
+            .collect();
+        let result = async {
+            let mut client = self.pool.get().await?;
+            let tx = client.transaction().await?;
+            let update = tx
+                .prepare_cached(
+                    "UPDATE studies SET revision = $1, record = $2 \
+                     WHERE name = $3 AND id = $4 AND revision = $5",
+                )
+                .await?;
+            let updated = tx
+                .execute(
+                    &update,
+                    &[
+                        &bigint(next.revision),
+                        &study_bytes,
+                        &study.name,
+                        &bigint(study.id),
+                        &bigint(study.revision),
+                    ],
+                )
+                .await?;
+            if updated == 0 {
+                // Dropping the transaction rolls it back; it wrote nothing anyway.
+                return Err(StoreError::Conflict { study: study.name.clone() });
+            }
+            if !trials.is_empty() {
+                let upsert = tx
+                    .prepare_cached(
+                        "INSERT INTO trials (study_id, trial_id, pending, record) \
+                         SELECT $1::bigint, * FROM unnest($2::bigint[], $3::boolean[], $4::bytea[]) \
+                         ON CONFLICT (study_id, trial_id) \
+                         DO UPDATE SET pending = EXCLUDED.pending, record = EXCLUDED.record",
+                    )
+                    .await?;
+                tx.execute(&upsert, &[&bigint(study.id), &trial_ids, &pending, &records]).await?;
+            }
+            tx.commit().await?;
+            Ok(())
+        }
+        .await;
+        self.track(result)
+    }
+
+    async fn query_trials(
+        &self,
+        sql: &str,
+        params: &[&(dyn tokio_postgres::types::ToSql + Sync)],
+    ) -> Result<Vec<pb::Trial>, StoreError> {
+        let client = self.pool.get().await?;
+        let stmt = client.prepare_cached(sql).await?;
+        trial_rows(&client.query(&stmt, params).await?)
+    }
+
+    /// The trials of a study stored as PENDING (some may have expired since), in id order:
+    /// a read of the partial index and of those trials only.
+    pub async fn pending_trials(&self, study_id: u64) -> Result<Vec<pb::Trial>, StoreError> {
+        self.query_trials(
+            "SELECT study_id, trial_id, record FROM trials WHERE study_id = $1 AND pending ORDER BY trial_id",
+            &[&bigint(study_id)],
+        )
+        .await
+    }
+
+    /// Every trial of a study, in id order.
+    pub async fn trials(&self, study_id: u64) -> Result<Vec<pb::Trial>, StoreError> {
+        self.query_trials(
+            "SELECT study_id, trial_id, record FROM trials WHERE study_id = $1 ORDER BY trial_id",
+            &[&bigint(study_id)],
+        )
+        .await
+    }
+
+    /// Up to `limit` trials of a study with ids ≥ `from_id`, in id order.
+    pub async fn trials_from(
+        &self,
+        study_id: u64,
+        from_id: u64,
+        limit: usize,
+    ) -> Result<Vec<pb::Trial>, StoreError> {
+        self.query_trials(
+            "SELECT study_id, trial_id, record FROM trials WHERE study_id = $1 AND trial_id >= $2 \
+             ORDER BY trial_id LIMIT $3",
+            &[&bigint(study_id), &bigint(from_id), &bigint(limit as u64)],
+        )
+        .await
+    }
+
+    /// One trial.
+    pub async fn trial(&self, study_id: u64, trial_id: u64) -> Result<Option<pb::Trial>, StoreError> {
+        let trials = self
+            .query_trials(
+                "SELECT study_id, trial_id, record FROM trials WHERE study_id = $1 AND trial_id = $2",
+                &[&bigint(study_id), &bigint(trial_id)],
+            )
+            .await?;
+        Ok(trials.into_iter().next())
+    }
+
+    /// Deletes a study; its trials and recommendation history go with it (ON DELETE
+    /// CASCADE), in one transaction. Returns the trial count.
+    pub async fn delete_study(&self, study: &StudyRecord) -> Result<u64, StoreError> {
+        let result = async {
+            let mut client = self.pool.get().await?;
+            let tx = client.transaction().await?;
+            let id = bigint(study.id);
+            // Lock the study first, so no commit adds a trial between the count and the delete.
+            let locked = tx.query_opt("SELECT 1 FROM studies WHERE id = $1 FOR UPDATE", &[&id]).await?;
+            let count: i64 =
+                tx.query_one("SELECT count(*) FROM trials WHERE study_id = $1", &[&id]).await?.get(0);
+            if locked.is_some() {
+                tx.execute("DELETE FROM studies WHERE id = $1", &[&id]).await?;
+            }
+            tx.commit().await?;
+            Ok(unsigned(count))
+        }
+        .await;
+        self.track(result)
+    }
+
+    /// Records the recommendation a fit on `data_version` of a study gave. A study deleted
+    /// meanwhile gets nothing (the insert finds no study row), so no orphan outlives it.
+    pub async fn record_recommendation(
+        &self,
+        study: &StudyRecord,
+        data_version: u64,
+        snapshot: &pb::RecommendationSnapshot,
+    ) -> Result<(), StoreError> {
+        let bytes = prost::Message::encode_to_vec(snapshot);
+        let result = async {
+            let client = self.pool.get().await?;
+            let stmt = client
+                .prepare_cached(
+                    "INSERT INTO recommendations (study_id, data_version, snapshot) \
+                     SELECT id, $2::bigint, $3::bytea FROM studies WHERE id = $1 \
+                     ON CONFLICT (study_id, data_version) DO UPDATE SET snapshot = EXCLUDED.snapshot",
+                )
+                .await?;
+            match client.execute(&stmt, &[&bigint(study.id), &bigint(data_version), &bytes]).await {
+                // The study was deleted between the select and the insert: nothing to keep.
+                Err(err) if err.code() == Some(&SqlState::FOREIGN_KEY_VIOLATION) => Ok(()),
+                other => other.map(drop).map_err(StoreError::from),
+            }
+        }
+        .await;
+        self.track(result)
+    }
+
+    /// Up to `limit` of a study's recommendation snapshots from data version `from_version`
+    /// on, oldest first, each with its data version.
+    pub async fn recommendations_from(
+        &self,
+        study_id: u64,
+        from_version: u64,
+        limit: usize,
+    ) -> Result<Vec<(u64, pb::RecommendationSnapshot)>, StoreError> {
+        let client = self.pool.get().await?;
+        let stmt = client
+            .prepare_cached(
+                "SELECT data_version, snapshot FROM recommendations \
+                 WHERE study_id = $1 AND data_version >= $2 ORDER BY data_version LIMIT $3",
+            )
+            .await?;
+        let rows =
+            client.query(&stmt, &[&bigint(study_id), &bigint(from_version), &bigint(limit as u64)]).await?;
+        rows.iter()
+            .map(|row| {
+                let version: i64 = row.get(0);
+                let snapshot = decode(&format!("recommendation {study_id}/{version}"), row.get(1))?;
+                Ok((unsigned(version), snapshot))
+            })
+            .collect()
+    }
+}
