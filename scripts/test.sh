@@ -7,6 +7,10 @@
 # real robopt-server, robopt-worker and pusher.py processes and the Python gRPC client, with
 # the environment's python3 first on PATH — and the Python tests: the MuJoCo pusher, and the
 # robopt Python package (installed with pip like a user would) against a real server.
+# The PostgreSQL backend is tested against a real PostgreSQL: a throwaway cluster in a
+# temporary directory (scripts/postgres.sh, installing Debian's postgresql if missing); the
+# store's contract tests and the replica tests use it, and the end-to-end suite runs a
+# second time with every server on it.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
@@ -37,6 +41,10 @@ if ! cargo fmt --version >/dev/null 2>&1 || ! cargo clippy --version >/dev/null 
   rustup component add rustfmt clippy
 fi
 
+# shellcheck source=scripts/postgres.sh
+source scripts/postgres.sh
+start_test_postgres
+
 cargo fmt --all -- --check
 # Every feature (the CLI's `lab`: demo and experiments), then the client-only CLI alone.
 cargo clippy --workspace --all-targets --all-features --locked -- -D warnings
@@ -45,4 +53,6 @@ cargo clippy -p robopt-cli --all-targets --locked -- -D warnings
 cargo test -p robopt-cli --release --locked
 cargo build --workspace --release --bins --all-features --locked
 cargo test --workspace --release --all-features --locked
+echo "== the end-to-end suite again, every server on PostgreSQL (the replica tests ran above)"
+ROBOPT_E2E_BACKEND=postgres cargo test -p robopt-tests --release --all-features --locked --test e2e -- --skip replicas::
 python3 -m pytest evaluators/mujoco client/python -q

@@ -32,8 +32,9 @@ const EXIT_ERROR: u8 = 2;
 #[derive(Debug, Parser)]
 #[command(name = "robopt", version, about, long_about = None)]
 pub struct Cli {
-    /// Server URL (http://host:port, or https://host:port with --tls-ca) [default:
-    /// http://127.0.0.1:50051; `experiment` and `demo` start an embedded server instead].
+    /// Server URL (http://host:port, or https://host:port with --tls-ca), or several
+    /// comma-separated for replicas of one database [default: http://127.0.0.1:50051;
+    /// `experiment` and `demo` start an embedded server instead].
     #[arg(long, global = true, help_heading = "Global options", env = "ROBOPT_SERVER", value_name = "URL")]
     server: Option<String>,
     /// File holding the bearer token the server was started with (--auth-token-file).

@@ -76,6 +76,8 @@ impl Backoff {
 #[derive(Clone)]
 pub struct ConnectOptions {
     /// Server URL, `http://host:port` or `https://host:port`; a bare `host:port` means `http://`.
+    /// Several, comma-separated, name replicas that share one database: calls are balanced
+    /// over them, and go on through the others while one is down.
     pub url: String,
     /// Bearer token sent as `authorization: Bearer <token>` on every call, if the server
     /// was started with `--auth-token-file`.
@@ -237,31 +239,50 @@ pub(crate) fn endpoint(opts: &ConnectOptions) -> Result<Endpoint, ClientError> {
     }
 }
 
+/// The servers `opts.url` names: one URL, or several comma-separated (replicas).
+fn server_urls(opts: &ConnectOptions) -> Vec<String> {
+    opts.url.split(',').map(str::trim).filter(|url| !url.is_empty()).map(str::to_string).collect()
+}
+
 /// Dials the server, retrying up to `opts.retries` times with [`Backoff`] waits.
+///
+/// With several URLs (replicas of one database) every round tries each once; the first that
+/// answers is enough, and the channel returned balances calls over all of them (tonic's
+/// power-of-two-choices balancer). One that is down, or goes down later, is dialled again in
+/// the background, while calls go on through the others; a call it was carrying fails with
+/// `UNAVAILABLE`, which callers retry.
 pub(crate) async fn dial(opts: &ConnectOptions) -> Result<Channel, ClientError> {
-    let endpoint = endpoint(opts)?;
-    let url = normalize_url(&opts.url);
+    let urls = server_urls(opts);
+    let endpoints = urls
+        .iter()
+        .map(|url| endpoint(&ConnectOptions { url: url.clone(), ..opts.clone() }))
+        .collect::<Result<Vec<_>, _>>()?;
     let mut attempts = 0;
     loop {
         attempts += 1;
-        match endpoint.connect().await {
-            Ok(channel) => return Ok(channel),
-            Err(source) if is_permanent(&source) => return Err(ClientError::TlsHandshake { url, source }),
-            Err(source) if attempts > opts.retries => {
-                return Err(ClientError::Unreachable { url, attempts, source });
-            }
-            Err(error) => {
-                let wait = opts.backoff.delay(attempts - 1, &mut rand::rng());
-                tracing::debug!(%url, attempts, ?wait, error = %error, "server not reachable yet; retrying");
-                tokio::time::sleep(wait).await;
+        let mut failure = None;
+        for (endpoint, url) in endpoints.iter().zip(&urls) {
+            match endpoint.connect().await {
+                Ok(channel) if endpoints.len() == 1 => return Ok(channel),
+                Ok(_) => return Ok(Channel::balance_list(endpoints.into_iter())),
+                Err(source) if is_permanent(&source) => {
+                    return Err(ClientError::TlsHandshake { url: normalize_url(url), source });
+                }
+                Err(source) => failure = Some((normalize_url(url), source)),
             }
         }
+        let Some((url, source)) = failure else {
+            return Err(ClientError::InvalidOptions("no server URL given".into()));
+        };
+        if attempts > opts.retries {
+            return Err(ClientError::Unreachable { url, attempts, source });
+        }
+        let wait = opts.backoff.delay(attempts - 1, &mut rand::rng());
+        tracing::debug!(%url, attempts, ?wait, error = %source, "server not reachable yet; retrying");
+        tokio::time::sleep(wait).await;
     }
 }
 
-/// True for connection errors that no amount of waiting fixes: the TLS handshake was
-/// rejected (rustls reports an untrusted or malformed certificate as an `InvalidData` I/O
-/// error). Refused or timed-out connections are worth retrying — the server may be starting.
 fn is_permanent(error: &(dyn std::error::Error + 'static)) -> bool {
     let mut cause = Some(error);
     while let Some(current) = cause {
@@ -286,6 +307,33 @@ mod tests {
     use super::*;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn a_comma_separated_url_names_each_replica() {
+        let opts = ConnectOptions::new(" a:1, http://b:2 ,,c:3 ");
+        assert_eq!(server_urls(&opts), ["a:1", "http://b:2", "c:3"]);
+        assert_eq!(server_urls(&ConnectOptions::new("a:1")), ["a:1"]);
+    }
+
+    #[tokio::test]
+    async fn replicas_are_dialled_until_one_answers_and_all_down_is_unreachable() {
+        let closed = || {
+            let listener = std::net::TcpListener::bind("127.0.0.1:0").expect("bind");
+            listener.local_addr().expect("addr").port()
+        };
+        let (down, also_down) = (closed(), closed());
+        let quick = |url: String| ConnectOptions { retries: 0, ..ConnectOptions::new(url) };
+        let err = dial(&quick(format!("127.0.0.1:{down},127.0.0.1:{also_down}"))).await.expect_err("none up");
+        assert!(matches!(&err, ClientError::Unreachable { attempts: 1, .. }), "{err}");
+        // One replica up is enough: the balanced channel is returned.
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.expect("bind");
+        let up = listener.local_addr().expect("addr").port();
+        let accept = tokio::spawn(async move { listener.accept().await.map(drop) });
+        dial(&quick(format!("127.0.0.1:{down},127.0.0.1:{up}"))).await.expect("one replica answers");
+        accept.await.expect("join").expect("the live replica was dialled");
+        let empty = dial(&quick(" , ".into())).await.expect_err("no URL");
+        assert!(matches!(empty, ClientError::InvalidOptions(_)), "{empty}");
+    }
 
     #[test]
     fn backoff_ceiling_doubles_from_initial_and_saturates_at_max() {

@@ -62,17 +62,6 @@ fn free_port() -> u16 {
     listener.local_addr().expect("addr").port()
 }
 
-/// The trial ids of the worker log's "reported value" lines (acknowledged reports), in order.
-fn acknowledged_ids(log: &str) -> Vec<u64> {
-    log.lines()
-        .filter(|line| line.contains("reported value"))
-        .filter_map(|line| {
-            let rest = &line[line.find("trial_id=")? + "trial_id=".len()..];
-            rest.split(|c: char| !c.is_ascii_digit()).next()?.parse().ok()
-        })
-        .collect()
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sixteen_workers_lose_no_evaluation_when_the_server_is_killed_mid_study() {
     const BUDGET: u64 = 3000;
@@ -81,8 +70,8 @@ async fn sixteen_workers_lose_no_evaluation_when_the_server_is_killed_mid_study(
     // Not `ServerProcess`: it binds port 0, and this server must come back at its address.
     let spawn_server = || {
         std::process::Command::new(bin("robopt-server"))
-            .args(["--listen", &listen, "--data-dir"])
-            .arg(dir.path())
+            .args(["--listen", &listen])
+            .args(store_flags(dir.path()))
             .env("RUST_LOG", "warn")
             .stdout(std::process::Stdio::null())
             .spawn()

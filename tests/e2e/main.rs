@@ -13,5 +13,6 @@ mod lifecycle;
 mod metrics;
 mod python_client;
 mod reflection;
+mod replicas;
 mod transfer;
 mod workers;

@@ -7,6 +7,11 @@
 //!   beforehand for the tests that use it.
 //! - [`ServerProcess`]: the `robopt-server` binary, for tests that kill, signal or restart the
 //!   process, read what it prints, or count process-global metrics.
+//!
+//! Both keep their studies where [`store_flags`] says: in the data directory (sled), or, with
+//! `ROBOPT_E2E_BACKEND=postgres`, in a fresh PostgreSQL database on the server
+//! `ROBOPT_TEST_POSTGRES` names — one per data directory, so a server restarted on the same
+//! directory finds its studies again. scripts/test.sh runs the suite both ways.
 
 use robopt_proto::v1 as pb;
 use robopt_proto::v1::optimizer_client::OptimizerClient;
@@ -30,6 +35,47 @@ pub fn bin(name: &str) -> PathBuf {
     path
 }
 
+/// Whether this run of the suite keeps studies in PostgreSQL (`ROBOPT_E2E_BACKEND=postgres`)
+/// rather than sled (unset, or `sled`).
+pub fn on_postgres() -> bool {
+    match std::env::var("ROBOPT_E2E_BACKEND").as_deref() {
+        Ok("postgres") => true,
+        Ok("sled") | Err(_) => false,
+        Ok(other) => panic!("ROBOPT_E2E_BACKEND={other:?}: use sled or postgres"),
+    }
+}
+
+/// The `robopt-server` flags that put a server's studies in `data_dir`'s store: `--data-dir`,
+/// plus `--database` on PostgreSQL. The database is created on first use and its URL kept
+/// in the directory, so every server started on `data_dir` shares it.
+pub fn store_flags(data_dir: &Path) -> Vec<String> {
+    let mut flags = vec!["--data-dir".to_string(), data_dir.to_str().expect("a UTF-8 data directory").into()];
+    if on_postgres() {
+        flags.extend(["--database".to_string(), database_of(data_dir)]);
+    }
+    flags
+}
+
+fn database_of(data_dir: &Path) -> String {
+    let remembered = data_dir.join("postgres-url");
+    if let Ok(url) = std::fs::read_to_string(&remembered) {
+        return url;
+    }
+    let admin = std::env::var(robopt_server::testing::TEST_POSTGRES_VAR)
+        .expect("ROBOPT_E2E_BACKEND=postgres needs ROBOPT_TEST_POSTGRES (scripts/test.sh sets both)");
+    // On a thread of its own: callers may be inside a runtime already.
+    let url = std::thread::spawn(move || {
+        let runtime = tokio::runtime::Builder::new_current_thread().enable_all().build().expect("a runtime");
+        runtime.block_on(robopt_server::testing::fresh_database(&admin))
+    })
+    .join()
+    .expect("the database thread")
+    .expect("create a test database");
+    std::fs::create_dir_all(data_dir).expect("the data directory");
+    std::fs::write(&remembered, &url).expect("remember the database");
+    url
+}
+
 /// A running server process. Killed (SIGKILL) when dropped.
 pub struct ServerProcess {
     pub child: Child,
@@ -42,11 +88,16 @@ impl ServerProcess {
     /// Starts `robopt-server` on 127.0.0.1:0 with `data_dir` and extra flags, and waits for
     /// its `listening on` line.
     pub fn start_in(data_dir: &Path, extra: &[&str]) -> Self {
+        Self::start_with(&store_flags(data_dir), extra)
+    }
+
+    /// Starts `robopt-server` on 127.0.0.1:0 with the store `store` names (`--data-dir`,
+    /// `--database`) and extra flags, and waits for its `listening on` line.
+    pub fn start_with(store: &[String], extra: &[&str]) -> Self {
         let mut child = Command::new(bin("robopt-server"))
             .arg("--listen")
             .arg("127.0.0.1:0")
-            .arg("--data-dir")
-            .arg(data_dir)
+            .args(store)
             .args(extra)
             .env("RUST_LOG", "warn")
             .stdout(Stdio::piped())
@@ -124,9 +175,9 @@ impl InProcessServer {
     /// once it is bound.
     pub fn start_in(data_dir: &Path, extra: &[&str]) -> Self {
         use clap::Parser;
-        let mut args = vec!["robopt-server", "--listen", "127.0.0.1:0", "--data-dir"];
-        let data_dir = data_dir.to_str().expect("a UTF-8 data directory");
-        args.push(data_dir);
+        let store = store_flags(data_dir);
+        let mut args = vec!["robopt-server", "--listen", "127.0.0.1:0"];
+        args.extend(store.iter().map(String::as_str));
         args.extend_from_slice(extra);
         let flags = robopt_server::flags::ServerFlags::try_parse_from(&args)
             .unwrap_or_else(|error| panic!("bad server flags {extra:?}: {error}"));
@@ -182,6 +233,17 @@ impl Drop for InProcessServer {
             }
         }
     }
+}
+
+/// The trial ids of a worker log's "reported value" lines (acknowledged reports), in order.
+pub fn acknowledged_ids(log: &str) -> Vec<u64> {
+    log.lines()
+        .filter(|line| line.contains("reported value"))
+        .filter_map(|line| {
+            let rest = &line[line.find("trial_id=")? + "trial_id=".len()..];
+            rest.split(|c: char| !c.is_ascii_digit()).next()?.parse().ok()
+        })
+        .collect()
 }
 
 /// One plain HTTP/1.1 GET: the status code and the body.

@@ -102,7 +102,8 @@ struct EvaluatorArgs {
 
 #[derive(Args)]
 struct RunArgs {
-    /// robopt server URL.
+    /// robopt server URL; several, comma-separated, for replicas sharing one database (calls
+    /// are balanced over them and go on through the others while one is down).
     #[arg(long, env = "ROBOPT_SERVER", default_value = "http://127.0.0.1:50051")]
     server: String,
     /// Study to work on; its parameters must match the evaluator's (by name, or by position).

@@ -43,19 +43,22 @@ impl RetryPolicy {
     }
 }
 
-/// Whether `status` is worth retrying: the server is (temporarily) unavailable.
+/// Whether `status` is worth retrying: the server is (temporarily) unavailable, or the call
+/// lost a race with another writer of the study and wrote nothing (ABORTED: replicas on one
+/// database).
 pub fn is_retryable(status: &Status) -> bool {
-    status.code() == Code::Unavailable
+    matches!(status.code(), Code::Unavailable | Code::Aborted)
 }
 
 /// Whether an idempotent call (Report) should be resent after `status`: every status that
 /// says the call may not have taken effect and a later one may — unavailable, deadline
 /// exceeded, cancelled, unknown (a broken connection), resource exhausted (a full queue),
-/// internal (a storage hiccup).
+/// internal (a storage hiccup), aborted (a lost race with another replica's write).
 pub fn is_transient(status: &Status) -> bool {
     matches!(
         status.code(),
         Code::Unavailable
+            | Code::Aborted
             | Code::DeadlineExceeded
             | Code::Cancelled
             | Code::Unknown
