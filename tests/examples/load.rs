@@ -3,14 +3,19 @@
 //! `seconds`. Every reply waits for its write to be durable (fsync), so this measures the
 //! store's group commit as much as the service.
 //!
+//! With `database=URL` the servers keep their studies in that PostgreSQL database (emptied
+//! of robopt's tables first: give it a scratch database), and `replicas=N` starts N servers
+//! on it, client `c` talking to replica `c mod N`.
+//!
 //! ```text
 //! cargo build --release --workspace --bins
-//! cargo run --release -p robopt-tests --example load -- [clients=64] [studies=8] [seconds=10] [server=PATH]
+//! cargo run --release -p robopt-tests --example load -- [clients=64] [studies=8] [seconds=10] \
+//!     [database=postgres://…] [replicas=1] [server=PATH]
 //! ```
 
 mod common;
 
-use common::{percentile, start_server, unit_cube};
+use common::{percentile, start_server_with, store_flags, unit_cube};
 use robopt_proto::v1 as pb;
 use robopt_proto::v1::optimizer_client::OptimizerClient;
 use std::time::{Duration, Instant};
@@ -20,9 +25,23 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
     let options = common::options()?;
     let get = |key: &str, default: u64| options.get(key).map_or(Ok(default), |v| v.parse::<u64>());
     let (clients, studies, seconds) = (get("clients", 64)?, get("studies", 8)?.max(1), get("seconds", 10)?);
+    let replicas = get("replicas", 1)?.max(1);
+    if replicas > 1 && !options.contains_key("database") {
+        return Err("replicas=N needs database=postgres://… (sled is one process's)".into());
+    }
+    if let Some(url) = options.get("database") {
+        common::empty_database(url).await?;
+    }
     let data = tempfile::tempdir()?;
-    let (mut server, url) = start_server(&common::server_binary(&options)?, data.path())?;
-    let mut admin = OptimizerClient::connect(url.clone()).await?;
+    let binary = common::server_binary(&options)?;
+    let mut servers = Vec::new();
+    let mut urls = Vec::new();
+    for _ in 0..replicas {
+        let (server, url, _) = start_server_with(&binary, &store_flags(&options, data.path()), &[])?;
+        servers.push(server);
+        urls.push(url);
+    }
+    let mut admin = OptimizerClient::connect(urls[0].clone()).await?;
     for s in 0..studies {
         let spec = pb::StudySpec {
             name: format!("load-{s}"),
@@ -38,7 +57,7 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
     let deadline = Instant::now() + Duration::from_secs(seconds);
     let mut tasks = Vec::new();
     for c in 0..clients {
-        let url = url.clone();
+        let url = urls[(c % replicas) as usize].clone();
         tasks.push(tokio::spawn(async move {
             let mut client = OptimizerClient::connect(url).await?;
             let study = format!("load-{}", c % studies);
@@ -68,11 +87,14 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
         latencies.extend(task.await?.map_err(|e| e.to_string())?);
     }
     let elapsed = started.elapsed().as_secs_f64();
-    let _ = server.kill();
+    for server in &mut servers {
+        let _ = server.kill();
+    }
     latencies.sort_by(f64::total_cmp);
     let pct = |p: f64| percentile(&latencies, p);
     println!(
-        "{clients} clients on {studies} SOBOL studies, {elapsed:.1} s: {} durable Suggest+Report pairs, {:.0} pairs/s; pair latency p50 {:.1} ms, p99 {:.1} ms, max {:.1} ms",
+        "{clients} clients on {studies} SOBOL studies, {} on {replicas} server(s), {elapsed:.1} s: {} durable Suggest+Report pairs, {:.0} pairs/s; pair latency p50 {:.1} ms, p99 {:.1} ms, max {:.1} ms",
+        if options.contains_key("database") { "PostgreSQL" } else { "sled" },
         latencies.len(),
         latencies.len() as f64 / elapsed,
         pct(0.5),

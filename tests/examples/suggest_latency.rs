@@ -14,23 +14,14 @@
 
 mod common;
 
-use common::{halton, percentile, start_server, unit_cube};
+use common::{halton, objective, parameters, percentile, start_server, unit_cube};
 use robopt_proto::v1 as pb;
 use robopt_proto::v1::optimizer_client::OptimizerClient;
-use std::collections::HashMap;
 use std::time::Instant;
 
 const DIM: usize = 4;
 
 /// A smooth multimodal 4-D objective (minimized).
-fn objective(x: &[f64]) -> f64 {
-    x.iter().enumerate().map(|(i, v)| (v - 0.3).powi(2) + 0.1 * (7.0 * v + i as f64).sin()).sum()
-}
-
-fn parameters(x: &[f64]) -> HashMap<String, f64> {
-    x.iter().enumerate().map(|(i, v)| (format!("x{i}"), *v)).collect()
-}
-
 #[tokio::main]
 async fn main() -> Result<(), Box<dyn std::error::Error>> {
     let options = common::options()?;

@@ -10,7 +10,7 @@
 //!
 //! Why replicas cannot hand out a trial id twice or lose a report: a commit is
 //! `UPDATE studies … WHERE id = $id AND revision = $read` and the trial rows, in one
-//! transaction. Under READ COMMITTED the update waits for a concurrent commit of the same
+//! statement (one transaction, one round trip). Under READ COMMITTED the update waits for a concurrent commit of the same
 //! study and then re-checks the revision, so of two writers that read the same revision,
 //! exactly one commits; the other gets [`StoreError::Conflict`], writes nothing, and the
 //! service runs the call again on the new state.
@@ -283,43 +283,38 @@ impl PgStore {
             .iter()
             .map(|t| prost::Message::encode_to_vec(&TrialRecord { version: 1, trial: Some(t.clone()) }))
             .collect();
+        // One statement, so one round trip and its own transaction: the update is the
+        // compare-and-set, and the trials are written only through the row it returns.
         let result = async {
-            let mut client = self.pool.get().await?;
-            let tx = client.transaction().await?;
-            let update = tx
+            let client = self.pool.get().await?;
+            let stmt = client
                 .prepare_cached(
-                    "UPDATE studies SET revision = $1, record = $2 \
-                     WHERE name = $3 AND id = $4 AND revision = $5",
+                    "WITH updated AS ( \
+                         UPDATE studies SET revision = $1, record = $2 \
+                         WHERE name = $3 AND id = $4 AND revision = $5 RETURNING id), \
+                     written AS ( \
+                         INSERT INTO trials (study_id, trial_id, pending, record) \
+                         SELECT updated.id, t.trial_id, t.pending, t.record FROM updated, \
+                             unnest($6::bigint[], $7::boolean[], $8::bytea[]) AS t(trial_id, pending, record) \
+                         ON CONFLICT (study_id, trial_id) \
+                         DO UPDATE SET pending = EXCLUDED.pending, record = EXCLUDED.record) \
+                     SELECT count(*) FROM updated",
                 )
                 .await?;
-            let updated = tx
-                .execute(
-                    &update,
-                    &[
-                        &bigint(next.revision),
-                        &study_bytes,
-                        &study.name,
-                        &bigint(study.id),
-                        &bigint(study.revision),
-                    ],
-                )
-                .await?;
+            let params: [&(dyn tokio_postgres::types::ToSql + Sync); 8] = [
+                &bigint(next.revision),
+                &study_bytes,
+                &study.name,
+                &bigint(study.id),
+                &bigint(study.revision),
+                &trial_ids,
+                &pending,
+                &records,
+            ];
+            let updated: i64 = client.query_one(&stmt, &params).await?.get(0);
             if updated == 0 {
-                // Dropping the transaction rolls it back; it wrote nothing anyway.
                 return Err(StoreError::Conflict { study: study.name.clone() });
             }
-            if !trials.is_empty() {
-                let upsert = tx
-                    .prepare_cached(
-                        "INSERT INTO trials (study_id, trial_id, pending, record) \
-                         SELECT $1::bigint, * FROM unnest($2::bigint[], $3::boolean[], $4::bytea[]) \
-                         ON CONFLICT (study_id, trial_id) \
-                         DO UPDATE SET pending = EXCLUDED.pending, record = EXCLUDED.record",
-                    )
-                    .await?;
-                tx.execute(&upsert, &[&bigint(study.id), &trial_ids, &pending, &records]).await?;
-            }
-            tx.commit().await?;
             Ok(())
         }
         .await;

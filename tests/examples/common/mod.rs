@@ -31,16 +31,94 @@ pub fn server_binary(options: &HashMap<String, String>) -> Result<PathBuf, BoxEr
 
 /// Starts `binary` on 127.0.0.1:0 with its store in `data`; returns it and its URL.
 pub fn start_server(binary: &Path, data: &Path) -> Result<(Child, String), BoxError> {
+    let store = ["--data-dir".to_string(), data.display().to_string()];
+    start_server_with(binary, &store, &[]).map(|(server, url, _)| (server, url))
+}
+
+/// Starts `binary` on 127.0.0.1:0 with the store flags `store` (`--data-dir DIR`, or
+/// `--database URL`) and `extra` flags; returns it, its URL and, with
+/// `--metrics-listen`, its metrics address.
+pub fn start_server_with(
+    binary: &Path,
+    store: &[String],
+    extra: &[&str],
+) -> Result<(Child, String, Option<String>), BoxError> {
     let mut server = Command::new(binary)
-        .args(["--listen", "127.0.0.1:0", "--data-dir"])
-        .arg(data)
+        .args(["--listen", "127.0.0.1:0"])
+        .args(store)
+        .args(extra)
         .env("RUST_LOG", "warn")
         .stdout(Stdio::piped())
         .spawn()?;
+    let mut stdout = BufReader::new(server.stdout.take().ok_or("no stdout")?);
     let mut line = String::new();
-    BufReader::new(server.stdout.take().ok_or("no stdout")?).read_line(&mut line)?;
+    stdout.read_line(&mut line)?;
     let addr = line.trim().strip_prefix("listening on ").ok_or("bad first line")?.to_string();
-    Ok((server, format!("http://{addr}")))
+    let metrics = if extra.contains(&"--metrics-listen") {
+        let mut line = String::new();
+        stdout.read_line(&mut line)?;
+        let address =
+            line.trim().strip_prefix("metrics on http://").and_then(|rest| rest.strip_suffix("/metrics"));
+        Some(address.ok_or(format!("expected the metrics line, got {line:?}"))?.to_string())
+    } else {
+        None
+    };
+    Ok((server, format!("http://{addr}"), metrics))
+}
+
+/// The store flags for `database=URL` if given (PostgreSQL), else a sled directory in `data`.
+pub fn store_flags(options: &HashMap<String, String>, data: &Path) -> Vec<String> {
+    match options.get("database") {
+        Some(url) => vec!["--database".to_string(), url.clone()],
+        None => vec!["--data-dir".to_string(), data.display().to_string()],
+    }
+}
+
+/// Drops robopt's tables from the PostgreSQL database at `url`, so a benchmark starts from
+/// an empty store (the servers recreate the schema).
+pub async fn empty_database(url: &str) -> Result<(), BoxError> {
+    let (client, connection) = tokio_postgres::connect(url, tokio_postgres::NoTls).await?;
+    tokio::spawn(connection);
+    client
+        .batch_execute(
+            "DROP TABLE IF EXISTS recommendations, trials, studies, health_probe, robopt_schema; \
+             DROP SEQUENCE IF EXISTS study_ids",
+        )
+        .await?;
+    Ok(())
+}
+
+/// CPU seconds (user + system) process `pid` has used, from /proc (Linux).
+pub fn cpu_seconds(pid: u32) -> Result<f64, BoxError> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat"))?;
+    // Fields after the command name (which may hold spaces, so split after its ')').
+    let fields: Vec<&str> = stat.rsplit_once(')').ok_or("bad /proc stat")?.1.split_whitespace().collect();
+    let ticks: f64 = fields
+        .get(11..13)
+        .ok_or("short /proc stat")?
+        .iter()
+        .map(|f| f.parse::<f64>())
+        .sum::<Result<_, _>>()?;
+    // USER_HZ is 100 on every Linux this runs on.
+    Ok(ticks / 100.0)
+}
+
+/// A counter's value (summed over its labels) from a Prometheus text page.
+pub fn metric_total(page: &str, name: &str) -> f64 {
+    page.lines()
+        .filter(|line| line.starts_with(name) && line[name.len()..].starts_with(['{', ' ']))
+        .filter_map(|line| line.rsplit(' ').next()?.parse::<f64>().ok())
+        .sum()
+}
+
+/// The text of `http://addr/metrics`.
+pub fn scrape(addr: &str) -> Result<String, BoxError> {
+    use std::io::{Read, Write};
+    let mut stream = std::net::TcpStream::connect(addr)?;
+    write!(stream, "GET /metrics HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n")?;
+    let mut response = String::new();
+    stream.read_to_string(&mut response)?;
+    Ok(response.split_once("\r\n\r\n").map(|(_, body)| body.to_string()).unwrap_or_default())
 }
 
 /// Parameters x0 … x{dim−1}, each in [0, 1].
@@ -67,6 +145,16 @@ pub fn halton(index: u64) -> Vec<f64> {
             r
         })
         .collect()
+}
+
+/// A smooth, multimodal objective on the unit cube for the model benchmarks.
+pub fn objective(x: &[f64]) -> f64 {
+    x.iter().enumerate().map(|(i, v)| (v - 0.3).powi(2) + 0.1 * (7.0 * v + i as f64).sin()).sum()
+}
+
+/// `x` as the parameter map of a [`unit_cube`] study.
+pub fn parameters(x: &[f64]) -> HashMap<String, f64> {
+    x.iter().enumerate().map(|(i, v)| (format!("x{i}"), *v)).collect()
 }
 
 /// The percentile `p` of sorted values.
