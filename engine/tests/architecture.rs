@@ -1,5 +1,6 @@
 //! ARCHITECTURE.md's invariants that a manifest can show: the engine does no I/O (no network,
-//! storage or async runtime among its dependencies), only the server touches sled, and
+//! storage or async runtime among its dependencies), only the server touches sled and
+//! PostgreSQL, and
 //! evaluators reach the server only through the client library, and the plain command line
 //! is a client (the server it can embed is behind its `lab` feature).
 
@@ -36,6 +37,7 @@ fn the_engine_depends_on_no_network_storage_or_runtime_crate() {
         "prost-types",
         "tokio",
         "sled",
+        "tokio-postgres",
         "hyper",
         "tower",
         "robopt-proto",
@@ -50,14 +52,18 @@ fn the_engine_depends_on_no_network_storage_or_runtime_crate() {
 }
 
 #[test]
-fn only_the_server_depends_on_sled_and_evaluators_reach_it_through_the_client() {
+fn only_the_server_depends_on_a_store_and_evaluators_reach_it_through_the_client() {
     for crate_dir in ["engine", "proto", "client", "cli", "benchmarks", "evaluators", "pushworld"] {
-        assert!(
-            !dependencies(crate_dir).contains(&"sled".to_string()),
-            "{crate_dir} depends on sled directly"
-        );
+        for store in ["sled", "tokio-postgres", "deadpool-postgres"] {
+            assert!(
+                !dependencies(crate_dir).contains(&store.to_string()),
+                "{crate_dir} depends on {store} directly"
+            );
+        }
     }
-    assert!(dependencies("server").contains(&"sled".to_string()), "the parser found the server's sled");
+    for store in ["sled", "tokio-postgres", "deadpool-postgres"] {
+        assert!(dependencies("server").contains(&store.to_string()), "the parser found the server's {store}");
+    }
     // The benchmark objectives are pure functions: no runtime, no network, no client.
     let benchmarks = dependencies("benchmarks");
     for name in ["tokio", "tonic", "robopt-client", "robopt-proto", "clap", "indicatif"] {
