@@ -517,6 +517,12 @@ mod contract {
     }
 
     #[tokio::test]
+    async fn a_database_url_that_does_not_parse_names_the_flag() {
+        let err = Store::open_postgres("postgres://robopt@[bad/db", 1).await.err().expect("refused");
+        assert!(err.to_string().contains("--database is not a PostgreSQL URL"), "{err}");
+    }
+
+    #[tokio::test]
     async fn a_newer_postgres_schema_is_refused_with_a_clear_message() {
         let Some(admin) = crate::testing::test_postgres("store contract: newer schema") else { return };
         let url = crate::testing::fresh_database(&admin).await.expect("create a test database");

@@ -73,7 +73,17 @@ fn check_study(trials: &[pb::Trial], logs: &[String]) {
 async fn two_replicas_with_sixteen_workers_between_them_give_each_trial_id_once() {
     let Some(replicas) = two_replicas("two replicas, sixteen workers").await else { return };
     let mut client = replicas[0].client().await;
-    create(&mut client, spec("shared", pb::Strategy::Sobol, vec![double("x", 0.0, 1.0)])).await;
+    let mut other = replicas[1].client().await;
+    // The same study created through both replicas at once: one study, and both calls OK.
+    let study = spec("shared", pb::Strategy::Sobol, vec![double("x", 0.0, 1.0)]);
+    let (mut first, mut second) = (client.clone(), other.clone());
+    let (a, b) = tokio::join!(
+        first.create_study(pb::CreateStudyRequest { spec: Some(study.clone()) }),
+        second.create_study(pb::CreateStudyRequest { spec: Some(study.clone()) }),
+    );
+    assert_eq!(a.expect("create via a").into_inner(), b.expect("create via b").into_inner());
+    let listed = client.list_studies(pb::ListStudiesRequest::default()).await.expect("list").into_inner();
+    assert_eq!(listed.studies.len(), 1, "{listed:?}");
     let dir = tempfile::tempdir().expect("tempdir");
     let logs = [dir.path().join("a.log"), dir.path().join("b.log")];
     let workers = [
@@ -85,7 +95,6 @@ async fn two_replicas_with_sixteen_workers_between_them_give_each_trial_id_once(
     }
     // Each replica sees the whole study, whoever wrote it.
     let trials = all_trials(&mut client, "shared", &[]).await;
-    let mut other = replicas[1].client().await;
     assert_eq!(all_trials(&mut other, "shared", &[]).await, trials, "both replicas read the same study");
     let logs: Vec<String> = logs.iter().map(|path| std::fs::read_to_string(path).expect("log")).collect();
     check_study(&trials, &logs);
