@@ -362,7 +362,9 @@ impl OptimizerService {
         let state = self.state(record.id);
 
         // Affinity first: a worker that still holds trials gets them back without a model.
-        let fitted = if self.holds_enough(&record, &request.worker_id, count).await? {
+        // Model-free strategies (SOBOL, RANDOM) need no model and make no early draws, so
+        // they skip this read of the pending trials: the locked section reads them anyway.
+        let fitted = if parts.model_free || self.holds_enough(&record, &request.worker_id, count).await? {
             None
         } else {
             Some(self.suggest_model(&record, &parts).await?)
