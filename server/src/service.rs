@@ -19,6 +19,10 @@
 //!   every pending point; SYNCHRONOUS studies stay bit-reproducible).
 //! - A call that waited for the lock re-reads the study and checks its id: a study deleted
 //!   and re-created under the same name while the call waited is a different study.
+//! - The lock covers one process. Every commit is also a compare-and-set on the study's
+//!   revision, so a writer the lock does not see (another replica on the same PostgreSQL
+//!   database, a deletion) makes it fail with nothing written; the mutating RPCs then run
+//!   again on the new state ([`retry_conflicts`]) before a conflict reaches the client.
 //!
 //! # Leases
 //! A PENDING trial whose lease has passed is STALE. Reads apply expiry on the fly; writes of
@@ -889,6 +893,45 @@ mod tests {
             }),
             ..Default::default()
         }
+    }
+
+    #[tokio::test]
+    async fn lost_compare_and_sets_are_run_again_and_only_they() {
+        use std::sync::atomic::AtomicU32;
+        let conflict = || ServiceError::Storage(StoreError::Conflict { study: "s".into() });
+        let calls = AtomicU32::new(0);
+        let outcome = retry_conflicts(|| async {
+            match calls.fetch_add(1, Ordering::SeqCst) {
+                0 | 1 => Err(conflict()),
+                n => Ok(n),
+            }
+        })
+        .await;
+        assert_eq!(outcome.expect("the third attempt wins"), 2);
+        calls.store(0, Ordering::SeqCst);
+        let outcome: Result<(), _> = retry_conflicts(|| async {
+            calls.fetch_add(1, Ordering::SeqCst);
+            Err(conflict())
+        })
+        .await;
+        let status = Status::from(outcome.expect_err("gives up"));
+        assert_eq!((calls.load(Ordering::SeqCst), status.code()), (CONFLICT_ATTEMPTS, tonic::Code::Aborted));
+        calls.store(0, Ordering::SeqCst);
+        let outcome: Result<(), _> = retry_conflicts(|| async {
+            calls.fetch_add(1, Ordering::SeqCst);
+            Err(ServiceError::StudyNotFound("s".into()))
+        })
+        .await;
+        assert!(matches!(outcome, Err(ServiceError::StudyNotFound(_))));
+        assert_eq!(calls.load(Ordering::SeqCst), 1, "only conflicts are retried");
+    }
+
+    #[test]
+    fn worker_salts_are_stable_and_tell_workers_apart() {
+        // FNV-1a's published test vectors: the empty string and "a".
+        assert_eq!(worker_salt(""), 0xcbf2_9ce4_8422_2325);
+        assert_eq!(worker_salt("a"), 0xaf63_dc4c_8601_ec8c);
+        assert_ne!(worker_salt("host/0"), worker_salt("host/1"));
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
