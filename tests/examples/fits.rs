@@ -17,10 +17,7 @@
 
 mod common;
 
-use common::{
-    cpu_seconds, halton, metric_total, objective, parameters, scrape, start_server_with, store_flags,
-    unit_cube,
-};
+use common::{cpu_seconds, halton, metric_total, objective, parameters, scrape, unit_cube};
 use robopt_proto::v1 as pb;
 use robopt_proto::v1::optimizer_client::OptimizerClient;
 use std::time::{Duration, Instant};
@@ -33,23 +30,10 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
     let get = |key: &str, default: u64| options.get(key).map_or(Ok(default), |v| v.parse::<u64>());
     let (studies, trials, clients, seconds) =
         (get("studies", 8)?.max(1), get("trials", 60)?, get("clients", 2)?.max(1), get("seconds", 30)?);
-    let replicas = get("replicas", 1)?.max(1) as usize;
-    if replicas > 1 && !options.contains_key("database") {
-        return Err("replicas=N needs database=postgres://… (sled is one process's)".into());
-    }
-    if let Some(url) = options.get("database") {
-        common::empty_database(url).await?;
-    }
     let data = tempfile::tempdir()?;
-    let binary = common::server_binary(&options)?;
-    let mut servers = Vec::new();
-    for _ in 0..replicas {
-        servers.push(start_server_with(
-            &binary,
-            &store_flags(&options, data.path()),
-            &["--metrics-listen", "127.0.0.1:0"],
-        )?);
-    }
+    let mut servers =
+        common::start_replicas(&options, data.path(), &["--metrics-listen", "127.0.0.1:0"]).await?;
+    let replicas = servers.len();
     let urls: Vec<String> = servers.iter().map(|(_, url, _)| url.clone()).collect();
     let mut admin = OptimizerClient::connect(urls[0].clone()).await?;
     for s in 0..studies {
@@ -73,11 +57,12 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
         admin.add_trials(pb::AddTrialsRequest { study: name, trials: initial }).await?;
     }
     // Totals before the clients start (the first Suggests' fits count: they are fits).
-    let totals = |servers: &[(std::process::Child, String, Option<String>)]| -> Result<(f64, f64), Box<dyn std::error::Error>> {
+    let totals = |servers: &[common::Server]| -> Result<(f64, f64), Box<dyn std::error::Error>> {
         let mut fits = 0.0;
         let mut cpu = 0.0;
         for (child, _, metrics) in servers {
-            fits += metric_total(&scrape(metrics.as_deref().ok_or("no metrics address")?)?, "robopt_fits_total");
+            fits +=
+                metric_total(&scrape(metrics.as_deref().ok_or("no metrics address")?)?, "robopt_fits_total");
             cpu += cpu_seconds(child.id())?;
         }
         Ok((fits, cpu))

@@ -15,7 +15,7 @@
 
 mod common;
 
-use common::{percentile, start_server_with, store_flags, unit_cube};
+use common::{percentile, unit_cube};
 use robopt_proto::v1 as pb;
 use robopt_proto::v1::optimizer_client::OptimizerClient;
 use std::time::{Duration, Instant};
@@ -25,22 +25,10 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
     let options = common::options()?;
     let get = |key: &str, default: u64| options.get(key).map_or(Ok(default), |v| v.parse::<u64>());
     let (clients, studies, seconds) = (get("clients", 64)?, get("studies", 8)?.max(1), get("seconds", 10)?);
-    let replicas = get("replicas", 1)?.max(1);
-    if replicas > 1 && !options.contains_key("database") {
-        return Err("replicas=N needs database=postgres://… (sled is one process's)".into());
-    }
-    if let Some(url) = options.get("database") {
-        common::empty_database(url).await?;
-    }
     let data = tempfile::tempdir()?;
-    let binary = common::server_binary(&options)?;
-    let mut servers = Vec::new();
-    let mut urls = Vec::new();
-    for _ in 0..replicas {
-        let (server, url, _) = start_server_with(&binary, &store_flags(&options, data.path()), &[])?;
-        servers.push(server);
-        urls.push(url);
-    }
+    let mut servers = common::start_replicas(&options, data.path(), &[]).await?;
+    let replicas = servers.len() as u64;
+    let urls: Vec<String> = servers.iter().map(|(_, url, _)| url.clone()).collect();
     let mut admin = OptimizerClient::connect(urls[0].clone()).await?;
     for s in 0..studies {
         let spec = pb::StudySpec {
@@ -87,7 +75,7 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
         latencies.extend(task.await?.map_err(|e| e.to_string())?);
     }
     let elapsed = started.elapsed().as_secs_f64();
-    for server in &mut servers {
+    for (server, _, _) in &mut servers {
         let _ = server.kill();
     }
     latencies.sort_by(f64::total_cmp);

@@ -88,6 +88,28 @@ pub async fn empty_database(url: &str) -> Result<(), BoxError> {
     Ok(())
 }
 
+/// A server process the benchmarks started: the child, its URL, its metrics address.
+pub type Server = (Child, String, Option<String>);
+
+/// Starts `replicas=N` servers (default 1) on the store the options name: `database=URL`
+/// (emptied of robopt's tables first; required for N > 1, sled being one process's) or a
+/// sled directory in `data`, each with `extra` flags.
+pub async fn start_replicas(
+    options: &HashMap<String, String>,
+    data: &Path,
+    extra: &[&str],
+) -> Result<Vec<Server>, BoxError> {
+    let replicas = options.get("replicas").map_or(Ok(1), |v| v.parse::<usize>())?.max(1);
+    if replicas > 1 && !options.contains_key("database") {
+        return Err("replicas=N needs database=postgres://… (sled is one process's)".into());
+    }
+    if let Some(url) = options.get("database") {
+        empty_database(url).await?;
+    }
+    let binary = server_binary(options)?;
+    (0..replicas).map(|_| start_server_with(&binary, &store_flags(options, data), extra)).collect()
+}
+
 /// CPU seconds (user + system) process `pid` has used, from /proc (Linux).
 pub fn cpu_seconds(pid: u32) -> Result<f64, BoxError> {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat"))?;
