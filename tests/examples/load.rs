@@ -42,6 +42,9 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
         };
         admin.create_study(pb::CreateStudyRequest { spec: Some(spec) }).await?;
     }
+    let server_cpu_before =
+        servers.iter().map(|(server, _, _)| common::cpu_seconds(server.id())).sum::<Result<f64, _>>()?;
+    let load_cpu_before = common::cpu_seconds(std::process::id())?;
     let deadline = Instant::now() + Duration::from_secs(seconds);
     let mut tasks = Vec::new();
     for c in 0..clients {
@@ -75,19 +78,25 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
         latencies.extend(task.await?.map_err(|e| e.to_string())?);
     }
     let elapsed = started.elapsed().as_secs_f64();
+    let server_cpu =
+        servers.iter().map(|(server, _, _)| common::cpu_seconds(server.id())).sum::<Result<f64, _>>()?
+            - server_cpu_before;
+    let load_cpu = common::cpu_seconds(std::process::id())? - load_cpu_before;
     for (server, _, _) in &mut servers {
         let _ = server.kill();
     }
     latencies.sort_by(f64::total_cmp);
     let pct = |p: f64| percentile(&latencies, p);
     println!(
-        "{clients} clients on {studies} SOBOL studies, {} on {replicas} server(s), {elapsed:.1} s: {} durable Suggest+Report pairs, {:.0} pairs/s; pair latency p50 {:.1} ms, p99 {:.1} ms, max {:.1} ms",
+        "{clients} clients on {studies} SOBOL studies, {} on {replicas} server(s), {elapsed:.1} s: {} durable Suggest+Report pairs, {:.0} pairs/s; pair latency p50 {:.1} ms, p99 {:.1} ms, max {:.1} ms; CPU per pair: servers {:.0} µs, these clients {:.0} µs",
         if options.contains_key("database") { "PostgreSQL" } else { "sled" },
         latencies.len(),
         latencies.len() as f64 / elapsed,
         pct(0.5),
         pct(0.99),
-        pct(1.0)
+        pct(1.0),
+        server_cpu / latencies.len() as f64 * 1e6,
+        load_cpu / latencies.len() as f64 * 1e6
     );
     Ok(())
 }

@@ -6,9 +6,32 @@
 //! worker makes — Suggest's expiry and affinity, the pending points — read those few trials
 //! instead of decoding the whole study), `recommendations` (study id BE ‖ data version BE →
 //! `pb::RecommendationSnapshot`, one per model fit: derived data, written without a flush of
-//! its own and rebuilt by the next fit if a crash loses it), `meta` (schema version and the study-id counter). Records are versioned protobuf. Every mutation is
-//! one sled transaction; callers flush ([`Store::flush`]) before acknowledging it, because sled
-//! only guarantees durability after a flush.
+//! its own and rebuilt by the next fit if a crash loses it), `in_flight` (study id BE →
+//! [`InFlight`]: a commit or deletion being applied, see below), `meta` (schema version and
+//! the study-id counter). Records are versioned protobuf. Callers flush ([`Store::flush`])
+//! before acknowledging a mutation, because sled only guarantees durability after a flush.
+//!
+//! **Why no sled transactions.** In sled 0.34 every multi-key transaction and `apply_batch`
+//! seals and writes the log's IO buffer twice (`PageCache::pin_log`, marked a HACK there) and
+//! takes sled's global write lock. Measured with `examples/load` (64 clients, SOBOL studies,
+//! 2-core AMD EPYC): ≈ 4 `pwrite` + `sync_file_range` per Suggest+Report pair *even with
+//! every flush disabled*, half the server's CPU, and 1 350–1 540 pairs/s against 2 570–2 920
+//! with single-key writes. So a mutation is a sequence of single-key writes made atomic by
+//! a redo record instead:
+//!
+//! 1. under the study's lock (a stripe of [`SledStore::locks`]), check the compare-and-set,
+//! 2. write the whole mutation to `in_flight` under the study's id (one key: atomic),
+//! 3. apply it key by key — trial rows and the pending index first, the study record last,
+//! 4. remove the `in_flight` entry.
+//!
+//! sled recovers a *prefix* of its log after a crash (it refuses a later segment whose
+//! predecessor was torn: sled's `pagecache/segment.rs`), and one thread's writes enter the
+//! log in order. So after a crash each mutation is either absent, or its `in_flight` entry
+//! survived and [`SledStore::open`] applies it again (every step is an idempotent put or
+//! delete), or it was applied whole. Readers do not take the lock: while a commit is applied
+//! they may see its new trial rows a moment before the study record that counts them, never
+//! the record before its rows, so a model fit labelled with a data version always holds at
+//! least that version's data.
 //!
 //! The service serializes mutations of one study with a per-study lock, so within one
 //! process commits never race; [`SledStore::commit`] still checks the study's revision, as
@@ -17,8 +40,9 @@
 use super::{StoreError, StudyRecord, TrialRecord};
 use crate::group_commit::GroupCommit;
 use robopt_proto::v1 as pb;
-use sled::transaction::{ConflictableTransactionError, TransactionError, Transactional};
+use std::hash::{Hash, Hasher};
 use std::path::Path;
+use std::sync::{Arc, Mutex, MutexGuard};
 
 /// The schema this build writes. A newer schema on disk is refused, not misread; an older
 /// one is upgraded on open (version 1 had no `pending` index: it is built from the trials).
@@ -26,6 +50,25 @@ pub const SCHEMA_VERSION: u32 = 2;
 const SCHEMA_KEY: &[u8] = b"schema_version";
 const NEXT_STUDY_ID_KEY: &[u8] = b"next_study_id";
 const PROBE_KEY: &[u8] = b"health_probe";
+
+/// Stripes of the per-study write locks: enough that unrelated studies rarely share one.
+const LOCK_STRIPES: usize = 64;
+
+/// A mutation being applied, kept in the `in_flight` tree until it is applied whole (see the
+/// module notes): a commit (the study record as it will be stored, and its trials) or a
+/// deletion.
+#[derive(Clone, PartialEq, prost::Message)]
+struct InFlight {
+    /// The study record to store, revision already advanced; `None` for a deletion.
+    #[prost(message, optional, tag = "1")]
+    committed: Option<StudyRecord>,
+    /// The commit's trials, as they will be stored.
+    #[prost(message, repeated, tag = "2")]
+    trials: Vec<pb::Trial>,
+    /// The study being deleted (its name and id); `None` for a commit.
+    #[prost(message, optional, tag = "3")]
+    deleted: Option<StudyRecord>,
+}
 
 /// The sled database and its trees.
 #[derive(Clone)]
@@ -36,7 +79,11 @@ pub struct SledStore {
     trials: sled::Tree,
     pending: sled::Tree,
     recommendations: sled::Tree,
+    in_flight: sled::Tree,
     meta: sled::Tree,
+    /// Write locks striped by study name: a commit's compare-and-set and its writes, a
+    /// deletion, and a recommendation's liveness check and insert each hold their study's.
+    locks: Arc<[Mutex<()>; LOCK_STRIPES]>,
 }
 
 /// The key of a study's entry `n` (a trial id, a data version): study id BE ‖ n BE, so a
@@ -53,13 +100,6 @@ fn decode<M: prost::Message + Default>(key: &[u8], bytes: &[u8]) -> Result<M, St
         key: key.iter().map(|b| format!("{b:02x}")).collect(),
         source,
     })
-}
-
-fn flatten(err: TransactionError<StoreError>) -> StoreError {
-    match err {
-        TransactionError::Abort(err) => err,
-        TransactionError::Storage(err) => StoreError::Sled(err),
-    }
 }
 
 fn encode_trial(trial: &pb::Trial) -> Vec<u8> {
@@ -93,7 +133,9 @@ impl SledStore {
             trials: db.open_tree("trials")?,
             pending: db.open_tree("pending")?,
             recommendations: db.open_tree("recommendations")?,
+            in_flight: db.open_tree("in_flight")?,
             meta: db.open_tree("meta")?,
+            locks: Arc::new(std::array::from_fn(|_| Mutex::new(()))),
             db,
         };
         let stored = store
@@ -109,7 +151,87 @@ impl SledStore {
             store.meta.insert(SCHEMA_KEY, &SCHEMA_VERSION.to_be_bytes())?;
             store.db.flush()?;
         }
+        store.finish_interrupted_mutations()?;
         Ok(store)
+    }
+
+    /// Applies again every mutation a crash interrupted (its `in_flight` entry survived), so
+    /// each is whole, then makes that durable.
+    fn finish_interrupted_mutations(&self) -> Result<(), StoreError> {
+        let mut finished = 0;
+        for entry in self.in_flight.iter() {
+            let (key, value) = entry?;
+            self.apply(&decode(&key, &value)?)?;
+            self.in_flight.remove(key)?;
+            finished += 1;
+        }
+        if finished > 0 {
+            self.db.flush()?;
+            tracing::warn!(finished, "store: mutations interrupted by a crash were applied again");
+        }
+        Ok(())
+    }
+
+    /// The write lock of the study named `name`.
+    fn lock(&self, name: &str) -> MutexGuard<'_, ()> {
+        let mut hasher = std::collections::hash_map::DefaultHasher::new();
+        name.hash(&mut hasher);
+        let stripe = (hasher.finish() % LOCK_STRIPES as u64) as usize;
+        // The lock guards no data of its own, so a panic elsewhere cannot leave it inconsistent.
+        self.locks[stripe].lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+    }
+
+    /// Records `change` in `in_flight`, applies it, and clears it: the protocol of the module
+    /// notes. The caller holds the study's lock.
+    fn apply_whole(&self, study_id: u64, change: &InFlight) -> Result<(), StoreError> {
+        let key = study_id.to_be_bytes();
+        self.in_flight.insert(key, prost::Message::encode_to_vec(change))?;
+        self.apply(change)?;
+        self.in_flight.remove(key)?;
+        Ok(())
+    }
+
+    /// Writes a mutation key by key. Every step is an idempotent put or delete, so applying
+    /// it again after a crash finishes it. A commit writes its trial rows (a trial's pending
+    /// entry before it becomes pending, after it stops being so) and then the study record,
+    /// so no reader sees a record that counts rows not yet written.
+    fn apply(&self, change: &InFlight) -> Result<(), StoreError> {
+        if let Some(record) = &change.committed {
+            for trial in &change.trials {
+                let key = scoped_key(record.id, trial.id);
+                if trial.state == pb::TrialState::Pending as i32 {
+                    self.pending.insert(key, &[])?;
+                    self.trials.insert(key, encode_trial(trial))?;
+                } else {
+                    self.trials.insert(key, encode_trial(trial))?;
+                    self.pending.remove(key)?;
+                }
+            }
+            self.studies.insert(record.name.as_bytes(), prost::Message::encode_to_vec(record))?;
+        }
+        if let Some(study) = &change.deleted {
+            if self.stored_id(&study.name)? == Some(study.id) {
+                self.studies.remove(study.name.as_bytes())?;
+            }
+            let prefix = study.id.to_be_bytes();
+            for key in self.trials.scan_prefix(prefix).keys() {
+                let key = key?;
+                self.trials.remove(&key)?;
+                self.pending.remove(&key)?;
+            }
+            for key in self.recommendations.scan_prefix(prefix).keys() {
+                self.recommendations.remove(key?)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// The id of the study stored under `name`, if any.
+    fn stored_id(&self, name: &str) -> Result<Option<u64>, StoreError> {
+        self.studies
+            .get(name.as_bytes())?
+            .map(|bytes| decode::<StudyRecord>(name.as_bytes(), &bytes).map(|record| record.id))
+            .transpose()
     }
 
     /// Upgrade from schema 1: index every trial stored as PENDING.
@@ -188,60 +310,36 @@ impl SledStore {
     }
 
     /// Stores a new study, giving it a fresh id. The caller has checked the name is free.
+    ///
+    /// The id counter is advanced by one atomic single-key update before the record is
+    /// written, so a crash between the two skips an id and never reuses one.
     pub fn insert_study(&self, mut record: StudyRecord) -> Result<StudyRecord, StoreError> {
-        let stored = (&self.studies, &self.meta)
-            .transaction(|(studies, meta)| {
-                let next = match meta.get(NEXT_STUDY_ID_KEY)? {
-                    Some(bytes) => bytes.as_ref().try_into().map(u64::from_be_bytes).unwrap_or(1),
-                    None => 1,
-                };
-                meta.insert(NEXT_STUDY_ID_KEY, &(next + 1).to_be_bytes())?;
-                let mut record = record.clone();
-                record.id = next;
-                studies.insert(record.name.as_bytes(), prost::Message::encode_to_vec(&record))?;
-                Ok(record)
-            })
-            .map_err(flatten)?;
-        record.id = stored.id;
+        let _lock = self.lock(&record.name);
+        let advanced = self.meta.update_and_fetch(NEXT_STUDY_ID_KEY, |current| {
+            let next = current.and_then(|bytes| bytes.try_into().ok()).map_or(1, u64::from_be_bytes);
+            Some((next + 1).to_be_bytes().to_vec())
+        })?;
+        let after = advanced.as_deref().and_then(|bytes| bytes.try_into().ok()).map_or(2, u64::from_be_bytes);
+        record.id = after - 1;
+        self.studies.insert(record.name.as_bytes(), prost::Message::encode_to_vec(&record))?;
         Ok(record)
     }
 
-    /// Writes a study record and some of its trials in one transaction, keeping the pending
-    /// index in step with each trial's state. `study` is the record as read, changed: the
-    /// write happens only if the stored record still has its id and revision, and it stores
-    /// the next revision; otherwise nothing is written and the answer is
-    /// [`StoreError::Conflict`].
+    /// Writes a study record and some of its trials as one mutation (see the module notes),
+    /// keeping the pending index in step with each trial's state. `study` is the record as
+    /// read, changed: the write happens only if the stored record still has its id and
+    /// revision, and it stores the next revision; otherwise nothing is written and the answer
+    /// is [`StoreError::Conflict`].
     pub fn commit(&self, study: &StudyRecord, trials: &[pb::Trial]) -> Result<(), StoreError> {
+        let _lock = self.lock(&study.name);
+        let name = study.name.as_bytes();
+        let stored = self.studies.get(name)?.map(|bytes| decode::<StudyRecord>(name, &bytes)).transpose()?;
+        if !stored.is_some_and(|s| s.id == study.id && s.revision == study.revision) {
+            return Err(StoreError::Conflict { study: study.name.clone() });
+        }
         let next = StudyRecord { revision: study.revision + 1, ..study.clone() };
-        let study_bytes = prost::Message::encode_to_vec(&next);
-        let trial_rows: Vec<([u8; 16], Vec<u8>, bool)> = trials
-            .iter()
-            .map(|t| (scoped_key(study.id, t.id), encode_trial(t), t.state == pb::TrialState::Pending as i32))
-            .collect();
-        (&self.studies, &self.trials, &self.pending)
-            .transaction(|(studies, trials_tree, pending)| {
-                let name = study.name.as_bytes();
-                let stored = studies
-                    .get(name)?
-                    .map(|bytes| decode::<StudyRecord>(name, &bytes))
-                    .transpose()
-                    .map_err(ConflictableTransactionError::Abort)?;
-                if !stored.is_some_and(|s| s.id == study.id && s.revision == study.revision) {
-                    let conflict = StoreError::Conflict { study: study.name.clone() };
-                    return Err(ConflictableTransactionError::Abort(conflict));
-                }
-                studies.insert(name, study_bytes.as_slice())?;
-                for (key, bytes, is_pending) in &trial_rows {
-                    trials_tree.insert(&key[..], bytes.as_slice())?;
-                    if *is_pending {
-                        pending.insert(&key[..], &[])?;
-                    } else {
-                        pending.remove(&key[..])?;
-                    }
-                }
-                Ok(())
-            })
-            .map_err(flatten)
+        let change = InFlight { committed: Some(next), trials: trials.to_vec(), deleted: None };
+        self.apply_whole(study.id, &change)
     }
 
     /// The trials of a study stored as PENDING (some may have expired since), in id order:
@@ -250,10 +348,13 @@ impl SledStore {
         let mut trials = Vec::new();
         for key in self.pending.scan_prefix(study_id.to_be_bytes()).keys() {
             let key = key?;
-            // A key without its trial cannot come from `commit`; skip rather than fail.
+            // A key without its trial, or a trial no longer pending, is a commit being applied
+            // (the module notes): skip it.
             if let Some(bytes) = self.trials.get(&key)? {
-                let record: TrialRecord = decode(&key, &bytes)?;
-                trials.push(record.trial.unwrap_or_default());
+                let trial = decode::<TrialRecord>(&key, &bytes)?.trial.unwrap_or_default();
+                if trial.state == pb::TrialState::Pending as i32 {
+                    trials.push(trial);
+                }
             }
         }
         Ok(trials)
@@ -300,55 +401,33 @@ impl SledStore {
             .transpose()
     }
 
-    /// Deletes a study, all its trials and its recommendation history in one transaction.
-    /// Returns the trial count.
+    /// Deletes a study, all its trials and its recommendation history as one mutation (see
+    /// the module notes). Returns the trial count.
     pub fn delete_study(&self, study: &StudyRecord) -> Result<u64, StoreError> {
-        let prefix = study.id.to_be_bytes();
-        let keys: Vec<sled::IVec> =
-            self.trials.scan_prefix(prefix).keys().collect::<Result<_, sled::Error>>()?;
-        let snapshots: Vec<sled::IVec> =
-            self.recommendations.scan_prefix(prefix).keys().collect::<Result<_, sled::Error>>()?;
-        (&self.studies, &self.trials, &self.pending, &self.recommendations)
-            .transaction(|(studies, trials, pending, recommendations)| {
-                studies.remove(study.name.as_bytes())?;
-                for key in &keys {
-                    trials.remove(key)?;
-                    pending.remove(key)?;
-                }
-                for key in &snapshots {
-                    recommendations.remove(key)?;
-                }
-                Ok(())
-            })
-            .map_err(flatten)?;
-        Ok(keys.len() as u64)
+        let _lock = self.lock(&study.name);
+        let count = self.trials.scan_prefix(study.id.to_be_bytes()).keys().count() as u64;
+        let change = InFlight { committed: None, trials: Vec::new(), deleted: Some(study.clone()) };
+        self.apply_whole(study.id, &change)?;
+        Ok(count)
     }
 
     /// Records the recommendation a fit on `data_version` of a study gave. Not flushed here:
     /// the history is derived data, made durable by the next acknowledged write's fsync. A
     /// study deleted meanwhile (its record gone or re-created under a new id) gets nothing,
-    /// so no orphan outlives it.
+    /// so no orphan outlives it: the check and the insert hold the study's lock, which a
+    /// deletion takes too.
     pub fn record_recommendation(
         &self,
         study: &StudyRecord,
         data_version: u64,
         snapshot: &pb::RecommendationSnapshot,
     ) -> Result<(), StoreError> {
-        let bytes = prost::Message::encode_to_vec(snapshot);
-        (&self.studies, &self.recommendations)
-            .transaction(|(studies, recommendations)| {
-                let current = studies.get(study.name.as_bytes())?;
-                let alive = current
-                    .map(|b| decode::<StudyRecord>(study.name.as_bytes(), &b).map(|r| r.id == study.id))
-                    .transpose()
-                    .map_err(ConflictableTransactionError::Abort)?
-                    .unwrap_or(false);
-                if alive {
-                    recommendations.insert(&scoped_key(study.id, data_version), bytes.as_slice())?;
-                }
-                Ok(())
-            })
-            .map_err(flatten)
+        let _lock = self.lock(&study.name);
+        if self.stored_id(&study.name)? == Some(study.id) {
+            self.recommendations
+                .insert(scoped_key(study.id, data_version), prost::Message::encode_to_vec(snapshot))?;
+        }
+        Ok(())
     }
 
     /// Up to `limit` of a study's recommendation snapshots from data version `from_version`
@@ -493,6 +572,136 @@ mod tests {
         let again = store.insert_study(study("a")).expect("re-create");
         assert!(matches!(store.commit(&stored, &[]), Err(StoreError::Conflict { .. })));
         store.commit(&again, &[]).expect("the new study's own read");
+    }
+
+    /// Threads writing one study from their own reads: of writers that read the same
+    /// revision exactly one commits, and retried read-modify-writes hand out dense ids.
+    #[test]
+    fn racing_writers_on_one_study_win_once_per_revision_and_hand_out_dense_ids() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let store = SledStore::open(dir.path()).expect("open");
+        let read = store.insert_study(study("race")).expect("insert");
+        let start = std::sync::Barrier::new(8);
+        let wins: usize = std::thread::scope(|scope| {
+            let writers: Vec<_> = (0..8)
+                .map(|_| {
+                    scope.spawn(|| {
+                        let mut next = read.clone();
+                        next.next_trial_id = 2;
+                        start.wait();
+                        usize::from(store.commit(&next, &[trial(1, pb::TrialState::Pending)]).is_ok())
+                    })
+                })
+                .collect();
+            writers.into_iter().map(|w| w.join().expect("writer")).sum()
+        });
+        assert_eq!(wins, 1, "writers that read one revision: exactly one commits");
+        std::thread::scope(|scope| {
+            for _ in 0..8 {
+                scope.spawn(|| {
+                    for _ in 0..20 {
+                        loop {
+                            let mut record = store.study("race").expect("read").expect("exists");
+                            let id = record.next_trial_id;
+                            record.next_trial_id += 1;
+                            match store.commit(&record, &[trial(id, pb::TrialState::Pending)]) {
+                                Ok(()) => break,
+                                Err(StoreError::Conflict { .. }) => continue,
+                                Err(err) => panic!("commit: {err}"),
+                            }
+                        }
+                    }
+                });
+            }
+        });
+        let record = store.study("race").expect("read").expect("exists");
+        let ids: Vec<u64> = store.trials(record.id).expect("scan").iter().map(|t| t.id).collect();
+        assert_eq!(ids, (1..=161).collect::<Vec<_>>(), "dense ids, each once");
+        assert_eq!(record.next_trial_id, 162);
+        assert_eq!(record.revision, read.revision + 161);
+    }
+
+    /// A crash in the middle of applying a commit (here: after its `in_flight` record and the
+    /// first of its writes) leaves a state that reopening finishes: the commit whole.
+    #[test]
+    fn a_commit_interrupted_by_a_crash_is_finished_on_open() {
+        use pb::TrialState::{Completed, Pending};
+        let dir = tempfile::tempdir().expect("tempdir");
+        let id = {
+            let store = SledStore::open(dir.path()).expect("open");
+            let read = store.insert_study(study("a")).expect("insert");
+            let mut first = read.clone();
+            first.next_trial_id = 3;
+            store.commit(&first, &[trial(1, Pending), trial(2, Pending)]).expect("commit");
+            let stored = store.study("a").expect("read").expect("exists");
+            // What a crash after step 2 and the first write of step 3 leaves on disk.
+            let next =
+                StudyRecord { revision: stored.revision + 1, next_trial_id: 4, completed_count: 1, ..stored };
+            let trials = vec![trial(1, Completed), trial(3, Pending)];
+            let change = InFlight { committed: Some(next), trials, deleted: None };
+            store
+                .in_flight
+                .insert(read.id.to_be_bytes(), prost::Message::encode_to_vec(&change))
+                .expect("write");
+            store.trials.insert(scoped_key(read.id, 1), encode_trial(&trial(1, Completed))).expect("write");
+            store.db.flush().expect("flush");
+            read.id
+        };
+        let store = SledStore::open(dir.path()).expect("reopen");
+        let record = store.study("a").expect("read").expect("exists");
+        assert_eq!((record.revision, record.next_trial_id, record.completed_count), (2, 4, 1));
+        assert_eq!(store.trial(id, 1).expect("read").expect("kept").state, Completed as i32);
+        assert_eq!(pending_ids(&store, id), [2, 3], "trial 1 left the index, trial 3 joined it");
+        assert!(store.in_flight.is_empty(), "nothing is left in flight");
+        // Reopening again changes nothing: applying a mutation twice is applying it once.
+        drop(store);
+        let store = SledStore::open(dir.path()).expect("reopen");
+        assert_eq!(store.study("a").expect("read").expect("exists"), record);
+        assert_eq!(pending_ids(&store, id), [2, 3]);
+    }
+
+    /// A crash in the middle of a deletion (the record gone, its trials and history not yet)
+    /// is finished on open, and a namesake created since under a new id is not touched.
+    #[test]
+    fn a_deletion_interrupted_by_a_crash_is_finished_on_open() {
+        use pb::TrialState::{Completed, Pending};
+        let dir = tempfile::tempdir().expect("tempdir");
+        let (old, new) = {
+            let store = SledStore::open(dir.path()).expect("open");
+            let old = store.insert_study(study("a")).expect("insert");
+            commit(&store, "a", &[trial(1, Completed), trial(2, Pending)]);
+            let snapshot = pb::RecommendationSnapshot { completed_trials: 1, ..Default::default() };
+            store.record_recommendation(&old, 1, &snapshot).expect("history");
+            let change = InFlight { committed: None, trials: Vec::new(), deleted: Some(old.clone()) };
+            store
+                .in_flight
+                .insert(old.id.to_be_bytes(), prost::Message::encode_to_vec(&change))
+                .expect("write");
+            store.studies.remove("a").expect("write");
+            let new = store.insert_study(study("a")).expect("namesake");
+            store.db.flush().expect("flush");
+            (old, new)
+        };
+        let store = SledStore::open(dir.path()).expect("reopen");
+        assert!(store.trials(old.id).expect("scan").is_empty());
+        assert!(pending_ids(&store, old.id).is_empty());
+        assert!(store.recommendations_from(old.id, 0, 10).expect("history").is_empty());
+        assert_eq!(store.study("a").expect("read").expect("namesake kept").id, new.id);
+        assert!(store.in_flight.is_empty());
+    }
+
+    #[test]
+    fn a_recommendation_for_a_deleted_study_is_not_recorded() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let store = SledStore::open(dir.path()).expect("open");
+        let old = store.insert_study(study("a")).expect("insert");
+        store.delete_study(&old).expect("delete");
+        let new = store.insert_study(study("a")).expect("namesake");
+        let snapshot = pb::RecommendationSnapshot::default();
+        store.record_recommendation(&old, 1, &snapshot).expect("refused quietly");
+        store.record_recommendation(&new, 1, &snapshot).expect("recorded");
+        assert!(store.recommendations_from(old.id, 0, 10).expect("history").is_empty());
+        assert_eq!(store.recommendations_from(new.id, 0, 10).expect("history").len(), 1);
     }
 
     #[test]
