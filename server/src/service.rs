@@ -4,7 +4,7 @@
 //! # Concurrency
 //! Each study has a [`StudyState`] with two async locks:
 //! - `mutation` serializes every write to the study (Suggest's allocation, Report,
-//!   Heartbeat, AddTrials, Delete), so sled transactions never race within a study and trial
+//!   Heartbeat, AddTrials, Delete), so commits never race within a study and trial
 //!   ids stay dense. It is released *before* the flush, so concurrent reports share fsyncs
 //!   (group commit) while each reply still waits for its own write to be durable.
 //! - The model comes from [`crate::model_cache`]: one detached fit per study at a time, and

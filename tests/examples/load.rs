@@ -10,7 +10,7 @@
 //! ```text
 //! cargo build --release --workspace --bins
 //! cargo run --release -p robopt-tests --example load -- [clients=64] [studies=8] [seconds=10] \
-//!     [database=postgres://…] [replicas=1] [server=PATH]
+//!     [database=postgres://…] [replicas=1] [server=PATH] [metrics=1]
 //! ```
 
 mod common;
@@ -26,7 +26,13 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
     let get = |key: &str, default: u64| options.get(key).map_or(Ok(default), |v| v.parse::<u64>());
     let (clients, studies, seconds) = (get("clients", 64)?, get("studies", 8)?.max(1), get("seconds", 10)?);
     let data = tempfile::tempdir()?;
-    let mut servers = common::start_replicas(&options, data.path(), &[]).await?;
+    // `metrics=1` serves Prometheus metrics too, to measure what the metrics layer costs.
+    let metrics: &[&str] = if options.get("metrics").is_some_and(|v| v == "1") {
+        &["--metrics-listen", "127.0.0.1:0"]
+    } else {
+        &[]
+    };
+    let mut servers = common::start_replicas(&options, data.path(), metrics).await?;
     let replicas = servers.len() as u64;
     let urls: Vec<String> = servers.iter().map(|(_, url, _)| url.clone()).collect();
     let mut admin = OptimizerClient::connect(urls[0].clone()).await?;
