@@ -11,6 +11,16 @@ use faer::{Mat, MatRef, Par};
 /// (n × 256 values) whatever the batch size.
 const BLOCK: usize = 256;
 
+/// The leave-one-out predictive of one observation: what the GP, conditioned on every other
+/// observation at the same hyperparameters, says of it. Dataset units.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LeaveOneOut {
+    /// y_i − E[y_i | y_−i].
+    pub residual: f64,
+    /// Var[y_i | y_−i]: the latent variance plus the observation noise (and any jitter).
+    pub variance: f64,
+}
+
 /// A GP conditioned on one dataset at one hyperparameter vector.
 #[derive(Debug, Clone)]
 pub struct FactorizedGp {
@@ -154,6 +164,29 @@ impl FactorizedGp {
         self.transform
     }
 
+    /// Every observation's leave-one-out predictive, in dataset order: how well calibrated
+    /// the model is where it has data (a model that interpolates lucky draws shows residuals
+    /// far outside their predicted spread). Closed form from one factorization (Rasmussen &
+    /// Williams 2006, eq. 5.12): y_i − μ_−i = α_i / [K⁻¹]_ii and σ²_−i = 1 / [K⁻¹]_ii, with
+    /// [K⁻¹]_ii = ‖L⁻¹ e_i‖². O(n³) for L⁻¹: a diagnostic, not a per-Suggest call.
+    pub fn leave_one_out(&self) -> Vec<LeaveOneOut> {
+        let n = self.n_observations();
+        let mut inverse = super::zeroed_matrix(n, n);
+        for i in 0..n {
+            inverse[(i, i)] = 1.0;
+        }
+        solve_lower_triangular_in_place(self.chol.as_ref(), inverse.as_mut(), Par::Seq);
+        (0..n)
+            .map(|i| {
+                let precision: f64 = inverse.col_as_slice(i).iter().map(|v| v * v).sum();
+                LeaveOneOut {
+                    residual: self.transform.scale * self.alpha[i] / precision,
+                    variance: self.transform.variance_to_data(1.0 / precision),
+                }
+            })
+            .collect()
+    }
+
     /// Latent mean and variance, in dataset units, at the rows of `xs` (`m × d`): writes
     /// `mean[..m]` and `variance[..m]` (variances clamped at 0). One kernel evaluation per
     /// (query, training point) and one triangular solve per block of 256 queries; no
@@ -255,6 +288,91 @@ impl FactorizedGp {
                 }
             }
             start += block;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use crate::config::{AlgorithmSettings, StrategyKind};
+    use crate::gp::{GpEnsemble, ModelSettings};
+    use crate::space::UnitPoint;
+    use crate::strategy::{Dataset, Observation};
+
+    /// Solves A x = b by Gaussian elimination with partial pivoting: a reference that shares
+    /// nothing with the Cholesky code under test.
+    fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Vec<f64> {
+        let n = b.len();
+        for col in 0..n {
+            let pivot = (col..n).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs())).expect("rows");
+            a.swap(col, pivot);
+            b.swap(col, pivot);
+            let (upper, lower) = a.split_at_mut(col + 1);
+            let pivot_row = &upper[col];
+            for (offset, row) in lower.iter_mut().enumerate() {
+                let factor = row[col] / pivot_row[col];
+                for (value, above) in row[col..].iter_mut().zip(&pivot_row[col..]) {
+                    *value -= factor * above;
+                }
+                b[col + 1 + offset] -= factor * b[col];
+            }
+        }
+        let mut x = vec![0.0; n];
+        for row in (0..n).rev() {
+            let tail: f64 = (row + 1..n).map(|k| a[row][k] * x[k]).sum();
+            x[row] = (b[row] - tail) / a[row][row];
+        }
+        x
+    }
+
+    /// The closed form against the definition: condition on the other n − 1 observations by
+    /// solving with K without row and column i, at the same hyperparameters.
+    #[test]
+    fn leave_one_out_matches_refitting_without_each_observation() {
+        let dim = 2;
+        let observations: Vec<Observation> = (0..12)
+            .map(|i| {
+                let (u, v) = ((i as f64 * 0.618_034) % 1.0, (i as f64 * 0.414_214 + 0.1) % 1.0);
+                Observation {
+                    x: UnitPoint(vec![u, v]),
+                    y: (6.0 * u).sin() + v * v + 0.3 * (i % 3) as f64,
+                    executed: None,
+                }
+            })
+            .collect();
+        let data = Dataset { observations };
+        let settings =
+            ModelSettings::from_algorithm(&AlgorithmSettings::robust_defaults(StrategyKind::UboBoltz, dim));
+        let layout = settings.layout(dim);
+        let mut hyper = layout.prior().means;
+        let noise = hyper.len() - 1;
+        hyper[noise] = -3.0;
+        let ensemble = GpEnsemble::from_samples(&data, dim, &settings, vec![hyper]).expect("fit");
+        let gp = &ensemble.members()[0];
+        let n = gp.n_observations();
+        // K = L Lᵀ and the residuals r = K α, in model units, from the factorization.
+        let l = gp.chol_factor();
+        let k = |i: usize, j: usize| (0..=i.min(j)).map(|m| l[(i, m)] * l[(j, m)]).sum::<f64>();
+        let r: Vec<f64> = (0..n).map(|i| (0..n).map(|j| k(i, j) * gp.alpha()[j]).sum()).collect();
+        let scale = gp.transform().scale;
+        let loo = gp.leave_one_out();
+        assert_eq!(loo.len(), n);
+        for i in 0..n {
+            let others: Vec<usize> = (0..n).filter(|&j| j != i).collect();
+            let k_others: Vec<Vec<f64>> =
+                others.iter().map(|&a| others.iter().map(|&b| k(a, b)).collect()).collect();
+            let k_i: Vec<f64> = others.iter().map(|&a| k(a, i)).collect();
+            let weights = solve(k_others, k_i.clone());
+            let mean: f64 = weights.iter().zip(&others).map(|(w, &j)| w * r[j]).sum();
+            let variance = k(i, i) - weights.iter().zip(&k_i).map(|(w, c)| w * c).sum::<f64>();
+            approx::assert_relative_eq!(
+                loo[i].residual,
+                scale * (r[i] - mean),
+                max_relative = 1e-8,
+                epsilon = 1e-10
+            );
+            approx::assert_relative_eq!(loo[i].variance, scale * scale * variance, max_relative = 1e-8);
+            assert!(loo[i].variance > gp.noise_variance() * scale * scale * 0.999, "at least the noise");
         }
     }
 }

@@ -23,6 +23,6 @@ mod scaling;
 
 pub use ensemble::{fit_ensemble, warm_burn_in, GpEnsemble, ModelSettings};
 pub use factor::{zeroed_matrix, Factorization, JITTER_LADDER};
-pub use fitted::{FactorizedGp, PredictWorkspace};
+pub use fitted::{FactorizedGp, LeaveOneOut, PredictWorkspace};
 pub use moments::{MomentSet, QueryMoments};
 pub use scaling::OutputTransform;
