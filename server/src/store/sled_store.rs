@@ -45,8 +45,10 @@ use std::path::Path;
 use std::sync::{Arc, Mutex, MutexGuard};
 
 /// The schema this build writes. A newer schema on disk is refused, not misread; an older
-/// one is upgraded on open (version 1 had no `pending` index: it is built from the trials).
-pub const SCHEMA_VERSION: u32 = 2;
+/// one is upgraded on open (version 1 had no `pending` index: it is built from the trials;
+/// version 2 had no `in_flight` tree, and needs nothing). Version 3 exists so that a binary
+/// that does not finish interrupted mutations refuses a directory that may hold one.
+pub const SCHEMA_VERSION: u32 = 3;
 const SCHEMA_KEY: &[u8] = b"schema_version";
 const NEXT_STUDY_ID_KEY: &[u8] = b"next_study_id";
 const PROBE_KEY: &[u8] = b"health_probe";
