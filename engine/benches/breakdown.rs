@@ -6,6 +6,7 @@
 //!
 //! ```text
 //! cargo bench -p robopt-engine --bench breakdown
+//! ROBOPT_BREAKDOWN_ONLY=cholesky cargo bench -p robopt-engine --bench breakdown
 //! ```
 
 // A harness-free bench is a binary with an undocumented `main`.
@@ -60,8 +61,8 @@ fn kernel_like(n: usize, stride: usize, seed: u64) -> Vec<f64> {
 fn cholesky() {
     println!("## Cholesky factorization (copy of the matrix included in both)\n");
     println!("| n | robopt µs | faer µs |\n|---|---|---|");
-    let reps = 2000;
-    for n in [26_usize, 51, 101, 201] {
+    let reps = 1000;
+    for n in [26_usize, 51, 76, 101, 151, 201, 301] {
         let stride = (n + 7).next_multiple_of(8);
         let a = kernel_like(n, stride, 1);
         let mut work = a.clone();
@@ -204,7 +205,11 @@ fn main() {
     if !std::env::args().any(|a| a == "--bench") {
         return;
     }
+    // ROBOPT_BREAKDOWN_ONLY=cholesky runs the first table alone.
+    let only = std::env::var("ROBOPT_BREAKDOWN_ONLY").unwrap_or_default();
     cholesky();
-    evaluation_breakdown();
-    gp_fits();
+    if only != "cholesky" {
+        evaluation_breakdown();
+        gp_fits();
+    }
 }

@@ -1,6 +1,8 @@
 //! A Cholesky factorization for the small dense matrices of the hyperparameter samplers
-//! (n ≈ 25–200), 1.2–1.7× as fast there as faer's `cholesky_in_place` (n = 101: ≈ 15 µs
-//! against ≈ 21 µs, `cargo bench -p robopt-engine --bench breakdown`).
+//! (n ≈ 25–200), 1.2–1.7× as fast there as faer's `cholesky_in_place` on an AVX-512 CPU
+//! (n = 101: ≈ 15 µs against ≈ 21 µs, `cargo bench -p robopt-engine --bench breakdown`). On
+//! an AVX2-only CPU faer is faster from n ≈ 64 on, so `gp::factor` uses faer there
+//! (`factor::FAER_CHOLESKY_FROM`).
 //!
 //! Why our own: a slice-sampling refit evaluates the log marginal likelihood ~9 000 times,
 //! and at n = 100 faer's factorization of the (n + 1) × (n + 1) augmented matrix was

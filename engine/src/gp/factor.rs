@@ -1,9 +1,10 @@
 //! The Cholesky factorization of K = k(X, X) + σ_n² I with a jitter fallback, and the
 //! quantities every GP computation takes from it: log marginal likelihood, α = K⁻¹(y − m).
 //!
-//! The factorization is our blocked [`cholesky_lower_in_place`] (1.3–1.5× faster than faer's
-//! `cholesky_in_place` at these sizes; same results to rounding, tested below). It reports a
-//! non-positive pivot instead of producing NaNs; we then
+//! The factorization is our blocked [`cholesky_lower_in_place`] or faer's `cholesky_in_place`,
+//! whichever is faster for the matrix size on this CPU ([`faer_factorizes`]); both give the
+//! same results to rounding (tested below). Either reports a non-positive pivot instead of
+//! producing NaNs; we then
 //! reassemble K with a jitter j·(1 + σ_n²) added to its diagonal for j = 1e−10, 1e−9, …,
 //! 1e−2 (the diagonal of K is 1 + σ_n² for our unit-amplitude kernels) and record which one
 //! worked. Duplicated inputs with σ_n² = 0, or a learned noise driven to 0, need this; with
@@ -23,6 +24,30 @@ use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::linalg::cholesky::llt;
 use faer::linalg::triangular_solve::solve_upper_triangular_in_place;
 use faer::{Mat, MatMut, MatRef, Par};
+
+/// From this augmented size on, faer's Cholesky beats ours on a CPU without AVX-512.
+/// Measured on a 2-core AMD EPYC with AVX2 only (`ROBOPT_BREAKDOWN_ONLY=cholesky cargo bench
+/// -p robopt-engine --bench breakdown`, µs, ours / faer): n = 51 6.3 / 8.1, 76 16.6 / 13.7,
+/// 101 36–50 / 27–29, 201 251 / 133, 301 824–859 / 410–432. Ours was tuned on AVX-512, where
+/// it measured 15 against faer's 21 µs at n = 101, so there it stays at every size.
+pub const FAER_CHOLESKY_FROM: usize = 64;
+
+/// Whether an augmented matrix of `size` rows is factorized by faer rather than by our
+/// [`cholesky_lower_in_place`] (see [`FAER_CHOLESKY_FROM`]).
+pub fn faer_factorizes(size: usize) -> bool {
+    size >= FAER_CHOLESKY_FROM && !has_avx512()
+}
+
+fn has_avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
 
 /// Relative jitters tried, in order, after a plain factorization fails.
 pub const JITTER_LADDER: [f64; 9] = [1e-10, 1e-9, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2];
@@ -97,7 +122,10 @@ impl std::fmt::Debug for Factorization {
 impl Factorization {
     /// Buffers for n × n kernel matrices.
     pub fn new(n: usize) -> Self {
-        let req = llt::inverse::inverse_scratch::<f64>(n, Par::Seq);
+        let req = StackReq::any_of(&[
+            llt::inverse::inverse_scratch::<f64>(n, Par::Seq),
+            llt::factor::cholesky_in_place_scratch::<f64>(n + 1, Par::Seq, Default::default()),
+        ]);
         let stride = (n + 1 + 7).next_multiple_of(8);
         Self {
             storage: vec![0.0; stride * (n + 1)],
@@ -147,7 +175,22 @@ impl Factorization {
                 self.storage[b * stride + n] = value;
             }
             self.storage[n * stride + n] = AUGMENTED_DIAGONAL;
-            match cholesky_lower_in_place(&mut self.storage, stride, n + 1) {
+            let factored = if faer_factorizes(n + 1) {
+                let matrix =
+                    MatMut::from_column_major_slice_with_stride_mut(&mut self.storage, n + 1, n + 1, stride);
+                llt::factor::cholesky_in_place(
+                    matrix,
+                    Default::default(),
+                    Par::Seq,
+                    MemStack::new(&mut self.stack),
+                    Default::default(),
+                )
+                .map(drop)
+                .map_err(|llt::factor::LltError::NonPositivePivot { index }| index)
+            } else {
+                cholesky_lower_in_place(&mut self.storage, stride, n + 1)
+            };
+            match factored {
                 Ok(()) => {
                     self.jitter = jitter;
                     return Some(jitter);
@@ -332,6 +375,41 @@ mod tests {
         // Factorizing keeps the padding zero, and so does the copy a fitted GP keeps.
         assert!(padding_of_storage(&fact).iter().all(|&v| v.to_bits() == 0));
         assert!(padding(&fact.chol_to_owned()).iter().all(|&v| v.to_bits() == 0));
+    }
+
+    /// The jitter ladder and the absurd-residual refusal at a size that faer factorizes on a
+    /// CPU without AVX-512 (and ours with it): both report the failing pivot's index alike.
+    #[test]
+    fn large_matrices_get_the_same_jitter_ladder_and_refusals_from_either_factorization() {
+        let n = 80;
+        assert!(!faer_factorizes(FAER_CHOLESKY_FROM - 1));
+        assert_eq!(faer_factorizes(n + 1), !has_avx512());
+        let mut fact = Factorization::new(n);
+        // All ones: rank one, singular without jitter.
+        let ones = |mut m: MatMut<'_, f64>, add: f64| {
+            for b in 0..n {
+                for a in b..n {
+                    m[(a, b)] = 1.0 + if a == b { add } else { 0.0 };
+                }
+            }
+        };
+        let residual: Vec<f64> = (0..n).map(|i| (i as f64 * 0.37).sin()).collect();
+        let jitter = fact.factor(0.0, &residual, ones);
+        assert!(jitter.is_some_and(|j| j > 0.0 && j <= 1e-2), "jitter {jitter:?}");
+        assert!(fact.log_marginal_likelihood().is_finite());
+        let identity = |mut m: MatMut<'_, f64>, add: f64| {
+            for b in 0..n {
+                for a in b..n {
+                    m[(a, b)] = if a == b { 1.0 + add } else { 0.0 };
+                }
+            }
+        };
+        let mut absurd = vec![0.0; n];
+        absurd[0] = 1e160;
+        assert_eq!(fact.factor(0.0, &absurd, identity), None, "only the residual's pivot fails");
+        absurd[0] = 1e140;
+        assert_eq!(fact.factor(0.0, &absurd, identity), Some(0.0));
+        assert_eq!(fact.factor(0.0, &residual, |mut m, _| m.fill(f64::NAN)), None);
     }
 
     #[test]
