@@ -299,30 +299,13 @@ mod tests {
     use crate::space::UnitPoint;
     use crate::strategy::{Dataset, Observation};
 
-    /// Solves A x = b by Gaussian elimination with partial pivoting: a reference that shares
-    /// nothing with the Cholesky code under test.
-    fn solve(mut a: Vec<Vec<f64>>, mut b: Vec<f64>) -> Vec<f64> {
+    /// Solves A x = b with faer's partial-pivoting LU: a reference that shares nothing with
+    /// the Cholesky code under test.
+    fn solve(a: Vec<Vec<f64>>, b: Vec<f64>) -> Vec<f64> {
         let n = b.len();
-        for col in 0..n {
-            let pivot = (col..n).max_by(|&i, &j| a[i][col].abs().total_cmp(&a[j][col].abs())).expect("rows");
-            a.swap(col, pivot);
-            b.swap(col, pivot);
-            let (upper, lower) = a.split_at_mut(col + 1);
-            let pivot_row = &upper[col];
-            for (offset, row) in lower.iter_mut().enumerate() {
-                let factor = row[col] / pivot_row[col];
-                for (value, above) in row[col..].iter_mut().zip(&pivot_row[col..]) {
-                    *value -= factor * above;
-                }
-                b[col + 1 + offset] -= factor * b[col];
-            }
-        }
-        let mut x = vec![0.0; n];
-        for row in (0..n).rev() {
-            let tail: f64 = (row + 1..n).map(|k| a[row][k] * x[k]).sum();
-            x[row] = (b[row] - tail) / a[row][row];
-        }
-        x
+        let lu = faer::Mat::from_fn(n, n, |r, c| a[r][c]).partial_piv_lu();
+        let x = faer::linalg::solvers::Solve::solve(&lu, faer::Mat::from_fn(n, 1, |r, _| b[r]));
+        (0..n).map(|r| x[(r, 0)]).collect()
     }
 
     /// The closed form against the definition: condition on the other n − 1 observations by

@@ -184,20 +184,22 @@ impl SledStore {
     }
 
     /// Records `change` in `in_flight`, applies it, and clears it: the protocol of the module
-    /// notes. The caller holds the study's lock.
-    fn apply_whole(&self, study_id: u64, change: &InFlight) -> Result<(), StoreError> {
+    /// notes. The caller holds the study's lock. Returns [`Self::apply`]'s count.
+    fn apply_whole(&self, study_id: u64, change: &InFlight) -> Result<u64, StoreError> {
         let key = study_id.to_be_bytes();
         self.in_flight.insert(key, prost::Message::encode_to_vec(change))?;
-        self.apply(change)?;
+        let removed = self.apply(change)?;
         self.in_flight.remove(key)?;
-        Ok(())
+        Ok(removed)
     }
 
     /// Writes a mutation key by key. Every step is an idempotent put or delete, so applying
     /// it again after a crash finishes it. A commit writes its trial rows (a trial's pending
     /// entry before it becomes pending, after it stops being so) and then the study record,
-    /// so no reader sees a record that counts rows not yet written.
-    fn apply(&self, change: &InFlight) -> Result<(), StoreError> {
+    /// so no reader sees a record that counts rows not yet written. Returns the number of
+    /// trials a deletion removed (0 for a commit).
+    fn apply(&self, change: &InFlight) -> Result<u64, StoreError> {
+        let mut removed = 0;
         if let Some(record) = &change.committed {
             for trial in &change.trials {
                 let key = scoped_key(record.id, trial.id);
@@ -220,12 +222,13 @@ impl SledStore {
                 let key = key?;
                 self.trials.remove(&key)?;
                 self.pending.remove(&key)?;
+                removed += 1;
             }
             for key in self.recommendations.scan_prefix(prefix).keys() {
                 self.recommendations.remove(key?)?;
             }
         }
-        Ok(())
+        Ok(removed)
     }
 
     /// The id of the study stored under `name`, if any.
@@ -341,7 +344,7 @@ impl SledStore {
         }
         let next = StudyRecord { revision: study.revision + 1, ..study.clone() };
         let change = InFlight { committed: Some(next), trials: trials.to_vec(), deleted: None };
-        self.apply_whole(study.id, &change)
+        self.apply_whole(study.id, &change).map(drop)
     }
 
     /// The trials of a study stored as PENDING (some may have expired since), in id order:
@@ -407,10 +410,8 @@ impl SledStore {
     /// the module notes). Returns the trial count.
     pub fn delete_study(&self, study: &StudyRecord) -> Result<u64, StoreError> {
         let _lock = self.lock(&study.name);
-        let count = self.trials.scan_prefix(study.id.to_be_bytes()).keys().count() as u64;
         let change = InFlight { committed: None, trials: Vec::new(), deleted: Some(study.clone()) };
-        self.apply_whole(study.id, &change)?;
-        Ok(count)
+        self.apply_whole(study.id, &change)
     }
 
     /// Records the recommendation a fit on `data_version` of a study gave. Not flushed here:
