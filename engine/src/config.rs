@@ -165,6 +165,16 @@ pub struct AlgorithmSettings {
     pub boltzmann_sampler: BoltzmannSampler,
     /// κ of the recommendation argmin ĝ + κ·s_g over observed points (0 = mean only).
     pub recommendation_kappa: f64,
+    /// Whether the recommendation may be an untried point: the minimizer of ĝ + κ·s_g that
+    /// a local search finds from the best trial, when it beats every trial by that rule.
+    /// Needs κ > 0 (the pessimism is what keeps the answer where the model has support) and
+    /// a space without categorical parameters.
+    pub recommend_model_optimum: bool,
+    /// Whether the recommendation's s_g includes the sigma-point rule's quadrature error,
+    /// estimated by the gap to the degree-5 cubature ([`crate::acquisition::quadrature_gap`]):
+    /// the rule becomes ĝ + κ·√(s_g² + e_q²), so a point whose ĝ the rule cannot resolve
+    /// (f curving sharply at the scale of the noise) does not win on an optimistic ĝ.
+    pub recommendation_quadrature_error: bool,
     /// Whether Boltzmann draws of one call, and draws near pending trials, are redrawn when
     /// they land within the input-noise ball of each other.
     pub separate_draws: bool,
@@ -265,6 +275,8 @@ impl AlgorithmSettings {
             preset: Preset::Paper,
             boltzmann_sampler: BoltzmannSampler::MetropolisHastings,
             recommendation_kappa: 0.0,
+            recommend_model_optimum: false,
+            recommendation_quadrature_error: false,
             separate_draws: false,
             use_executed_parameters: false,
             warm_burn_in_sweeps: PAPER_BURN_IN_SWEEPS,

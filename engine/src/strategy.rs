@@ -152,6 +152,9 @@ pub enum RecommendationMethod {
     UnscentedIncumbent,
     /// The observed point with the best value.
     BestObserved,
+    /// An untried point: the local minimizer of ĝ + κ·s_g next to the robust incumbent,
+    /// better than every trial by that rule (`recommend_model_optimum`).
+    RobustModelOptimum,
 }
 
 impl RecommendationMethod {
@@ -161,6 +164,7 @@ impl RecommendationMethod {
             Self::RobustIncumbent => "robust_incumbent",
             Self::UnscentedIncumbent => "unscented_incumbent",
             Self::BestObserved => "best_observed",
+            Self::RobustModelOptimum => "robust_model_optimum",
         }
     }
 }
@@ -168,8 +172,12 @@ impl RecommendationMethod {
 /// The model's current answer.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Recommendation {
-    /// Index into the fitted [`Dataset`]'s observations.
+    /// Index into the fitted [`Dataset`]'s observations: the recommended trial, or for a
+    /// [`RecommendationMethod::RobustModelOptimum`] the trial whose neighbourhood it refines.
     pub index: usize,
+    /// The recommended point when no trial has tried it (`RobustModelOptimum`), else `None`:
+    /// the trial's own point is the answer.
+    pub point: Option<UnitPoint>,
     /// The model's robust estimate ĝ at that point (minimization-oriented, in the units
     /// of the dataset's values), if a model backs the answer.
     pub robust_value: Option<f64>,
@@ -270,8 +278,17 @@ pub fn build_strategy(
         StrategyKind::Sobol => Ok(Arc::new(SobolStrategy { dim })),
         StrategyKind::Random => Ok(Arc::new(RandomStrategy { dim })),
         StrategyKind::UboBoltz | StrategyKind::Ubo | StrategyKind::Bo => {
-            let settings =
-                AlgorithmSettings { categorical_blocks: space.categorical_blocks(), ..settings.clone() };
+            // An untried recommendation must be a point that can run as scored: integers would
+            // be rounded away from it, and categorical vertices have no neighbourhood.
+            let continuous = space
+                .parameters()
+                .iter()
+                .all(|p| matches!(p.kind, crate::space::ParameterKind::Double { .. }));
+            let settings = AlgorithmSettings {
+                categorical_blocks: space.categorical_blocks(),
+                recommend_model_optimum: settings.recommend_model_optimum && continuous,
+                ..settings.clone()
+            };
             Ok(Arc::new(ModelStrategy::new(&settings, dim)?))
         }
     }
@@ -354,6 +371,7 @@ impl FittedModel for ModelFree {
     fn recommend(&self) -> Option<Recommendation> {
         self.best.map(|index| Recommendation {
             index,
+            point: None,
             robust_value: None,
             robust_std_dev: None,
             method: RecommendationMethod::BestObserved,

@@ -447,7 +447,7 @@ impl ModelCache {
         let warm_start = slot.lock().warm_start.clone();
         let n_observations = data.observations.len() as u64;
         let span = tracing::info_span!("fit", study = %name, n_observations);
-        let (strategy, seed) = (parts.strategy, parts.seed);
+        let (strategy, seed) = (parts.strategy.clone(), parts.seed);
         // BACKGROUND fits also build what every proposal of the fit shares, off the request
         // path, so models conditioned on it re-score its candidates instead of building
         // their own. SYNCHRONOUS fits leave that to their first Suggest, as before.
@@ -481,7 +481,7 @@ impl ModelCache {
         // (a SYNCHRONOUS fit has not prepared it).
         let model = fitted.model.clone();
         match self.cpu.run(move || model.recommend().map(drop)).await {
-            Ok(_) => crate::recommendation::record_fit(&self.store, &record, parts.maximize, &fitted).await,
+            Ok(_) => crate::recommendation::record_fit(&self.store, &record, &parts, &fitted).await,
             Err(error) => tracing::warn!(study = %name, %error, "the fit's recommendation was not recorded"),
         }
         Ok(Some(fitted))

@@ -709,9 +709,8 @@ impl OptimizerService {
             )));
         }
         let parts = EngineParts::of(&record)?;
-        let maximize = parts.maximize;
         let cached = self.models.fitted_model(&record, &parts).await?;
-        crate::recommendation::answer(&self.store, &record, maximize, &cached).await
+        crate::recommendation::answer(&self.store, &record, &parts, &cached).await
     }
 
     async fn list_recommendations(

@@ -97,6 +97,8 @@ pub fn resolve(raw: &pb::StudySpec) -> Result<pb::StudySpec, Vec<FieldViolation>
     algorithm.warm_burn_in_sweeps.get_or_insert(defaults.warm_burn_in_sweeps as u32);
     algorithm.mcmc_thinning.get_or_insert(defaults.mcmc_thinning as u32);
     algorithm.slice_width_sds.get_or_insert(defaults.slice_width_sds);
+    algorithm.recommend_model_optimum.get_or_insert(defaults.recommend_model_optimum);
+    algorithm.recommendation_quadrature_error.get_or_insert(defaults.recommendation_quadrature_error);
     if algorithm.kernel == pb::Kernel::Unspecified as i32 {
         algorithm.kernel = match defaults.kernel {
             KernelKind::Spartan => pb::Kernel::Spartan,
@@ -230,6 +232,9 @@ pub fn engine_view(spec: &pb::StudySpec) -> Result<(SearchSpace, AlgorithmSettin
     settings.mcmc_thinning = algorithm.mcmc_thinning.map_or(1, |sweeps| sweeps as usize);
     // ... and used the authors' fixed slice width.
     settings.slice_width_sds = algorithm.slice_width_sds.unwrap_or(0.0);
+    // A stored spec from before this option recommended trials only.
+    settings.recommend_model_optimum = algorithm.recommend_model_optimum.unwrap_or(false);
+    settings.recommendation_quadrature_error = algorithm.recommendation_quadrature_error.unwrap_or(false);
     settings.glie_schedule = algorithm.glie_schedule;
     settings.output_scaling = match pb::OutputScaling::try_from(algorithm.output_scaling) {
         Ok(pb::OutputScaling::None) => OutputScaling::None,

@@ -319,6 +319,29 @@ pub fn unscented_spread(
     Ok(())
 }
 
+/// An estimate e_q of the quadrature error of ĝ at each row of `xs` (`m × d` row-major): the
+/// gap |ĝ_rule − ĝ_reference| between the study's sigma-point rule and a more accurate
+/// `reference` rule (the degree-5 cubature) on the same posterior mean. s_g is the model's
+/// uncertainty about f at the sigma points; it vanishes once f is densely observed there,
+/// while the rule's own error, where f curves sharply at the scale of the noise, stays. The
+/// gap is the usual embedded-rule error estimate (as in adaptive Gauss–Kronrod quadrature).
+pub fn quadrature_gap(
+    posterior: &dyn Posterior,
+    transform: &UnscentedTransform,
+    reference: &UnscentedTransform,
+    xs: &[f64],
+    out: &mut [f64],
+) -> Result<(), EngineError> {
+    let mut ws = AcquisitionWorkspace::default();
+    let mut referenced = vec![0.0; out.len()];
+    unscented_outcome(posterior, transform, xs, out, &mut ws)?;
+    unscented_outcome(posterior, reference, xs, &mut referenced, &mut ws)?;
+    for (gap, r) in out.iter_mut().zip(&referenced) {
+        *gap = (*gap - r).abs();
+    }
+    Ok(())
+}
+
 /// The robust recommendation among observed points: argmin of ĝ + κ·s_g.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RobustChoice {
@@ -355,9 +378,27 @@ pub fn robust_choice_given(
     kappa: f64,
     outcome: &[f64],
 ) -> Result<Option<RobustChoice>, EngineError> {
-    if outcome.len() != observed.len() {
+    robust_choice_with_error(posterior, transform, observed, kappa, outcome, None)
+}
+
+/// [`robust_choice_given`] with a quadrature error e_q per observed point (`error`, e.g.
+/// [`quadrature_gap`]) added to s_g in quadrature: the rule is ĝ + κ·√(s_g² + e_q²), and
+/// [`RobustChoice::std_dev`] is √(s_g² + e_q²).
+pub fn robust_choice_with_error(
+    posterior: &dyn Posterior,
+    transform: &UnscentedTransform,
+    observed: &[UnitPoint],
+    kappa: f64,
+    outcome: &[f64],
+    error: Option<&[f64]>,
+) -> Result<Option<RobustChoice>, EngineError> {
+    if outcome.len() != observed.len() || error.is_some_and(|e| e.len() != observed.len()) {
         return Err(EngineError::DimensionMismatch { expected: observed.len(), got: outcome.len() });
     }
+    let with_error = |i: usize, spread: f64| match error {
+        Some(error) => spread.hypot(error[i]),
+        None => spread,
+    };
     let flat = flatten_points(transform, observed)?;
     let min_value = outcome.iter().copied().filter(|v| v.is_finite()).fold(f64::INFINITY, f64::min);
     // s_g costs a triangular solve per point and sample: compute it only where the point can
@@ -366,7 +407,9 @@ pub fn robust_choice_given(
     let dim = transform.dim();
     let mut spread = vec![f64::INFINITY; observed.len()];
     let spread_at = |i: usize, out: &mut f64| {
-        unscented_spread(posterior, transform, &flat[i * dim..(i + 1) * dim], std::slice::from_mut(out))
+        unscented_spread(posterior, transform, &flat[i * dim..(i + 1) * dim], std::slice::from_mut(out))?;
+        *out = with_error(i, *out);
+        Ok::<(), EngineError>(())
     };
     let bound = match outcome.iter().position(|&v| v == min_value) {
         Some(best) => {

@@ -15,6 +15,7 @@
 pub mod boltzmann;
 pub mod greedy;
 mod nelder_mead;
+pub mod recommendation;
 
 use crate::acquisition::{AcquisitionWorkspace, EiAcquisition};
 use crate::config::BoltzmannForm;

@@ -31,14 +31,15 @@ use super::{
     WarmStart,
 };
 use crate::acquisition::{
-    robust_choice, robust_choice_given, unscented_outcome, unscented_spread, AcquisitionWorkspace,
-    EiAcquisition, UnscentedTransform,
+    quadrature_gap, robust_choice, robust_choice_given, robust_choice_with_error, unscented_outcome,
+    unscented_spread, AcquisitionWorkspace, EiAcquisition, UnscentedTransform,
 };
-use crate::config::{AlgorithmSettings, BoltzmannForm, BoltzmannSampler, StrategyKind};
+use crate::config::{AlgorithmSettings, BoltzmannForm, BoltzmannSampler, StrategyKind, UnscentedVariant};
 use crate::gp::{fit_ensemble, GpEnsemble, ModelSettings, QueryMoments};
 use crate::rng::EngineRng;
 use crate::selection::boltzmann::{self, ImportanceResampler, ResamplerSettings, PAPER_STEPS_PER_DIM};
 use crate::selection::greedy::{self, GreedySettings};
+use crate::selection::recommendation::{robust_model_optimum, ModelOptimum, RobustRule};
 use crate::selection::{AcquisitionTarget, BoltzmannDensity, Excluding, LogTarget, TargetScale};
 use crate::space::UnitPoint;
 use crate::{sobol, EngineError};
@@ -103,6 +104,9 @@ struct Config {
     selection: SelectionSettings,
     /// The sigma-point rule of UEI and ĝ (identity for BO and for studies without noise).
     transform: UnscentedTransform,
+    /// The degree-5 cubature whose gap to `transform` estimates the recommendation's
+    /// quadrature error (`recommendation_quadrature_error`), else `None`.
+    reference: Option<UnscentedTransform>,
 }
 
 impl ModelStrategy {
@@ -151,10 +155,28 @@ impl ModelStrategy {
             }
             _ => UnscentedTransform::from_settings(settings)?,
         };
+        let reference = match kind {
+            StrategyKind::Ubo | StrategyKind::UboBoltz
+                if settings.recommendation_quadrature_error && settings.has_input_noise() =>
+            {
+                let cubature =
+                    AlgorithmSettings { unscented_variant: UnscentedVariant::Cubature5, ..settings.clone() };
+                Some(UnscentedTransform::from_settings(&cubature)?)
+            }
+            _ => None,
+        };
         // Validate the Boltzmann form now rather than at the first Suggest.
         BoltzmannDensity::from_settings(settings.boltzmann, settings.glie_schedule, 1, 1.0)?;
         Ok(Self {
-            config: Arc::new(Config { kind, dim, settings: settings.clone(), model, selection, transform }),
+            config: Arc::new(Config {
+                kind,
+                dim,
+                settings: settings.clone(),
+                model,
+                selection,
+                transform,
+                reference,
+            }),
         })
     }
 }
@@ -193,6 +215,10 @@ struct ModelFit {
     /// Seeds the lazily built shared state, so it does not depend on which call builds it.
     lazy_seed: u64,
     incumbent: OnceLock<Option<Incumbent>>,
+    /// The trial the recommendation names, when it differs in rule from the incumbent's.
+    answer: OnceLock<Option<Incumbent>>,
+    /// The untried point the recommendation may answer with (computed once, on demand).
+    model_optimum: OnceLock<Option<ModelOptimum>>,
     boltzmann: OnceLock<Result<BoltzmannState, String>>,
     /// The parent's candidate set and its moments, when this model is the parent conditioned
     /// on more data and the parent was prepared (see [`FittedModel::prepare`]).
@@ -280,6 +306,8 @@ impl ModelFit {
             ensemble,
             lazy_seed,
             incumbent: OnceLock::new(),
+            answer: OnceLock::new(),
+            model_optimum: OnceLock::new(),
             boltzmann: OnceLock::new(),
             inherited: None,
             observed_moments: OnceLock::new(),
@@ -436,6 +464,65 @@ impl ModelFit {
                 }
             }
         })
+    }
+
+    /// The trial the recommendation names: the incumbent, or with a quadrature-error
+    /// reference the trial with the least ĝ + κ·√(s_g² + e_q²) (computed once). The search's
+    /// anchors stay the incumbent's, so the error term changes the answer, not the trials.
+    fn answer(&self) -> Option<Incumbent> {
+        let Some(reference) = self.config.reference.as_ref() else {
+            return self.incumbent();
+        };
+        *self.answer.get_or_init(|| {
+            let ensemble = self.ensemble.as_ref()?;
+            let incumbent = self.incumbent()?;
+            let transform = &self.config.transform;
+            let points: Vec<UnitPoint> = self.data.observations.iter().map(|o| o.x.clone()).collect();
+            let flat: Vec<f64> = points.iter().flat_map(|p| p.0.iter().copied()).collect();
+            let mut outcome = vec![0.0; points.len()];
+            unscented_outcome(ensemble, transform, &flat, &mut outcome, &mut AcquisitionWorkspace::default())
+                .ok()?;
+            let mut gap = vec![0.0; points.len()];
+            quadrature_gap(ensemble, transform, reference, &flat, &mut gap).ok()?;
+            let kappa = self.config.settings.recommendation_kappa;
+            let found = robust_choice_with_error(ensemble, transform, &points, kappa, &outcome, Some(&gap))
+                .ok()
+                .flatten()?;
+            Some(Incumbent {
+                index: found.index,
+                robust_value: found.value,
+                robust_std_dev: found.std_dev,
+                ..incumbent
+            })
+        })
+    }
+
+    /// The untried point that beats the robust incumbent by ĝ + κ·s_g, when the settings
+    /// allow one (see [`robust_model_optimum`]). Categorical spaces are left to their trials:
+    /// a local search between one-hot vertices has no meaning.
+    fn model_optimum(&self, incumbent: &Incumbent) -> Option<ModelOptimum> {
+        let settings = &self.config.settings;
+        let searches = settings.recommend_model_optimum
+            && self.config.kind != StrategyKind::Bo
+            && settings.recommendation_kappa > 0.0
+            && settings.categorical_blocks.is_empty();
+        if !searches {
+            return None;
+        }
+        self.model_optimum
+            .get_or_init(|| {
+                let ensemble = self.ensemble.as_ref()?;
+                let kappa = settings.recommendation_kappa;
+                let start = &self.data.observations[incumbent.index].x.0;
+                let start_score = incumbent.robust_value + kappa * incumbent.robust_std_dev;
+                let rule = RobustRule {
+                    transform: &self.config.transform,
+                    reference: self.config.reference.as_ref(),
+                    kappa,
+                };
+                robust_model_optimum(ensemble, &rule, start, start_score).ok().flatten()
+            })
+            .clone()
     }
 
     /// Up to `anchors` observed points, best first: where the greedy search looks closer.
@@ -731,9 +818,20 @@ impl FittedModel for ModelFit {
             _ if self.config.settings.recommendation_kappa > 0.0 => RecommendationMethod::RobustIncumbent,
             _ => RecommendationMethod::UnscentedIncumbent,
         };
-        match self.incumbent() {
+        let incumbent = self.answer();
+        if let Some(optimum) = incumbent.as_ref().and_then(|incumbent| self.model_optimum(incumbent)) {
+            return Some(Recommendation {
+                index: incumbent.map_or(0, |incumbent| incumbent.index),
+                point: Some(UnitPoint(optimum.point)),
+                robust_value: Some(optimum.value),
+                robust_std_dev: Some(optimum.std_dev).filter(|s| s.is_finite()),
+                method: RecommendationMethod::RobustModelOptimum,
+            });
+        }
+        match incumbent {
             Some(incumbent) => Some(Recommendation {
                 index: incumbent.index,
+                point: None,
                 robust_value: Some(incumbent.robust_value),
                 robust_std_dev: Some(incumbent.robust_std_dev).filter(|s| s.is_finite()),
                 method,
@@ -741,6 +839,7 @@ impl FittedModel for ModelFit {
             // No model (or ĝ nowhere finite): the best observation, without a model value.
             None => self.data.best_index().map(|index| Recommendation {
                 index,
+                point: None,
                 robust_value: None,
                 robust_std_dev: None,
                 method: RecommendationMethod::BestObserved,

@@ -1,0 +1,213 @@
+//! The recommendation off the trials: the untried point the model of g is pessimistically
+//! surest of.
+//!
+//! The robust incumbent is the trial with the least ĝ + κ·s_g. Trials are where the search
+//! happened to look, not where the robust optimum is: a trial on the flank of a ridge leaves
+//! the model's better point a fraction of the noise ball away untried. This searches the
+//! neighbourhood of the incumbent (bounded Nelder–Mead on the same rule) and answers with the
+//! point it finds when that point beats every trial by the rule. The pessimism κ·s_g is what
+//! keeps the answer where the model has support: away from the data s_g grows, so a point
+//! the model merely guesses at never wins. κ = 0 would let an extrapolated mean win, so the
+//! search needs κ > 0.
+
+use super::{nelder_mead, LogTarget};
+use crate::acquisition::{
+    quadrature_gap, unscented_outcome, unscented_spread, AcquisitionWorkspace, UnscentedTransform,
+};
+use crate::posterior::Posterior;
+use crate::EngineError;
+
+/// Edge of the search's first simplex, in unit-cube units: the scale of a typical input
+/// noise (σ of 0.01–0.02), the distance at which a trial on a ridge's flank misses its crest.
+pub const MODEL_OPTIMUM_STEP: f64 = 0.02;
+
+/// Rule evaluations per input dimension the search may spend. Each costs one s_g (a joint
+/// prediction at every sigma point for every hyperparameter sample): at n = 100, d = 4 about
+/// 0.3 ms, so the whole search is of the order of a refit's cost, once per fit.
+pub const MODEL_OPTIMUM_EVALUATIONS_PER_DIM: usize = 25;
+
+/// The recommendation's rule ĝ + κ·s, s = s_g, or √(s_g² + e_q²) with a quadrature-error
+/// `reference` ([`quadrature_gap`]).
+#[derive(Debug, Clone, Copy)]
+pub struct RobustRule<'a> {
+    /// The study's sigma-point rule, which gives ĝ and s_g.
+    pub transform: &'a UnscentedTransform,
+    /// The more accurate rule whose gap to `transform` is e_q, if the error term is on.
+    pub reference: Option<&'a UnscentedTransform>,
+    /// κ ≥ 0.
+    pub kappa: f64,
+}
+
+impl RobustRule<'_> {
+    /// ĝ and s at each row of `points` (`m × d`, row-major).
+    pub fn terms(
+        &self,
+        posterior: &dyn Posterior,
+        points: &[f64],
+        value: &mut [f64],
+        spread: &mut [f64],
+        workspace: &mut AcquisitionWorkspace,
+    ) -> Result<(), EngineError> {
+        unscented_outcome(posterior, self.transform, points, value, workspace)?;
+        unscented_spread(posterior, self.transform, points, spread)?;
+        if let Some(reference) = self.reference {
+            let mut gap = vec![0.0; value.len()];
+            quadrature_gap(posterior, self.transform, reference, points, &mut gap)?;
+            for (s, e) in spread.iter_mut().zip(&gap) {
+                *s = s.hypot(*e);
+            }
+        }
+        Ok(())
+    }
+}
+
+/// An untried point and the rule's terms there.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelOptimum {
+    /// The point, in the unit cube.
+    pub point: Vec<f64>,
+    /// ĝ there.
+    pub value: f64,
+    /// s there: s_g, with the quadrature error if the rule has it.
+    pub std_dev: f64,
+}
+
+/// The minimizer of `rule` found by a local search from `start` (the trial the rule prefers,
+/// whose rule value is `start_score`), if it scores strictly below `start_score`; `None`
+/// when the search found nothing better, or when κ ≤ 0 (see the module doc).
+pub fn robust_model_optimum(
+    posterior: &dyn Posterior,
+    rule: &RobustRule<'_>,
+    start: &[f64],
+    start_score: f64,
+) -> Result<Option<ModelOptimum>, EngineError> {
+    if !(rule.kappa > 0.0 && start_score.is_finite()) {
+        return Ok(None);
+    }
+    let dim = start.len();
+    let mut target = RuleTarget { posterior, rule: *rule, error: None, workspace: Default::default() };
+    let polished = nelder_mead::maximize(
+        &mut target,
+        start,
+        -start_score,
+        MODEL_OPTIMUM_STEP,
+        MODEL_OPTIMUM_EVALUATIONS_PER_DIM * dim,
+    );
+    if let Some(error) = target.error {
+        return Err(error);
+    }
+    // A NaN or −∞ log value (nothing finite found) fails this too.
+    let improves = (-polished.log_value).partial_cmp(&start_score) == Some(std::cmp::Ordering::Less);
+    if !improves {
+        return Ok(None);
+    }
+    let (mut value, mut std_dev) = ([0.0], [0.0]);
+    rule.terms(posterior, &polished.point, &mut value, &mut std_dev, &mut AcquisitionWorkspace::default())?;
+    Ok(Some(ModelOptimum { point: polished.point, value: value[0], std_dev: std_dev[0] }))
+}
+
+/// −(ĝ + κ·s) as a log target, so that the maximizer minimizes the rule.
+struct RuleTarget<'a> {
+    posterior: &'a dyn Posterior,
+    rule: RobustRule<'a>,
+    /// The first error of a rule evaluation (the point then scores −∞).
+    error: Option<EngineError>,
+    workspace: AcquisitionWorkspace,
+}
+
+impl LogTarget for RuleTarget<'_> {
+    fn dim(&self) -> usize {
+        self.rule.transform.dim()
+    }
+
+    fn log_values(&mut self, points: &[f64], out: &mut [f64]) {
+        let mut spread = vec![0.0; out.len()];
+        match self.rule.terms(self.posterior, points, out, &mut spread, &mut self.workspace) {
+            Ok(()) => {
+                for (slot, s) in out.iter_mut().zip(&spread) {
+                    let score = *slot + self.rule.kappa * s;
+                    *slot = if score.is_finite() { -score } else { f64::NEG_INFINITY };
+                }
+            }
+            Err(error) => {
+                out.fill(f64::NEG_INFINITY);
+                self.error.get_or_insert(error);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::acquisition::testing::QuadraticPosterior;
+    use crate::config::UnscentedVariant;
+
+    /// μ_s(x) = offset_s + slope·x + c·|x|² with a constant variance: s_g is the same
+    /// everywhere, so the rule's minimizer is ĝ's, and on a quadratic the 9-point rule's ĝ is
+    /// μ at the centre plus a constant (c·Σ_i σ_i², exact to degree 3): the bowl's bottom
+    /// −slope/(2c), known in closed form.
+    fn bowl() -> QuadraticPosterior {
+        QuadraticPosterior {
+            dim: 2,
+            offsets: vec![0.0, 0.3],
+            slope: vec![-0.9, -1.3],
+            curvature: 1.0,
+            variances: vec![0.04, 0.09],
+        }
+    }
+
+    fn transform() -> UnscentedTransform {
+        UnscentedTransform::new(&[0.02, 0.02], 1.0, 0.0, UnscentedVariant::Paper).expect("transform")
+    }
+
+    fn rule(transform: &UnscentedTransform, kappa: f64) -> RobustRule<'_> {
+        RobustRule { transform, reference: None, kappa }
+    }
+
+    fn score(posterior: &QuadraticPosterior, x: &[f64]) -> f64 {
+        let (mut value, mut spread) = ([0.0], [0.0]);
+        unscented_outcome(posterior, &transform(), x, &mut value, &mut AcquisitionWorkspace::default())
+            .expect("ĝ");
+        unscented_spread(posterior, &transform(), x, &mut spread).expect("s_g");
+        value[0] + spread[0]
+    }
+
+    #[test]
+    fn the_search_finds_the_bowls_bottom_next_to_the_incumbent() {
+        let posterior = bowl();
+        let start = [0.43, 0.69];
+        let found =
+            robust_model_optimum(&posterior, &rule(&transform(), 1.0), &start, score(&posterior, &start))
+                .expect("searched")
+                .expect("the bottom beats the start");
+        let bottom = [0.45, 0.65];
+        for (x, b) in found.point.iter().zip(bottom) {
+            assert!((x - b).abs() < 2e-3, "found {:?}, bottom {bottom:?}", found.point);
+        }
+        // ĝ and s_g reported are the rule's terms at the point, in closed form: the mean of
+        // the two samples' means at the centre plus c·Σσ², and the mixture's spread (the
+        // fake's sigma points are uncorrelated, so each sample's Var G is v_s·Σw²).
+        let mean_at = |x: &[f64]| (posterior.mean(0, x) + posterior.mean(1, x)) / 2.0;
+        assert!((found.value - (mean_at(&found.point) + 2.0 * 0.02f64.powi(2))).abs() < 1e-9);
+        let sum_sq: f64 = transform().point_weights().iter().map(|w| w * w).sum();
+        let expected_spread = (0.5 * (0.04 + 0.09) * sum_sq + 0.15f64.powi(2)).sqrt();
+        assert!((found.std_dev - expected_spread).abs() < 1e-9, "{} vs {expected_spread}", found.std_dev);
+        assert!(found.value + found.std_dev < score(&posterior, &start));
+    }
+
+    #[test]
+    fn nothing_is_recommended_off_the_trials_at_the_optimum_or_without_pessimism() {
+        let posterior = bowl();
+        let bottom = [0.45, 0.65];
+        let at_bottom =
+            robust_model_optimum(&posterior, &rule(&transform(), 1.0), &bottom, score(&posterior, &bottom))
+                .expect("searched");
+        assert_eq!(at_bottom, None, "the incumbent is already the optimum");
+        let start = [0.2, 0.2];
+        let without =
+            robust_model_optimum(&posterior, &rule(&transform(), 0.0), &start, score(&posterior, &start))
+                .expect("searched");
+        assert_eq!(without, None, "κ = 0 must not search");
+    }
+}
