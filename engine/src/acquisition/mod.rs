@@ -771,6 +771,69 @@ mod tests {
         assert_eq!(robust_choice(&TwoRegions, &transform, &observed, 0.3).unwrap().unwrap().index, 0);
     }
 
+    /// A noiseless "posterior" whose mean is a quartic in each coordinate, μ(x) = Σ_i (x_i − c_i)⁴.
+    struct Quartic {
+        centre: Vec<f64>,
+    }
+
+    impl Posterior for Quartic {
+        fn dim(&self) -> usize {
+            self.centre.len()
+        }
+
+        fn n_samples(&self) -> usize {
+            1
+        }
+
+        fn predict_sample(&self, _: usize, xs: MatRef<'_, f64>, mean: &mut [f64], variance: &mut [f64]) {
+            for row in 0..xs.nrows() {
+                mean[row] = self.centre.iter().enumerate().map(|(j, c)| (xs[(row, j)] - c).powi(4)).sum();
+                variance[row] = 0.0;
+            }
+        }
+    }
+
+    #[test]
+    fn the_quadrature_gap_is_the_sigma_point_rules_error_on_a_quartic() {
+        // E(x + ε − c)⁴ = Δ⁴ + 6Δ²σ² + 3σ⁴ per axis, Δ = x − c. The paper's 9-point rule
+        // (α = 1, κ = 0: points at ±√(2d)·σ, weight 1/(4d) each) gets Δ⁴ + 6Δ²σ² + 2d·σ⁴ per
+        // axis; the degree-5 cubature is exact. So the gap is d·|2d − 3|·σ⁴ at any x: 20σ⁴.
+        let sigma = 0.05;
+        let (rule, reference) = (
+            UnscentedTransform::new(&[sigma; 4], 1.0, 0.0, UnscentedVariant::Paper).unwrap(),
+            UnscentedTransform::new(&[sigma; 4], 1.0, 0.0, UnscentedVariant::Cubature5).unwrap(),
+        );
+        let posterior = Quartic { centre: vec![0.3, 0.5, 0.6, 0.4] };
+        let xs = [0.3, 0.5, 0.6, 0.4, 0.1, 0.9, 0.45, 0.2];
+        let mut gap = [0.0; 2];
+        quadrature_gap(&posterior, &rule, &reference, &xs, &mut gap).unwrap();
+        for value in gap {
+            assert_relative_eq!(value, 20.0 * sigma.powi(4), max_relative = 1e-9);
+        }
+        // The reference itself is exact: ĝ under the cubature is the closed form.
+        let mut exact = [0.0; 2];
+        unscented_outcome(&posterior, &reference, &xs, &mut exact, &mut AcquisitionWorkspace::default())
+            .unwrap();
+        let closed = |x: &[f64]| -> f64 {
+            x.iter()
+                .zip(&posterior.centre)
+                .map(|(v, c)| (v - c).powi(4) + 6.0 * (v - c).powi(2) * sigma * sigma + 3.0 * sigma.powi(4))
+                .sum()
+        };
+        assert_relative_eq!(exact[0], closed(&xs[..4]), max_relative = 1e-9);
+        assert_relative_eq!(exact[1], closed(&xs[4..]), max_relative = 1e-9);
+        // In the rule, the error joins s_g in quadrature (s_g = 0 here, so s = e_q).
+        let observed = vec![UnitPoint(xs[..4].to_vec()), UnitPoint(xs[4..].to_vec())];
+        let mut outcome = [0.0; 2];
+        unscented_outcome(&posterior, &rule, &xs, &mut outcome, &mut AcquisitionWorkspace::default())
+            .unwrap();
+        let choice = robust_choice_with_error(&posterior, &rule, &observed, 1.0, &outcome, Some(&gap))
+            .unwrap()
+            .unwrap();
+        assert_eq!(choice.index, 0);
+        assert_relative_eq!(choice.std_dev, 20.0 * sigma.powi(4), max_relative = 1e-9);
+    }
+
     #[test]
     fn mismatched_dimensions_and_bad_incumbents_are_errors_not_panics() {
         let posterior = posterior();

@@ -17,9 +17,16 @@ use crate::acquisition::{
 use crate::posterior::Posterior;
 use crate::EngineError;
 
-/// Edge of the search's first simplex, in unit-cube units: the scale of a typical input
-/// noise (σ of 0.01–0.02), the distance at which a trial on a ridge's flank misses its crest.
-pub const MODEL_OPTIMUM_STEP: f64 = 0.02;
+/// Half-width of the box the search stays in, per axis, in standard deviations of that
+/// axis's input noise: the trial's own noise ball, where the trial's evaluations support the
+/// model. Measured on the quick suite (docs/quality.md): unbounded, the search improved the
+/// final answers but early in a study it moved 3–50σ away onto cliffs the model had not
+/// seen (push4 g 0.4 → 10.9 at 40 evaluations); every move of more than 2σ scored worse on
+/// average there.
+pub const MODEL_OPTIMUM_RADIUS_SDS: f64 = 2.0;
+
+/// Edge of the search's first simplex, as a share of the box's width.
+pub const MODEL_OPTIMUM_STEP: f64 = 0.25;
 
 /// Rule evaluations per input dimension the search may spend. Each costs one s_g (a joint
 /// prediction at every sigma point for every hyperparameter sample): at n = 100, d = 4 about
@@ -72,23 +79,38 @@ pub struct ModelOptimum {
     pub std_dev: f64,
 }
 
-/// The minimizer of `rule` found by a local search from `start` (the trial the rule prefers,
-/// whose rule value is `start_score`), if it scores strictly below `start_score`; `None`
-/// when the search found nothing better, or when κ ≤ 0 (see the module doc).
+/// The minimizer of `rule` within `start`'s noise ball (a box of ±[`MODEL_OPTIMUM_RADIUS_SDS`]
+/// σ_i per axis, `input_noise` = σ, clipped to the cube) found by a local search from
+/// `start` (the trial the rule prefers, whose rule value is `start_score`), if it scores
+/// strictly below `start_score`; `None` when the search found nothing better, when κ ≤ 0
+/// (see the module doc) or when there is no input noise (no ball).
 pub fn robust_model_optimum(
     posterior: &dyn Posterior,
     rule: &RobustRule<'_>,
+    input_noise: &[f64],
     start: &[f64],
     start_score: f64,
 ) -> Result<Option<ModelOptimum>, EngineError> {
-    if !(rule.kappa > 0.0 && start_score.is_finite()) {
+    let dim = start.len();
+    if input_noise.len() != dim {
+        return Err(EngineError::DimensionMismatch { expected: dim, got: input_noise.len() });
+    }
+    if !(rule.kappa > 0.0 && start_score.is_finite() && input_noise.iter().any(|s| *s > 0.0)) {
         return Ok(None);
     }
-    let dim = start.len();
-    let mut target = RuleTarget { posterior, rule: *rule, error: None, workspace: Default::default() };
+    // The search runs on u ∈ [0, 1]^d, mapped affinely onto the box (the polish clamps to
+    // the unit cube); an axis without noise has a zero-width box and stays at the trial.
+    let lower: Vec<f64> =
+        start.iter().zip(input_noise).map(|(x, s)| (x - MODEL_OPTIMUM_RADIUS_SDS * s).max(0.0)).collect();
+    let upper: Vec<f64> =
+        start.iter().zip(input_noise).map(|(x, s)| (x + MODEL_OPTIMUM_RADIUS_SDS * s).min(1.0)).collect();
+    let box_ = Box { lower, upper };
+    let start_u: Vec<f64> = (0..dim).map(|i| box_.to_unit(i, start[i])).collect();
+    let mut target =
+        RuleTarget { posterior, rule: *rule, box_: &box_, error: None, workspace: Default::default() };
     let polished = nelder_mead::maximize(
         &mut target,
-        start,
+        &start_u,
         -start_score,
         MODEL_OPTIMUM_STEP,
         MODEL_OPTIMUM_EVALUATIONS_PER_DIM * dim,
@@ -96,6 +118,8 @@ pub fn robust_model_optimum(
     if let Some(error) = target.error {
         return Err(error);
     }
+    let point: Vec<f64> = polished.point.iter().enumerate().map(|(i, u)| box_.from_unit(i, *u)).collect();
+    let polished = nelder_mead::Polished { point, log_value: polished.log_value };
     // A NaN or −∞ log value (nothing finite found) fails this too.
     let improves = (-polished.log_value).partial_cmp(&start_score) == Some(std::cmp::Ordering::Less);
     if !improves {
@@ -106,10 +130,33 @@ pub fn robust_model_optimum(
     Ok(Some(ModelOptimum { point: polished.point, value: value[0], std_dev: std_dev[0] }))
 }
 
-/// −(ĝ + κ·s) as a log target, so that the maximizer minimizes the rule.
+/// The search box, per axis.
+struct Box {
+    lower: Vec<f64>,
+    upper: Vec<f64>,
+}
+
+impl Box {
+    fn to_unit(&self, axis: usize, x: f64) -> f64 {
+        let width = self.upper[axis] - self.lower[axis];
+        if width > 0.0 {
+            ((x - self.lower[axis]) / width).clamp(0.0, 1.0)
+        } else {
+            0.0
+        }
+    }
+
+    fn from_unit(&self, axis: usize, u: f64) -> f64 {
+        self.lower[axis] + u * (self.upper[axis] - self.lower[axis])
+    }
+}
+
+/// −(ĝ + κ·s) as a log target on the box's unit coordinates, so that the maximizer
+/// minimizes the rule.
 struct RuleTarget<'a> {
     posterior: &'a dyn Posterior,
     rule: RobustRule<'a>,
+    box_: &'a Box,
     /// The first error of a rule evaluation (the point then scores −∞).
     error: Option<EngineError>,
     workspace: AcquisitionWorkspace,
@@ -121,8 +168,13 @@ impl LogTarget for RuleTarget<'_> {
     }
 
     fn log_values(&mut self, points: &[f64], out: &mut [f64]) {
+        let dim = self.dim();
+        let mapped: Vec<f64> = points
+            .chunks_exact(dim)
+            .flat_map(|u| u.iter().enumerate().map(|(i, v)| self.box_.from_unit(i, *v)))
+            .collect();
         let mut spread = vec![0.0; out.len()];
-        match self.rule.terms(self.posterior, points, out, &mut spread, &mut self.workspace) {
+        match self.rule.terms(self.posterior, &mapped, out, &mut spread, &mut self.workspace) {
             Ok(()) => {
                 for (slot, s) in out.iter_mut().zip(&spread) {
                     let score = *slot + self.rule.kappa * s;
@@ -157,6 +209,8 @@ mod tests {
         }
     }
 
+    const NOISE: [f64; 2] = [0.02, 0.02];
+
     fn transform() -> UnscentedTransform {
         UnscentedTransform::new(&[0.02, 0.02], 1.0, 0.0, UnscentedVariant::Paper).expect("transform")
     }
@@ -176,11 +230,16 @@ mod tests {
     #[test]
     fn the_search_finds_the_bowls_bottom_next_to_the_incumbent() {
         let posterior = bowl();
-        let start = [0.43, 0.69];
-        let found =
-            robust_model_optimum(&posterior, &rule(&transform(), 1.0), &start, score(&posterior, &start))
-                .expect("searched")
-                .expect("the bottom beats the start");
+        let start = [0.43, 0.68];
+        let found = robust_model_optimum(
+            &posterior,
+            &rule(&transform(), 1.0),
+            &NOISE,
+            &start,
+            score(&posterior, &start),
+        )
+        .expect("searched")
+        .expect("the bottom beats the start");
         let bottom = [0.45, 0.65];
         for (x, b) in found.point.iter().zip(bottom) {
             assert!((x - b).abs() < 2e-3, "found {:?}, bottom {bottom:?}", found.point);
@@ -200,14 +259,53 @@ mod tests {
     fn nothing_is_recommended_off_the_trials_at_the_optimum_or_without_pessimism() {
         let posterior = bowl();
         let bottom = [0.45, 0.65];
-        let at_bottom =
-            robust_model_optimum(&posterior, &rule(&transform(), 1.0), &bottom, score(&posterior, &bottom))
-                .expect("searched");
+        let at_bottom = robust_model_optimum(
+            &posterior,
+            &rule(&transform(), 1.0),
+            &NOISE,
+            &bottom,
+            score(&posterior, &bottom),
+        )
+        .expect("searched");
         assert_eq!(at_bottom, None, "the incumbent is already the optimum");
         let start = [0.2, 0.2];
-        let without =
-            robust_model_optimum(&posterior, &rule(&transform(), 0.0), &start, score(&posterior, &start))
-                .expect("searched");
+        let without = robust_model_optimum(
+            &posterior,
+            &rule(&transform(), 0.0),
+            &NOISE,
+            &start,
+            score(&posterior, &start),
+        )
+        .expect("searched");
         assert_eq!(without, None, "κ = 0 must not search");
+        let noiseless = robust_model_optimum(
+            &posterior,
+            &rule(&transform(), 1.0),
+            &[0.0, 0.0],
+            &start,
+            score(&posterior, &start),
+        )
+        .expect("searched");
+        assert_eq!(noiseless, None, "no input noise, no ball to search");
+    }
+
+    #[test]
+    fn the_search_stays_in_the_trials_noise_ball() {
+        // From (0.2, 0.2) the bottom (0.45, 0.65) is far outside ±2σ = ±0.04: the answer is
+        // the ball's corner nearest to it, (0.24, 0.24), and no further.
+        let posterior = bowl();
+        let start = [0.2, 0.2];
+        let found = robust_model_optimum(
+            &posterior,
+            &rule(&transform(), 1.0),
+            &NOISE,
+            &start,
+            score(&posterior, &start),
+        )
+        .expect("searched")
+        .expect("the corner beats the start");
+        for x in &found.point {
+            assert!((x - 0.24).abs() < 1e-3, "found {:?}", found.point);
+        }
     }
 }

@@ -520,7 +520,9 @@ impl ModelFit {
                     reference: self.config.reference.as_ref(),
                     kappa,
                 };
-                robust_model_optimum(ensemble, &rule, start, start_score).ok().flatten()
+                robust_model_optimum(ensemble, &rule, &settings.input_noise, start, start_score)
+                    .ok()
+                    .flatten()
             })
             .clone()
     }
@@ -1244,6 +1246,45 @@ mod tests {
         let best = (0..g.len()).min_by(|&a, &b| g[a].total_cmp(&g[b])).unwrap();
         assert_eq!(recommendation.index, best);
         assert_eq!(recommendation.robust_value, Some(g[best]));
+    }
+
+    #[test]
+    fn an_untried_recommendation_beats_every_trial_by_the_rule() {
+        let data = dataset(10);
+        let mut settings = settings(StrategyKind::UboBoltz, 0.02);
+        settings.recommendation_kappa = 1.0;
+        let trials_only = ModelStrategy::new(&settings, 1).unwrap();
+        settings.recommend_model_optimum = true;
+        let searching = ModelStrategy::new(&settings, 1).unwrap();
+        let (trials_only, searching) =
+            (fit_concrete(&trials_only, &data, 3), fit_concrete(&searching, &data, 3));
+        let trial = trials_only.recommend().unwrap();
+        assert_eq!((trial.method, trial.point.as_ref()), (RecommendationMethod::RobustIncumbent, None));
+        let untried = searching.recommend().unwrap();
+        assert_eq!(untried.method, RecommendationMethod::RobustModelOptimum);
+        assert_eq!(untried.index, trial.index, "it refines the robust incumbent");
+        let point = untried.point.clone().unwrap();
+        assert!(data.observations.iter().all(|o| o.x != point), "the point is untried");
+        let trial_x = &data.observations[trial.index].x.0;
+        assert!((point.0[0] - trial_x[0]).abs() <= 2.0 * 0.02 + 1e-12, "inside the trial's noise ball");
+        // Recompute the rule at both points from the same ensemble: the answer is better.
+        let ensemble = searching.ensemble.as_ref().unwrap();
+        let transform = &searching.config.transform;
+        let rule = |x: &[f64]| {
+            let (mut g, mut s) = ([0.0], [0.0]);
+            unscented_outcome(ensemble, transform, x, &mut g, &mut AcquisitionWorkspace::default()).unwrap();
+            unscented_spread(ensemble, transform, x, &mut s).unwrap();
+            (g[0], s[0])
+        };
+        let (g, s) = rule(&point.0);
+        assert_eq!((untried.robust_value, untried.robust_std_dev), (Some(g), Some(s)));
+        let (g_trial, s_trial) = rule(&data.observations[trial.index].x.0);
+        assert!(g + s < g_trial + s_trial, "{g} + {s} against the trial's {g_trial} + {s_trial}");
+        // Proposals do not depend on it: the search changes the answer, not the trials.
+        let ctx = ProposalContext { next_trial_index: 10, pending: &[] };
+        let propose =
+            |model: &ModelFit| model.propose(&ctx, 2, &mut stage_rng(3, 10, Stage::Propose, 0)).unwrap();
+        assert_eq!(propose(&trials_only), propose(&searching));
     }
 
     #[test]
