@@ -104,8 +104,8 @@ pub fn robust_model_optimum(
         start.iter().zip(input_noise).map(|(x, s)| (x - MODEL_OPTIMUM_RADIUS_SDS * s).max(0.0)).collect();
     let upper: Vec<f64> =
         start.iter().zip(input_noise).map(|(x, s)| (x + MODEL_OPTIMUM_RADIUS_SDS * s).min(1.0)).collect();
-    let box_ = Box { lower, upper };
-    let start_u: Vec<f64> = (0..dim).map(|i| box_.to_unit(i, start[i])).collect();
+    let box_ = SearchBox { lower, upper };
+    let start_u: Vec<f64> = (0..dim).map(|i| box_.share_of(i, start[i])).collect();
     let mut target =
         RuleTarget { posterior, rule: *rule, box_: &box_, error: None, workspace: Default::default() };
     let polished = nelder_mead::maximize(
@@ -118,7 +118,7 @@ pub fn robust_model_optimum(
     if let Some(error) = target.error {
         return Err(error);
     }
-    let point: Vec<f64> = polished.point.iter().enumerate().map(|(i, u)| box_.from_unit(i, *u)).collect();
+    let point: Vec<f64> = polished.point.iter().enumerate().map(|(i, u)| box_.point_at(i, *u)).collect();
     let polished = nelder_mead::Polished { point, log_value: polished.log_value };
     // A NaN or −∞ log value (nothing finite found) fails this too.
     let improves = (-polished.log_value).partial_cmp(&start_score) == Some(std::cmp::Ordering::Less);
@@ -131,13 +131,13 @@ pub fn robust_model_optimum(
 }
 
 /// The search box, per axis.
-struct Box {
+struct SearchBox {
     lower: Vec<f64>,
     upper: Vec<f64>,
 }
 
-impl Box {
-    fn to_unit(&self, axis: usize, x: f64) -> f64 {
+impl SearchBox {
+    fn share_of(&self, axis: usize, x: f64) -> f64 {
         let width = self.upper[axis] - self.lower[axis];
         if width > 0.0 {
             ((x - self.lower[axis]) / width).clamp(0.0, 1.0)
@@ -146,7 +146,7 @@ impl Box {
         }
     }
 
-    fn from_unit(&self, axis: usize, u: f64) -> f64 {
+    fn point_at(&self, axis: usize, u: f64) -> f64 {
         self.lower[axis] + u * (self.upper[axis] - self.lower[axis])
     }
 }
@@ -156,7 +156,7 @@ impl Box {
 struct RuleTarget<'a> {
     posterior: &'a dyn Posterior,
     rule: RobustRule<'a>,
-    box_: &'a Box,
+    box_: &'a SearchBox,
     /// The first error of a rule evaluation (the point then scores −∞).
     error: Option<EngineError>,
     workspace: AcquisitionWorkspace,
@@ -171,7 +171,7 @@ impl LogTarget for RuleTarget<'_> {
         let dim = self.dim();
         let mapped: Vec<f64> = points
             .chunks_exact(dim)
-            .flat_map(|u| u.iter().enumerate().map(|(i, v)| self.box_.from_unit(i, *v)))
+            .flat_map(|u| u.iter().enumerate().map(|(i, v)| self.box_.point_at(i, *v)))
             .collect();
         let mut spread = vec![0.0; out.len()];
         match self.rule.terms(self.posterior, &mapped, out, &mut spread, &mut self.workspace) {
