@@ -15,9 +15,12 @@
 //! the work the first Suggest after a refit does (the unscented incumbent and, for
 //! UBO_BOLTZ, the sampler's candidate set); later Suggests of the same fit are cheaper.
 //! "BACKGROUND Suggest after a report" is what a BACKGROUND study's Suggest costs right after
-//! a report: the prepared fit at n − 1 conditioned on the data at n, its incumbent, and its
-//! first proposal (for UBO_BOLTZ with importance resampling, a re-scoring of the fit's
-//! candidate set); "of which the incumbent" is the incumbent alone.
+//! a report: the prepared fit at n − 1 conditioned on the data at n, and its first proposal
+//! (which computes the incumbent; for UBO_BOLTZ with importance resampling, a re-scoring of
+//! the fit's candidate set). "Recommendation" is GetRecommendation's extra work on that
+//! model once the proposal has computed the incumbent: the robust preset's untried-point
+//! search and quadrature error, which no Suggest waits for (the server computes it once per
+//! fit, off the request path).
 
 mod common;
 
@@ -69,7 +72,7 @@ fn main() {
     let (ns, dims): (Vec<usize>, Vec<usize>) =
         if grid == "quick" { (vec![100], vec![4]) } else { (vec![25, 50, 100, 200], vec![1, 2, 4]) };
     println!(
-        "| strategy | hyperparameters | n | d | Suggest p50 ms wall (CPU) | later Suggest | refit | BACKGROUND Suggest after a report | of which the incumbent |"
+        "| strategy | hyperparameters | n | d | Suggest p50 ms wall (CPU) | later Suggest | refit | BACKGROUND Suggest after a report | recommendation |"
     );
     println!("|---|---|---|---|---|---|---|---|---|");
     let mut cases = Vec::new();
@@ -116,7 +119,7 @@ fn main() {
             }
         };
         let (mut first, mut later, mut refits) = (Samples::default(), Samples::default(), Samples::default());
-        let (mut background, mut incumbent) = (Samples::default(), Samples::default());
+        let (mut background, mut recommendation) = (Samples::default(), Samples::default());
         for rep in 0..reps {
             // A BACKGROUND server's Suggest right after a report: the prepared fit at n − 1
             // conditioned on the data at n, then its first proposal.
@@ -124,13 +127,9 @@ fn main() {
             let conditioning =
                 timed(|| child = Some(prepared.previous.condition_on(&prepared.data).expect("condition")));
             let child = child.expect("conditioned");
-            let recommending = timed(|| child.recommend());
             let proposing = timed(|| suggest(child.as_ref(), n, 200 + rep as u64).expect("suggest"));
-            background.push((
-                conditioning.0 + recommending.0 + proposing.0,
-                conditioning.1 + recommending.1 + proposing.1,
-            ));
-            incumbent.push(recommending);
+            background.push((conditioning.0 + proposing.0, conditioning.1 + proposing.1));
+            recommendation.push(timed(|| child.recommend()));
             let model = fresh(&prepared).expect("condition");
             first.push(timed(|| suggest(model.as_ref(), n, rep as u64).expect("suggest")));
             later.push(timed(|| suggest(model.as_ref(), n, 100 + rep as u64).expect("suggest")));
@@ -151,7 +150,7 @@ fn main() {
             later.cell(),
             refits.cell(),
             background.cell(),
-            incumbent.cell()
+            recommendation.cell()
         );
     }
 }

@@ -288,7 +288,8 @@ impl AlgorithmSettings {
 
     /// robopt's robust defaults ([`Preset::Robust`]): the paper's model and transform with
     /// learned observation noise (y at x is a noisy sample of g(x), not a value to
-    /// interpolate), the recommendation ĝ + κ·s_g, the adaptive Boltzmann density drawn by
+    /// interpolate), the recommendation ĝ + κ·s_g with the rule's quadrature error in s and
+    /// searched in the best trial's noise ball, the adaptive Boltzmann density drawn by
     /// importance resampling, and draws kept apart.
     pub fn robust_defaults(strategy: StrategyKind, dim: usize) -> Self {
         Self {
@@ -300,6 +301,8 @@ impl AlgorithmSettings {
             preset: Preset::Robust,
             boltzmann_sampler: BoltzmannSampler::ImportanceResampling,
             recommendation_kappa: ROBUST_RECOMMENDATION_KAPPA,
+            recommend_model_optimum: true,
+            recommendation_quadrature_error: true,
             separate_draws: true,
             use_executed_parameters: true,
             warm_burn_in_sweeps: ROBUST_WARM_BURN_IN_SWEEPS,

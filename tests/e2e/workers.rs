@@ -84,8 +84,19 @@ async fn four_concurrent_workers_complete_a_forty_trial_rover4_study() {
         .await
         .expect("recommendation")
         .into_inner();
-    // The default (robust) preset answers with argmin ĝ + κ·s_g and says how sure it is.
-    assert_eq!(rec.method, "robust_incumbent");
+    // The default (robust) preset answers with the least ĝ + κ·s_g, at a trial or at an
+    // untried point inside that trial's noise ball (±2σ; the rover's parameters span [0, 1]),
+    // and says how sure it is.
+    let anchor = completed.iter().find(|t| t.id == rec.trial_id).expect("the recommendation names a trial");
+    match rec.method.as_str() {
+        "robust_incumbent" => assert_eq!(rec.parameters, anchor.parameters),
+        "robust_model_optimum" => {
+            for (name, value) in &rec.parameters {
+                assert!((value - anchor.parameters[name]).abs() <= 2.0 * 0.02 + 1e-9, "{name} left the ball");
+            }
+        }
+        other => panic!("unexpected recommendation method {other}"),
+    }
     assert!(rec.robust_value.is_some_and(f64::is_finite));
     assert!(rec.robust_std_dev.is_some_and(|s| s.is_finite() && s >= 0.0));
 }
