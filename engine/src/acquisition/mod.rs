@@ -378,27 +378,24 @@ pub fn robust_choice_given(
     kappa: f64,
     outcome: &[f64],
 ) -> Result<Option<RobustChoice>, EngineError> {
-    robust_choice_with_error(posterior, transform, observed, kappa, outcome, None)
+    robust_choice_with_error(posterior, transform, None, observed, kappa, outcome)
 }
 
-/// [`robust_choice_given`] with a quadrature error e_q per observed point (`error`, e.g.
-/// [`quadrature_gap`]) added to s_g in quadrature: the rule is ĝ + κ·√(s_g² + e_q²), and
-/// [`RobustChoice::std_dev`] is √(s_g² + e_q²).
+/// [`robust_choice_given`] with the quadrature error e_q of `transform` against `reference`
+/// ([`quadrature_gap`]) added to s_g in quadrature: the rule is ĝ + κ·√(s_g² + e_q²), and
+/// [`RobustChoice::std_dev`] is √(s_g² + e_q²). Like s_g, e_q is computed only at points
+/// that can still win.
 pub fn robust_choice_with_error(
     posterior: &dyn Posterior,
     transform: &UnscentedTransform,
+    reference: Option<&UnscentedTransform>,
     observed: &[UnitPoint],
     kappa: f64,
     outcome: &[f64],
-    error: Option<&[f64]>,
 ) -> Result<Option<RobustChoice>, EngineError> {
-    if outcome.len() != observed.len() || error.is_some_and(|e| e.len() != observed.len()) {
+    if outcome.len() != observed.len() {
         return Err(EngineError::DimensionMismatch { expected: observed.len(), got: outcome.len() });
     }
-    let with_error = |i: usize, spread: f64| match error {
-        Some(error) => spread.hypot(error[i]),
-        None => spread,
-    };
     let flat = flatten_points(transform, observed)?;
     let min_value = outcome.iter().copied().filter(|v| v.is_finite()).fold(f64::INFINITY, f64::min);
     // s_g costs a triangular solve per point and sample: compute it only where the point can
@@ -407,8 +404,13 @@ pub fn robust_choice_with_error(
     let dim = transform.dim();
     let mut spread = vec![f64::INFINITY; observed.len()];
     let spread_at = |i: usize, out: &mut f64| {
-        unscented_spread(posterior, transform, &flat[i * dim..(i + 1) * dim], std::slice::from_mut(out))?;
-        *out = with_error(i, *out);
+        let point = &flat[i * dim..(i + 1) * dim];
+        unscented_spread(posterior, transform, point, std::slice::from_mut(out))?;
+        if let Some(reference) = reference {
+            let mut gap = [0.0];
+            quadrature_gap(posterior, transform, reference, point, &mut gap)?;
+            *out = out.hypot(gap[0]);
+        }
         Ok::<(), EngineError>(())
     };
     let bound = match outcome.iter().position(|&v| v == min_value) {
@@ -827,7 +829,7 @@ mod tests {
         let mut outcome = [0.0; 2];
         unscented_outcome(&posterior, &rule, &xs, &mut outcome, &mut AcquisitionWorkspace::default())
             .unwrap();
-        let choice = robust_choice_with_error(&posterior, &rule, &observed, 1.0, &outcome, Some(&gap))
+        let choice = robust_choice_with_error(&posterior, &rule, Some(&reference), &observed, 1.0, &outcome)
             .unwrap()
             .unwrap();
         assert_eq!(choice.index, 0);

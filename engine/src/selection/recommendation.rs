@@ -28,10 +28,12 @@ pub const MODEL_OPTIMUM_RADIUS_SDS: f64 = 2.0;
 /// Edge of the search's first simplex, as a share of the box's width.
 pub const MODEL_OPTIMUM_STEP: f64 = 0.25;
 
-/// Rule evaluations per input dimension the search may spend. Each costs one s_g (a joint
-/// prediction at every sigma point for every hyperparameter sample): at n = 100, d = 4 about
-/// 0.3 ms, so the whole search is of the order of a refit's cost, once per fit.
-pub const MODEL_OPTIMUM_EVALUATIONS_PER_DIM: usize = 25;
+/// Rule evaluations per input dimension the search may spend. Each costs one ĝ and s_g (a
+/// joint prediction at every sigma point for every hyperparameter sample). The server
+/// computes the answer once per fit, and a SYNCHRONOUS Suggest waits for its fit's; with
+/// 15·d the whole recommendation cost about 0.9× a refit at n = 100, d = 4 (engine bench,
+/// docs/performance.md), against 1.2× with 25·d.
+pub const MODEL_OPTIMUM_EVALUATIONS_PER_DIM: usize = 15;
 
 /// The recommendation's rule ĝ + κ·s, s = s_g, or √(s_g² + e_q²) with a quadrature-error
 /// `reference` ([`quadrature_gap`]).
@@ -106,8 +108,25 @@ pub fn robust_model_optimum(
         start.iter().zip(input_noise).map(|(x, s)| (x + MODEL_OPTIMUM_RADIUS_SDS * s).min(1.0)).collect();
     let box_ = SearchBox { lower, upper };
     let start_u: Vec<f64> = (0..dim).map(|i| box_.share_of(i, start[i])).collect();
-    let mut target =
-        RuleTarget { posterior, rule: *rule, box_: &box_, error: None, workspace: Default::default() };
+    // The search holds e_q at the trial's value: it changes little within one noise ball,
+    // and the degree-5 cubature's 2d² + 1 points at every step would triple the search's
+    // cost. The point found is then scored with its own e_q, and must win by that.
+    let held_gap = match rule.reference {
+        Some(reference) => {
+            let mut gap = [0.0];
+            quadrature_gap(posterior, rule.transform, reference, start, &mut gap)?;
+            gap[0]
+        }
+        None => 0.0,
+    };
+    let mut target = RuleTarget {
+        posterior,
+        rule: RobustRule { reference: None, ..*rule },
+        held_gap,
+        box_: &box_,
+        error: None,
+        workspace: Default::default(),
+    };
     let polished = nelder_mead::maximize(
         &mut target,
         &start_u,
@@ -119,15 +138,14 @@ pub fn robust_model_optimum(
         return Err(error);
     }
     let point: Vec<f64> = polished.point.iter().enumerate().map(|(i, u)| box_.point_at(i, *u)).collect();
-    let polished = nelder_mead::Polished { point, log_value: polished.log_value };
-    // A NaN or −∞ log value (nothing finite found) fails this too.
-    let improves = (-polished.log_value).partial_cmp(&start_score) == Some(std::cmp::Ordering::Less);
-    if !improves {
+    let (mut value, mut std_dev) = ([0.0], [0.0]);
+    rule.terms(posterior, &point, &mut value, &mut std_dev, &mut AcquisitionWorkspace::default())?;
+    // A NaN score (nothing finite found) fails this too.
+    let score = value[0] + rule.kappa * std_dev[0];
+    if score.partial_cmp(&start_score) != Some(std::cmp::Ordering::Less) {
         return Ok(None);
     }
-    let (mut value, mut std_dev) = ([0.0], [0.0]);
-    rule.terms(posterior, &polished.point, &mut value, &mut std_dev, &mut AcquisitionWorkspace::default())?;
-    Ok(Some(ModelOptimum { point: polished.point, value: value[0], std_dev: std_dev[0] }))
+    Ok(Some(ModelOptimum { point, value: value[0], std_dev: std_dev[0] }))
 }
 
 /// The search box, per axis.
@@ -156,6 +174,8 @@ impl SearchBox {
 struct RuleTarget<'a> {
     posterior: &'a dyn Posterior,
     rule: RobustRule<'a>,
+    /// A quadrature error held fixed over the search, added to s_g in quadrature.
+    held_gap: f64,
     box_: &'a SearchBox,
     /// The first error of a rule evaluation (the point then scores −∞).
     error: Option<EngineError>,
@@ -177,7 +197,7 @@ impl LogTarget for RuleTarget<'_> {
         match self.rule.terms(self.posterior, &mapped, out, &mut spread, &mut self.workspace) {
             Ok(()) => {
                 for (slot, s) in out.iter_mut().zip(&spread) {
-                    let score = *slot + self.rule.kappa * s;
+                    let score = *slot + self.rule.kappa * s.hypot(self.held_gap);
                     *slot = if score.is_finite() { -score } else { f64::NEG_INFINITY };
                 }
             }

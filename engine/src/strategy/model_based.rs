@@ -31,8 +31,8 @@ use super::{
     WarmStart,
 };
 use crate::acquisition::{
-    quadrature_gap, robust_choice, robust_choice_given, robust_choice_with_error, unscented_outcome,
-    unscented_spread, AcquisitionWorkspace, EiAcquisition, UnscentedTransform,
+    robust_choice, robust_choice_given, robust_choice_with_error, unscented_outcome, unscented_spread,
+    AcquisitionWorkspace, EiAcquisition, UnscentedTransform,
 };
 use crate::config::{AlgorithmSettings, BoltzmannForm, BoltzmannSampler, StrategyKind, UnscentedVariant};
 use crate::gp::{fit_ensemble, GpEnsemble, ModelSettings, QueryMoments};
@@ -482,12 +482,11 @@ impl ModelFit {
             let mut outcome = vec![0.0; points.len()];
             unscented_outcome(ensemble, transform, &flat, &mut outcome, &mut AcquisitionWorkspace::default())
                 .ok()?;
-            let mut gap = vec![0.0; points.len()];
-            quadrature_gap(ensemble, transform, reference, &flat, &mut gap).ok()?;
             let kappa = self.config.settings.recommendation_kappa;
-            let found = robust_choice_with_error(ensemble, transform, &points, kappa, &outcome, Some(&gap))
-                .ok()
-                .flatten()?;
+            let found =
+                robust_choice_with_error(ensemble, transform, Some(reference), &points, kappa, &outcome)
+                    .ok()
+                    .flatten()?;
             Some(Incumbent {
                 index: found.index,
                 robust_value: found.value,
