@@ -97,8 +97,8 @@ fn comparison(settings: &Settings, runs: &[RunRecord]) -> String {
     let _ = writeln!(
         text,
         "\ng is the mean cost over 1000 perturbations of the recommendation, the same for both methods;\n\
-         robopt's default (robust) answers with the trial of least ĝ + s_g (its robust estimate plus its uncertainty),\n\
-         BO with its best observed trial."
+         robopt's default (robust) answers with the point of least ĝ + s (its robust estimate plus its uncertainty)\n\
+         among its trials and their noise balls (f observed is then that trial's), BO with its best observed trial."
     );
     text
 }
