@@ -333,10 +333,20 @@ pub fn trials_csv(trials: &[pb::Trial], order: &[String]) -> anyhow::Result<Stri
 
 /// `best`: the recommendation's trial, method and values, then its parameters.
 pub fn recommendation_details(recommendation: &pb::Recommendation, order: &[String]) -> String {
+    // An untried point names the trial it refines; the observed value is that trial's.
+    let untried = recommendation.method == "robust_model_optimum";
+    let trial = if untried {
+        format!("{} (an untried point in its noise ball)", recommendation.trial_id)
+    } else {
+        recommendation.trial_id.to_string()
+    };
     let mut pairs = vec![
-        ("trial", recommendation.trial_id.to_string()),
+        ("trial", trial),
         ("method", recommendation.method.clone()),
-        ("observed value", human_number(recommendation.observed_value)),
+        (
+            if untried { "observed value at the trial" } else { "observed value" },
+            human_number(recommendation.observed_value),
+        ),
         ("robust value", recommendation.robust_value.map(human_number).unwrap_or_else(|| "-".to_string())),
         (
             "robust std dev",
@@ -618,6 +628,10 @@ x:               0.3
 n:               2
 ";
         assert_eq!(recommendation_details(&recommendation, &order()), expected);
+        let untried = pb::Recommendation { method: "robust_model_optimum".into(), ..recommendation.clone() };
+        let shown = recommendation_details(&untried, &order());
+        assert!(shown.contains("7 (an untried point in its noise ball)\n"), "{shown}");
+        assert!(shown.contains("observed value at the trial:  0.1\n"), "{shown}");
         let without_model = pb::Recommendation { robust_value: None, ..recommendation };
         assert!(recommendation_details(&without_model, &order()).contains("robust value:    -\n"));
     }
