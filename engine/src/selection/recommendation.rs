@@ -1,14 +1,15 @@
-//! The recommendation off the trials: the untried point the model of g is pessimistically
-//! surest of.
+//! The recommendation off the trials: the untried point next to the best trial that the
+//! model of g is pessimistically surest of.
 //!
-//! The robust incumbent is the trial with the least ĝ + κ·s_g. Trials are where the search
+//! The robust incumbent is the trial with the least ĝ + κ·s. Trials are where the search
 //! happened to look, not where the robust optimum is: a trial on the flank of a ridge leaves
 //! the model's better point a fraction of the noise ball away untried. This searches the
-//! neighbourhood of the incumbent (bounded Nelder–Mead on the same rule) and answers with the
-//! point it finds when that point beats every trial by the rule. The pessimism κ·s_g is what
-//! keeps the answer where the model has support: away from the data s_g grows, so a point
-//! the model merely guesses at never wins. κ = 0 would let an extrapolated mean win, so the
-//! search needs κ > 0.
+//! incumbent's noise ball (±[`MODEL_OPTIMUM_RADIUS_SDS`]·σ per axis, bounded Nelder–Mead on
+//! the same rule) and answers with the point it finds when that point beats the incumbent,
+//! and so every trial, by the rule. The ball is what keeps the answer where the trial's own
+//! evaluations support the model: searched over the whole cube, the pessimism κ·s alone did
+//! not, because s is not trustworthy far from the data (docs/quality.md). κ = 0 would let
+//! the mean alone move the answer, so the search needs κ > 0.
 
 use super::{nelder_mead, LogTarget};
 use crate::acquisition::{
@@ -31,8 +32,8 @@ pub const MODEL_OPTIMUM_STEP: f64 = 0.25;
 /// Rule evaluations per input dimension the search may spend. Each costs one ĝ and s_g (a
 /// joint prediction at every sigma point for every hyperparameter sample). The server
 /// computes the answer once per fit, and a SYNCHRONOUS Suggest waits for its fit's; with
-/// 15·d the whole recommendation cost about 0.9× a refit at n = 100, d = 4 (engine bench,
-/// docs/performance.md), against 1.2× with 25·d.
+/// 15·d the whole recommendation costs 0.7–0.9× a refit at n = 100, d = 4 (engine bench,
+/// docs/performance.md), against 1.2–1.4× with 25·d.
 pub const MODEL_OPTIMUM_EVALUATIONS_PER_DIM: usize = 15;
 
 /// The recommendation's rule ĝ + κ·s, s = s_g, or √(s_g² + e_q²) with a quadrature-error
