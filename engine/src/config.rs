@@ -61,6 +61,18 @@ pub enum UnscentedVariant {
     Cubature5,
 }
 
+/// How the greedy search (BO, UBO, and the Boltzmann sampler's start) polishes the best
+/// points of its global batch.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AcquisitionPolish {
+    /// Bounded Nelder–Mead from the 3 best distinct batch points (the default).
+    NelderMead,
+    /// L-BFGS on the logit of each coordinate with central finite-difference gradients of
+    /// ln A, from the 10 best distinct batch points: the multi-start gradient search a
+    /// BoTorch user gets (`optimize_acqf`), for comparison.
+    Lbfgs,
+}
+
 /// Which family of defaults a study starts from. Explicit settings override either.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Preset {
@@ -175,6 +187,8 @@ pub struct AlgorithmSettings {
     /// the rule becomes ĝ + κ·√(s_g² + e_q²), so a point whose ĝ the rule cannot resolve
     /// (f curving sharply at the scale of the noise) does not win on an optimistic ĝ.
     pub recommendation_quadrature_error: bool,
+    /// How the greedy search polishes its best batch points.
+    pub acquisition_polish: AcquisitionPolish,
     /// Whether Boltzmann draws of one call, and draws near pending trials, are redrawn when
     /// they land within the input-noise ball of each other.
     pub separate_draws: bool,
@@ -277,6 +291,7 @@ impl AlgorithmSettings {
             recommendation_kappa: 0.0,
             recommend_model_optimum: false,
             recommendation_quadrature_error: false,
+            acquisition_polish: AcquisitionPolish::NelderMead,
             separate_draws: false,
             use_executed_parameters: false,
             warm_burn_in_sweeps: PAPER_BURN_IN_SWEEPS,

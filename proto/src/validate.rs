@@ -80,6 +80,12 @@ fn algorithm_config(
     check_enum!(violations, v1::Kernel, algorithm.kernel, "algorithm.kernel");
     check_enum!(violations, v1::Hyperparameters, algorithm.hyperparameters, "algorithm.hyperparameters");
     check_enum!(violations, v1::UnscentedVariant, algorithm.unscented_variant, "algorithm.unscented_variant");
+    check_enum!(
+        violations,
+        v1::AcquisitionPolish,
+        algorithm.acquisition_polish,
+        "algorithm.acquisition_polish"
+    );
     check_enum!(violations, v1::BoltzmannForm, algorithm.boltzmann_form, "algorithm.boltzmann_form");
     check_enum!(violations, v1::OutputScaling, algorithm.output_scaling, "algorithm.output_scaling");
     check_enum!(violations, v1::Preset, algorithm.preset, "algorithm.preset");

@@ -3,9 +3,9 @@
 //! violation. Stored specs convert back to the engine's types; the engine never re-checks.
 
 use robopt_engine::config::{
-    default_initial_trials, AlgorithmSettings, BoltzmannForm, BoltzmannSampler, HyperparameterMethod,
-    KernelKind, OutputScaling, Preset, StrategyKind, UnscentedVariant, DEFAULT_BOLTZMANN_BETA,
-    DEFAULT_TEMPERATURE, PAPER_BURN_IN_SWEEPS, ROBUST_ESS_SHARE_PER_AXIS,
+    default_initial_trials, AcquisitionPolish, AlgorithmSettings, BoltzmannForm, BoltzmannSampler,
+    HyperparameterMethod, KernelKind, OutputScaling, Preset, StrategyKind, UnscentedVariant,
+    DEFAULT_BOLTZMANN_BETA, DEFAULT_TEMPERATURE, PAPER_BURN_IN_SWEEPS, ROBUST_ESS_SHARE_PER_AXIS,
 };
 use robopt_engine::space::{Parameter, ParameterKind, Scale, SearchSpace};
 use robopt_proto::v1 as pb;
@@ -111,6 +111,12 @@ pub fn resolve(raw: &pb::StudySpec) -> Result<pb::StudySpec, Vec<FieldViolation>
             HyperparameterMethod::Map => pb::Hyperparameters::Map,
         } as i32;
     }
+    if algorithm.acquisition_polish == pb::AcquisitionPolish::Unspecified as i32 {
+        algorithm.acquisition_polish = match defaults.acquisition_polish {
+            AcquisitionPolish::NelderMead => pb::AcquisitionPolish::NelderMead,
+            AcquisitionPolish::Lbfgs => pb::AcquisitionPolish::Lbfgs,
+        } as i32;
+    }
     if algorithm.unscented_variant == pb::UnscentedVariant::Unspecified as i32 {
         algorithm.unscented_variant = match defaults.unscented_variant {
             UnscentedVariant::Paper => pb::UnscentedVariant::Paper,
@@ -190,6 +196,10 @@ pub fn engine_view(spec: &pb::StudySpec) -> Result<(SearchSpace, AlgorithmSettin
     };
     settings.unscented_alpha = algorithm.unscented_alpha.unwrap_or(settings.unscented_alpha);
     settings.unscented_kappa = algorithm.unscented_kappa.unwrap_or(settings.unscented_kappa);
+    settings.acquisition_polish = match pb::AcquisitionPolish::try_from(algorithm.acquisition_polish) {
+        Ok(pb::AcquisitionPolish::Lbfgs) => AcquisitionPolish::Lbfgs,
+        _ => AcquisitionPolish::NelderMead,
+    };
     settings.unscented_variant = match pb::UnscentedVariant::try_from(algorithm.unscented_variant) {
         Ok(pb::UnscentedVariant::VanDerMerwe) => UnscentedVariant::VanDerMerwe,
         Ok(pb::UnscentedVariant::Cubature5) => UnscentedVariant::Cubature5,

@@ -13,6 +13,8 @@
 //! The batch step is where the work is vectorized; the polish runs point by point.
 
 use super::{in_unit_cube, nelder_mead, LogTarget};
+use crate::config::AcquisitionPolish;
+use crate::hyper::lbfgs::{self, LbfgsSettings};
 use crate::rng::EngineRng;
 use crate::sobol;
 use rand::Rng;
@@ -34,6 +36,8 @@ pub struct GreedySettings {
     pub points_per_anchor: usize,
     /// At most this many anchors get a neighbourhood.
     pub max_anchors: usize,
+    /// How the best batch points are polished.
+    pub polish: AcquisitionPolish,
 }
 
 impl Default for GreedySettings {
@@ -45,6 +49,7 @@ impl Default for GreedySettings {
             local_starts: 3,
             points_per_anchor: 32,
             max_anchors: 5,
+            polish: AcquisitionPolish::NelderMead,
         }
     }
 }
@@ -83,8 +88,13 @@ pub fn maximize(
     for &idx in &starts {
         let start = &candidates[idx * dim..(idx + 1) * dim];
         let polished = if per_start > dim + 2 {
-            let result = nelder_mead::maximize(target, start, log_values[idx], 0.02, per_start);
-            Maximum { point: result.point, log_value: result.log_value }
+            match settings.polish {
+                AcquisitionPolish::NelderMead => {
+                    let result = nelder_mead::maximize(target, start, log_values[idx], 0.02, per_start);
+                    Maximum { point: result.point, log_value: result.log_value }
+                }
+                AcquisitionPolish::Lbfgs => lbfgs_polish(target, start, log_values[idx], per_start),
+            }
         } else {
             Maximum { point: start.to_vec(), log_value: log_values[idx] }
         };
@@ -94,6 +104,98 @@ pub fn maximize(
     }
     best.filter(|m| m.log_value > f64::NEG_INFINITY)
 }
+
+/// Largest |logit| a coordinate may take in [`lbfgs_polish`]: x within 1e-9 of a face. The
+/// maximizer of EI is often on a face, which the logit reaches only in the limit.
+const MAX_LOGIT: f64 = 20.7;
+
+/// Finite-difference step in logit units.
+const LOGIT_STEP: f64 = 1e-4;
+
+/// Maximizes `target` from `start` by L-BFGS on z = logit(x), so the cube's bounds cannot be
+/// crossed, with central-difference gradients of ln p (one batch of 2d points per gradient),
+/// within about `budget` target evaluations. Keeps the start if nothing better is found.
+fn lbfgs_polish(target: &mut dyn LogTarget, start: &[f64], start_log_value: f64, budget: usize) -> Maximum {
+    let dim = start.len();
+    let to_x = |z: f64| 1.0 / (1.0 + (-z.clamp(-MAX_LOGIT, MAX_LOGIT)).exp());
+    let z0: Vec<f64> = start
+        .iter()
+        .map(|&x| {
+            let x = x.clamp(1e-9, 1.0 - 1e-9);
+            (x / (1.0 - x)).ln()
+        })
+        .collect();
+    let mut batch = vec![0.0; (2 * dim + 1) * dim];
+    let mut values = vec![0.0; 2 * dim + 1];
+    let mut best = Maximum { point: start.to_vec(), log_value: start_log_value };
+    // Each call of the objective evaluates 2d + 1 points; the line search's calls count too.
+    let max_iterations = (budget / (2 * dim + 1)).max(1) / 2;
+    let settings = LbfgsSettings { max_iterations, gradient_tolerance: 1e-8, ..LbfgsSettings::default() };
+    let mut calls = 0;
+    let max_calls = (budget / (2 * dim + 1)).max(1);
+    lbfgs::minimize(
+        |z, grad| {
+            calls += 1;
+            if calls > max_calls {
+                grad.fill(0.0);
+                return f64::INFINITY;
+            }
+            for (row, chunk) in batch.chunks_exact_mut(dim).enumerate() {
+                for (i, slot) in chunk.iter_mut().enumerate() {
+                    let offset = match row {
+                        0 => 0.0,
+                        r if (r - 1) / 2 == i => {
+                            if (r - 1) % 2 == 0 {
+                                LOGIT_STEP
+                            } else {
+                                -LOGIT_STEP
+                            }
+                        }
+                        _ => 0.0,
+                    };
+                    *slot = to_x(z[i] + offset);
+                }
+            }
+            target.log_values(&batch, &mut values);
+            if values[0] > best.log_value {
+                best = Maximum { point: batch[..dim].to_vec(), log_value: values[0] };
+            }
+            for (i, g) in grad.iter_mut().enumerate() {
+                let (up, down) = (values[1 + 2 * i], values[2 + 2 * i]);
+                *g = if up.is_finite() && down.is_finite() { -(up - down) / (2.0 * LOGIT_STEP) } else { 0.0 };
+            }
+            -values[0]
+        },
+        &z0,
+        &settings,
+    );
+    // The logit reaches a face only in the limit: try the coordinates that ended next to
+    // one on it.
+    let snapped: Vec<f64> = best
+        .point
+        .iter()
+        .map(|&x| {
+            if x < FACE_SNAP {
+                0.0
+            } else if x > 1.0 - FACE_SNAP {
+                1.0
+            } else {
+                x
+            }
+        })
+        .collect();
+    if snapped != best.point {
+        let mut value = [0.0];
+        target.log_values(&snapped, &mut value);
+        if value[0] > best.log_value {
+            best = Maximum { point: snapped, log_value: value[0] };
+        }
+    }
+    best
+}
+
+/// How close to a face a coordinate of [`lbfgs_polish`]'s result must be to be tried on it.
+const FACE_SNAP: f64 = 1e-3;
 
 /// The global batch: anchor neighbourhoods first, then a randomly shifted Sobol set filling
 /// the rest of `count` (`count × d` row-major, every point inside the cube).
@@ -186,6 +288,30 @@ mod tests {
             "{:?}",
             found.point
         );
+    }
+
+    #[test]
+    fn the_gradient_polish_finds_the_same_peak_and_a_maximum_on_a_face() {
+        let settings = GreedySettings {
+            polish: AcquisitionPolish::Lbfgs,
+            local_starts: 10,
+            local_share: 0.5,
+            ..GreedySettings::default()
+        };
+        let mut target = FnTarget::new(2, two_peaks);
+        let found = maximize(&mut target, &[], &settings, &mut EngineRng::seed_from_u64(3)).unwrap();
+        assert!(
+            (found.point[0] - 0.81).abs() < 1e-4 && (found.point[1] - 0.23).abs() < 1e-4,
+            "{:?}",
+            found.point
+        );
+        // ln p = −(x − 1.2)² − (y − 0.4)²: the maximizer is on the face x = 1, at y = 0.4. The
+        // logit flattens the objective next to a face (dx/dz = x(1 − x)); the final snap puts
+        // x on it, and y is found to about 1e-4: ln p within 1e-7 of its maximum.
+        let mut face = FnTarget::new(2, |x: &[f64]| -(x[0] - 1.2).powi(2) - (x[1] - 0.4).powi(2));
+        let found = maximize(&mut face, &[], &settings, &mut EngineRng::seed_from_u64(5)).unwrap();
+        assert!(found.point[0] > 1.0 - 1e-3 && (found.point[1] - 0.4).abs() < 1e-3, "{:?}", found.point);
+        assert!(found.log_value > -0.04 - 1e-7, "{}", found.log_value);
     }
 
     #[test]

@@ -34,7 +34,9 @@ use crate::acquisition::{
     robust_choice, robust_choice_given, robust_choice_with_error, unscented_outcome, unscented_spread,
     AcquisitionWorkspace, EiAcquisition, UnscentedTransform,
 };
-use crate::config::{AlgorithmSettings, BoltzmannForm, BoltzmannSampler, StrategyKind, UnscentedVariant};
+use crate::config::{
+    AcquisitionPolish, AlgorithmSettings, BoltzmannForm, BoltzmannSampler, StrategyKind, UnscentedVariant,
+};
 use crate::gp::{fit_ensemble, GpEnsemble, ModelSettings, QueryMoments};
 use crate::rng::EngineRng;
 use crate::selection::boltzmann::{self, ImportanceResampler, ResamplerSettings, PAPER_STEPS_PER_DIM};
@@ -130,9 +132,19 @@ impl ModelStrategy {
         settings: &AlgorithmSettings,
         dim: usize,
         model: ModelSettings,
-        selection: SelectionSettings,
+        mut selection: SelectionSettings,
     ) -> Result<Self, EngineError> {
         let kind = settings.strategy;
+        // The gradient polish as BoTorch's `optimize_acqf` runs it: many restarts, each worth
+        // a real share of the budget (10 starts, half the evaluations).
+        if settings.acquisition_polish == AcquisitionPolish::Lbfgs {
+            selection.greedy = GreedySettings {
+                polish: AcquisitionPolish::Lbfgs,
+                local_starts: 10,
+                local_share: 0.5,
+                ..selection.greedy
+            };
+        }
         if !matches!(kind, StrategyKind::Bo | StrategyKind::Ubo | StrategyKind::UboBoltz) {
             return Err(EngineError::InvalidSetting(format!(
                 "{} is not a model-based strategy",
