@@ -8,7 +8,9 @@
 //!    neighbourhoods (σ = 0.05 and 0.01) of the anchor points the caller passes — the best
 //!    observed points and the incumbent, where EI maxima usually sit next to;
 //! 2. bounded Nelder–Mead from the best few distinct batch points (our stand-in for BOBYQA;
-//!    see `nelder_mead`), with the remaining budget split between them.
+//!    see `nelder_mead`), with the remaining budget split between them; or, with
+//!    [`AcquisitionPolish::Lbfgs`], L-BFGS with finite-difference gradients from ten of them
+//!    (the multi-start gradient search of BoTorch's `optimize_acqf`, for comparison).
 //!
 //! The batch step is where the work is vectorized; the polish runs point by point.
 
@@ -113,7 +115,7 @@ const MAX_LOGIT: f64 = 20.7;
 const LOGIT_STEP: f64 = 1e-4;
 
 /// Maximizes `target` from `start` by L-BFGS on z = logit(x), so the cube's bounds cannot be
-/// crossed, with central-difference gradients of ln p (one batch of 2d points per gradient),
+/// crossed, with central-difference gradients of ln p (one batch of 2d + 1 points each),
 /// within about `budget` target evaluations. Keeps the start if nothing better is found.
 fn lbfgs_polish(target: &mut dyn LogTarget, start: &[f64], start_log_value: f64, budget: usize) -> Maximum {
     let dim = start.len();
