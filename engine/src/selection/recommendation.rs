@@ -240,6 +240,16 @@ mod tests {
         RobustRule { transform, reference: None, kappa }
     }
 
+    /// The search from `start` with κ and per-axis noise, scored from the start's own rule value.
+    fn search(
+        posterior: &QuadraticPosterior,
+        kappa: f64,
+        noise: &[f64],
+        start: &[f64],
+    ) -> Result<Option<ModelOptimum>, EngineError> {
+        robust_model_optimum(posterior, &rule(&transform(), kappa), noise, start, score(posterior, start))
+    }
+
     fn score(posterior: &QuadraticPosterior, x: &[f64]) -> f64 {
         let (mut value, mut spread) = ([0.0], [0.0]);
         unscented_outcome(posterior, &transform(), x, &mut value, &mut AcquisitionWorkspace::default())
@@ -252,15 +262,8 @@ mod tests {
     fn the_search_finds_the_bowls_bottom_next_to_the_incumbent() {
         let posterior = bowl();
         let start = [0.43, 0.68];
-        let found = robust_model_optimum(
-            &posterior,
-            &rule(&transform(), 1.0),
-            &NOISE,
-            &start,
-            score(&posterior, &start),
-        )
-        .expect("searched")
-        .expect("the bottom beats the start");
+        let found =
+            search(&posterior, 1.0, &NOISE, &start).expect("searched").expect("the bottom beats the start");
         let bottom = [0.45, 0.65];
         for (x, b) in found.point.iter().zip(bottom) {
             assert!((x - b).abs() < 2e-3, "found {:?}, bottom {bottom:?}", found.point);
@@ -280,33 +283,12 @@ mod tests {
     fn nothing_is_recommended_off_the_trials_at_the_optimum_or_without_pessimism() {
         let posterior = bowl();
         let bottom = [0.45, 0.65];
-        let at_bottom = robust_model_optimum(
-            &posterior,
-            &rule(&transform(), 1.0),
-            &NOISE,
-            &bottom,
-            score(&posterior, &bottom),
-        )
-        .expect("searched");
+        let at_bottom = search(&posterior, 1.0, &NOISE, &bottom).expect("searched");
         assert_eq!(at_bottom, None, "the incumbent is already the optimum");
         let start = [0.2, 0.2];
-        let without = robust_model_optimum(
-            &posterior,
-            &rule(&transform(), 0.0),
-            &NOISE,
-            &start,
-            score(&posterior, &start),
-        )
-        .expect("searched");
+        let without = search(&posterior, 0.0, &NOISE, &start).expect("searched");
         assert_eq!(without, None, "κ = 0 must not search");
-        let noiseless = robust_model_optimum(
-            &posterior,
-            &rule(&transform(), 1.0),
-            &[0.0, 0.0],
-            &start,
-            score(&posterior, &start),
-        )
-        .expect("searched");
+        let noiseless = search(&posterior, 1.0, &[0.0, 0.0], &start).expect("searched");
         assert_eq!(noiseless, None, "no input noise, no ball to search");
     }
 
@@ -316,15 +298,8 @@ mod tests {
         // the ball's corner nearest to it, (0.24, 0.24), and no further.
         let posterior = bowl();
         let start = [0.2, 0.2];
-        let found = robust_model_optimum(
-            &posterior,
-            &rule(&transform(), 1.0),
-            &NOISE,
-            &start,
-            score(&posterior, &start),
-        )
-        .expect("searched")
-        .expect("the corner beats the start");
+        let found =
+            search(&posterior, 1.0, &NOISE, &start).expect("searched").expect("the corner beats the start");
         for x in &found.point {
             assert!((x - 0.24).abs() < 1e-3, "found {:?}", found.point);
         }
