@@ -36,6 +36,9 @@ pub enum KernelKind {
     Spartan,
     /// A single Matérn-5/2 ARD kernel.
     Matern52Ard,
+    /// A single squared-exponential ARD kernel: the one whose integral over Gaussian input
+    /// noise is closed-form ([`UnscentedVariant::Exact`]).
+    SquaredExponentialArd,
 }
 
 /// How kernel hyperparameters are estimated.
@@ -59,6 +62,10 @@ pub enum UnscentedVariant {
     /// polynomial of degree ≤ 5, and it looks along the diagonals, where the 2d + 1 axis
     /// points are blind. α and κ do not apply.
     Cubature5,
+    /// No sigma points: g(x) = E f(x + ε) and its posterior variance in closed form, which
+    /// exists for the squared-exponential kernel only (Girard et al. 2003). UEI becomes the
+    /// EI of G ~ N(ĝ, s_g²), and the quadrature error is 0. α and κ do not apply.
+    Exact,
 }
 
 /// How the greedy search (BO, UBO, and the Boltzmann sampler's start) polishes the best

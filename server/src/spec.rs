@@ -103,6 +103,7 @@ pub fn resolve(raw: &pb::StudySpec) -> Result<pb::StudySpec, Vec<FieldViolation>
         algorithm.kernel = match defaults.kernel {
             KernelKind::Spartan => pb::Kernel::Spartan,
             KernelKind::Matern52Ard => pb::Kernel::Matern52Ard,
+            KernelKind::SquaredExponentialArd => pb::Kernel::SquaredExponentialArd,
         } as i32;
     }
     if algorithm.hyperparameters == pb::Hyperparameters::Unspecified as i32 {
@@ -122,6 +123,7 @@ pub fn resolve(raw: &pb::StudySpec) -> Result<pb::StudySpec, Vec<FieldViolation>
             UnscentedVariant::Paper => pb::UnscentedVariant::Paper,
             UnscentedVariant::VanDerMerwe => pb::UnscentedVariant::VanDerMerwe,
             UnscentedVariant::Cubature5 => pb::UnscentedVariant::Cubature5,
+            UnscentedVariant::Exact => pb::UnscentedVariant::Exact,
         } as i32;
     }
     if algorithm.output_scaling == pb::OutputScaling::Unspecified as i32 {
@@ -186,6 +188,7 @@ pub fn engine_view(spec: &pb::StudySpec) -> Result<(SearchSpace, AlgorithmSettin
     // Unset or unknown values keep the engine's defaults (`settings`), the one definition.
     settings.kernel = match pb::Kernel::try_from(algorithm.kernel) {
         Ok(pb::Kernel::Matern52Ard) => KernelKind::Matern52Ard,
+        Ok(pb::Kernel::SquaredExponentialArd) => KernelKind::SquaredExponentialArd,
         Ok(pb::Kernel::Spartan) => KernelKind::Spartan,
         _ => settings.kernel,
     };
@@ -203,6 +206,7 @@ pub fn engine_view(spec: &pb::StudySpec) -> Result<(SearchSpace, AlgorithmSettin
     settings.unscented_variant = match pb::UnscentedVariant::try_from(algorithm.unscented_variant) {
         Ok(pb::UnscentedVariant::VanDerMerwe) => UnscentedVariant::VanDerMerwe,
         Ok(pb::UnscentedVariant::Cubature5) => UnscentedVariant::Cubature5,
+        Ok(pb::UnscentedVariant::Exact) => UnscentedVariant::Exact,
         Ok(pb::UnscentedVariant::Paper) => UnscentedVariant::Paper,
         _ => settings.unscented_variant,
     };

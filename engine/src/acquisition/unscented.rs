@@ -74,6 +74,8 @@ impl UnscentedTransform {
             UnscentedVariant::Paper => alpha * alpha * (2.0 * d + kappa),
             UnscentedVariant::VanDerMerwe => alpha * alpha * (d + kappa),
             UnscentedVariant::Cubature5 => return Ok(Self::cubature5(input_noise)),
+            // The model predicts g itself (`kernel::NoiseIntegral`): nothing left to integrate.
+            UnscentedVariant::Exact => return Ok(Self::identity(dim)),
         };
         if !(spread > 0.0 && spread.is_finite()) {
             return Err(EngineError::InvalidSetting(format!(

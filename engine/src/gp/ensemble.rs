@@ -9,7 +9,7 @@
 //! samples ([`GpEnsemble::mean_all`] does it for the mean).
 
 use super::{FactorizedGp, OutputTransform, PredictWorkspace};
-use crate::config::{AlgorithmSettings, HyperparameterMethod, OutputScaling};
+use crate::config::{AlgorithmSettings, HyperparameterMethod, OutputScaling, StrategyKind, UnscentedVariant};
 use crate::hyper::{maximize_posterior, HyperLayout, HyperTarget, MapSettings, NoiseModel};
 use crate::kernel::{KernelSpec, PointSet, TrainingKernel};
 use crate::mcmc::{run_chain_within, Brackets, CoordinateTarget, SliceSettings};
@@ -39,6 +39,11 @@ pub struct ModelSettings {
     /// Fit the GP at the executed points of observations that have one (a model of f);
     /// otherwise every observation sits at its intended point.
     pub use_executed_points: bool,
+    /// Input-noise standard deviations (unit-cube units) over which every prediction is
+    /// integrated in closed form: the ensemble's posterior is then of g(x) = E f(x + ε),
+    /// not of f ([`crate::kernel::NoiseIntegral`], squared-exponential kernel only). `None`:
+    /// predictions of f, integrated (if at all) by a sigma-point rule outside.
+    pub integrated_input_noise: Option<Vec<f64>>,
     /// Slice-sampling sweeps discarded by a fit that starts from the prior means (100).
     pub burn_in_sweeps: usize,
     /// Slice-sampling sweeps discarded by a fit that starts from the previous fit's last
@@ -66,6 +71,10 @@ impl ModelSettings {
             observation_noise: settings.observation_noise,
             learn_observation_noise: settings.learn_observation_noise,
             use_executed_points: settings.use_executed_parameters,
+            integrated_input_noise: (settings.unscented_variant == UnscentedVariant::Exact
+                && settings.strategy != StrategyKind::Bo
+                && settings.has_input_noise())
+            .then(|| settings.input_noise.clone()),
             burn_in_sweeps: COLD_BURN_IN_SWEEPS,
             warm_burn_in_sweeps: settings.warm_burn_in_sweeps,
             n_samples: 10,
@@ -91,11 +100,26 @@ impl ModelSettings {
         }
     }
 
-    fn validate(&self, dim: usize) -> Result<(), EngineError> {
+    /// Checks the settings for a `dim`-dimensional study.
+    pub(crate) fn validate(&self, dim: usize) -> Result<(), EngineError> {
         if dim == 0 {
             return Err(EngineError::InvalidSetting("the model needs at least one input dimension".into()));
         }
         self.kernel.validate()?;
+        if let Some(noise) = &self.integrated_input_noise {
+            if self.kernel != KernelSpec::SquaredExponentialArd {
+                return Err(EngineError::InvalidSetting(
+                    "the EXACT noise integral needs kernel SQUARED_EXPONENTIAL_ARD (no other kernel has a closed \
+                     form); choose that kernel or another unscented variant"
+                        .into(),
+                ));
+            }
+            if noise.len() != dim || noise.iter().any(|s| !(s.is_finite() && *s >= 0.0)) {
+                return Err(EngineError::InvalidSetting(format!(
+                    "the integrated input noise needs {dim} finite standard deviations ≥ 0, got {noise:?}"
+                )));
+            }
+        }
         let noise_ok = self.observation_noise.is_finite() && self.observation_noise >= 0.0;
         if !self.learn_observation_noise && !noise_ok {
             return Err(EngineError::InvalidSetting(format!(
@@ -172,6 +196,7 @@ fn prepare(
 
 /// Factorizes one GP per sample on the given training set.
 fn factorize_members(
+    settings: &ModelSettings,
     layout: &HyperLayout,
     points: PointSet,
     residual: &[f64],
@@ -184,7 +209,11 @@ fn factorize_members(
         ));
     };
     let mut kernel = TrainingKernel::new(layout.kernel.clone(), points, &first[..layout.n_kernel()]);
-    samples.iter().map(|hyper| FactorizedGp::fit(&mut kernel, layout, hyper, residual, transform)).collect()
+    let integrated = settings.integrated_input_noise.as_deref();
+    samples
+        .iter()
+        .map(|hyper| FactorizedGp::fit(&mut kernel, layout, hyper, residual, transform, integrated))
+        .collect()
 }
 
 /// The burn-in of a warm-started chain on `observations` points whose start was fitted on
@@ -250,7 +279,7 @@ pub fn fit_ensemble(
             vec![maximize_posterior(&mut target, warm.map(Vec::as_slice), &settings.map, rng)]
         }
     };
-    let members = factorize_members(&layout, points, &residual, transform, &samples)?;
+    let members = factorize_members(settings, &layout, points, &residual, transform, &samples)?;
     Ok(GpEnsemble {
         settings: settings.clone(),
         layout,
@@ -283,7 +312,7 @@ impl GpEnsemble {
             )));
         }
         let (points, residual, transform) = prepare(data, dim, settings)?;
-        let members = factorize_members(&layout, points, &residual, transform, &samples)?;
+        let members = factorize_members(settings, &layout, points, &residual, transform, &samples)?;
         Ok(GpEnsemble {
             settings: settings.clone(),
             layout,
@@ -309,7 +338,8 @@ impl GpEnsemble {
     /// fantasies. Outputs are re-standardized on the new data; no sampling happens.
     pub fn condition_on(&self, data: &Dataset) -> Result<GpEnsemble, EngineError> {
         let (points, residual, transform) = prepare(data, self.dim(), &self.settings)?;
-        let members = factorize_members(&self.layout, points, &residual, transform, &self.samples)?;
+        let members =
+            factorize_members(&self.settings, &self.layout, points, &residual, transform, &self.samples)?;
         Ok(GpEnsemble {
             settings: self.settings.clone(),
             layout: self.layout.clone(),
@@ -494,6 +524,98 @@ mod tests {
         let mut variance = vec![0.0; xs.nrows()];
         ensemble.predict_sample(sample, xs.as_ref(), &mut mean, &mut variance);
         (mean, variance)
+    }
+
+    /// The closed-form integral against the latent GP integrated by a dense rule: a 15 × 15
+    /// tensor trapezoid over ±6σ of the Gaussian noise, spectrally accurate for a posterior
+    /// that is smooth at the scale of σ. ĝ = Σ w_k μ(X_k), Var g = wᵀ C w, and the covariance
+    /// of g at two centres from the joint posterior of both grids.
+    #[test]
+    fn the_integrated_posterior_matches_the_latent_posterior_integrated_by_a_dense_rule() {
+        let dim = 2;
+        let noise = [0.04, 0.06];
+        let data = known_function_data(14, dim, 5);
+        let mut algorithm = AlgorithmSettings::robust_defaults(StrategyKind::UboBoltz, dim);
+        algorithm.kernel = KernelKind::SquaredExponentialArd;
+        let latent_settings = ModelSettings::from_algorithm(&algorithm);
+        assert!(latent_settings.integrated_input_noise.is_none());
+        algorithm.unscented_variant = crate::config::UnscentedVariant::Exact;
+        algorithm.input_noise = noise.to_vec();
+        let integrated_settings = ModelSettings::from_algorithm(&algorithm);
+        assert_eq!(integrated_settings.integrated_input_noise.as_deref(), Some(&noise[..]));
+        let samples = vec![vec![0.3_f64.ln(), 0.2_f64.ln(), -4.0], vec![0.2_f64.ln(), 0.35_f64.ln(), -3.0]];
+        let latent = GpEnsemble::from_samples(&data, dim, &latent_settings, samples.clone()).expect("latent");
+        let integrated =
+            GpEnsemble::from_samples(&data, dim, &integrated_settings, samples).expect("integrated");
+
+        // Σ w_k h(σ ∘ u_k) over a `nodes` × `nodes` tensor trapezoid on ±6 standard units.
+        let trapezoid = |nodes: usize| {
+            let step = 12.0 / (nodes - 1) as f64;
+            let mut rule: Vec<([f64; 2], f64)> = Vec::new();
+            for a in 0..nodes {
+                for b in 0..nodes {
+                    let (u, v) = (-6.0 + a as f64 * step, -6.0 + b as f64 * step);
+                    let end = |k: usize| if k == 0 || k == nodes - 1 { 0.5 } else { 1.0 };
+                    let weight = end(a) * end(b) * (-0.5 * (u * u + v * v)).exp();
+                    rule.push(([u * noise[0], v * noise[1]], weight));
+                }
+            }
+            let total: f64 = rule.iter().map(|(_, w)| w).sum();
+            rule.iter_mut().for_each(|(_, w)| *w /= total);
+            rule
+        };
+        let rule = trapezoid(15);
+        let centres = [[0.4, 0.55], [0.47, 0.5]];
+        for sample in 0..2 {
+            for centre in &centres {
+                let xs = Mat::from_fn(rule.len(), dim, |r, c| centre[c] + rule[r].0[c]);
+                let mut mean = vec![0.0; rule.len()];
+                let mut covariance = vec![0.0; rule.len() * rule.len()];
+                latent.predict_sample_joint(sample, xs.as_ref(), &mut mean, &mut covariance);
+                let g: f64 = rule.iter().zip(&mean).map(|((_, w), m)| w * m).sum();
+                let mut variance = 0.0;
+                for (a, (_, wa)) in rule.iter().enumerate() {
+                    for (b, (_, wb)) in rule.iter().enumerate() {
+                        variance += wa * wb * covariance[a * rule.len() + b];
+                    }
+                }
+                let (exact_mean, exact_variance) = predict(&integrated, sample, &rows(&[centre]));
+                approx::assert_relative_eq!(exact_mean[0], g, max_relative = 1e-9, epsilon = 1e-9);
+                approx::assert_relative_eq!(
+                    exact_variance[0],
+                    variance,
+                    max_relative = 1e-6,
+                    epsilon = 1e-12
+                );
+            }
+            // The joint posterior of g at both centres: its off-diagonal against the rule.
+            let mut joint_mean = [0.0; 2];
+            let mut joint = [0.0; 4];
+            let both = rows(&[&centres[0], &centres[1]]);
+            integrated.predict_sample_joint(sample, both.as_ref(), &mut joint_mean, &mut joint);
+            // Both centres' grids in one joint posterior (at most 256 rows: 11 × 11 each).
+            let coarse = trapezoid(11);
+            let m = coarse.len();
+            let xs = Mat::from_fn(2 * m, dim, |r, c| centres[r / m][c] + coarse[r % m].0[c]);
+            let mut mean = vec![0.0; 2 * m];
+            let mut covariance = vec![0.0; 4 * m * m];
+            latent.predict_sample_joint(sample, xs.as_ref(), &mut mean, &mut covariance);
+            let mut cross = 0.0;
+            for (a, (_, wa)) in coarse.iter().enumerate() {
+                for (b, (_, wb)) in coarse.iter().enumerate() {
+                    cross += wa * wb * covariance[a * 2 * m + m + b];
+                }
+            }
+            // The 11-point rule's spacing (1.2σ) leaves ~1e-5 of trapezoid error (9 points:
+            // 1e-2, so the check can fail).
+            approx::assert_relative_eq!(joint[1], cross, max_relative = 1e-4, epsilon = 1e-12);
+            approx::assert_relative_eq!(joint[1], joint[2]);
+        }
+        // EXACT with another kernel is refused.
+        algorithm.kernel = KernelKind::Spartan;
+        let spartan = ModelSettings::from_algorithm(&algorithm);
+        let message = spartan.validate(dim).expect_err("Spartan has no closed form").to_string();
+        assert!(message.contains("SQUARED_EXPONENTIAL_ARD"), "{message}");
     }
 
     #[test]

@@ -2,7 +2,7 @@
 
 use super::{Factorization, OutputTransform};
 use crate::hyper::HyperLayout;
-use crate::kernel::{CrossKernel, CrossScratch, PointSet, TrainingKernel};
+use crate::kernel::{CrossKernel, CrossScratch, NoiseIntegral, PointSet, PredictionKernel, TrainingKernel};
 use crate::EngineError;
 use faer::linalg::triangular_solve::solve_lower_triangular_in_place;
 use faer::{Mat, MatRef, Par};
@@ -25,6 +25,8 @@ pub struct LeaveOneOut {
 #[derive(Debug, Clone)]
 pub struct FactorizedGp {
     cross: CrossKernel,
+    /// What predictions are of: f (`cross` itself) or the noise-integrated g.
+    prediction: PredictionKernel,
     hyper: Vec<f64>,
     /// Cholesky factor L of K (lower triangle).
     chol: Mat<f64>,
@@ -57,20 +59,24 @@ impl PredictWorkspace {
             cross: super::zeroed_matrix(n, BLOCK),
             self_covariance: vec![0.0; BLOCK],
             point: vec![0.0; gp.dim()],
-            scratch: gp.cross.scratch(),
+            scratch: gp.prediction.scratch(),
         }
     }
 }
 
 impl FactorizedGp {
     /// Factorizes K at `hyper` for the training set of `kernel` (whose θ is set to the
-    /// kernel part of `hyper`), with residuals `residual` = y − m in model units.
+    /// kernel part of `hyper`), with residuals `residual` = y − m in model units. With
+    /// `integrated_noise` (input-noise standard deviations, unit-cube units) every
+    /// prediction is of g(x) = E f(x + ε) in closed form ([`NoiseIntegral`]; the
+    /// squared-exponential kernel only) instead of f(x).
     pub fn fit(
         kernel: &mut TrainingKernel,
         layout: &HyperLayout,
         hyper: &[f64],
         residual: &[f64],
         transform: OutputTransform,
+        integrated_noise: Option<&[f64]>,
     ) -> Result<Self, EngineError> {
         let n_kernel = layout.n_kernel();
         kernel.set_theta(&hyper[..n_kernel]);
@@ -92,8 +98,14 @@ impl FactorizedGp {
         if !log_marginal_likelihood.is_finite() || alpha.iter().any(|a| !a.is_finite()) {
             return Err(EngineError::Numerical("GP factorization produced non-finite values".into()));
         }
+        let cross = CrossKernel::new(kernel.spec().clone(), kernel.points().clone(), &hyper[..n_kernel]);
+        let prediction = match integrated_noise {
+            Some(noise) => PredictionKernel::Integrated(NoiseIntegral::new(&cross, noise)?),
+            None => PredictionKernel::Latent(cross.clone()),
+        };
         Ok(Self {
-            cross: CrossKernel::new(kernel.spec().clone(), kernel.points().clone(), &hyper[..n_kernel]),
+            cross,
+            prediction,
             hyper: hyper.to_vec(),
             chol: factorization.chol_to_owned(),
             alpha,
@@ -109,9 +121,16 @@ impl FactorizedGp {
         self.cross.points()
     }
 
-    /// The prediction-side kernel at this GP's θ.
+    /// The kernel k(x, X) at this GP's θ: between f at a new point and the training points
+    /// (what bordering K with a new observation needs).
     pub fn cross_kernel(&self) -> &CrossKernel {
         &self.cross
+    }
+
+    /// What this GP's predictions are of, f or the integrated g: their covariance with the
+    /// training points and with each other.
+    pub fn prediction_kernel(&self) -> &PredictionKernel {
+        &self.prediction
     }
 
     /// The Cholesky factor L of K (lower triangle).
@@ -187,7 +206,7 @@ impl FactorizedGp {
             .collect()
     }
 
-    /// Latent mean and variance, in dataset units, at the rows of `xs` (`m × d`): writes
+    /// Latent (or, integrated, g's) mean and variance, in dataset units, at the rows of `xs` (`m × d`): writes
     /// `mean[..m]` and `variance[..m]` (variances clamped at 0). One kernel evaluation per
     /// (query, training point) and one triangular solve per block of 256 queries; no
     /// allocation.
@@ -228,7 +247,7 @@ impl FactorizedGp {
             }
             rows.push(ws.point.clone());
             let column = ws.cross.col_as_slice_mut(q);
-            ws.self_covariance[q] = self.cross.column_into(&ws.point, column, &mut ws.scratch);
+            ws.self_covariance[q] = self.prediction.column_into(&ws.point, column, &mut ws.scratch);
             let dot = crate::kernel::training::dot(column, &self.alpha);
             mean[q] = transform.mean_to_data(transform.prior_mean + dot);
         }
@@ -237,7 +256,7 @@ impl FactorizedGp {
         for a in 0..m {
             for b in a..m {
                 let prior =
-                    if a == b { ws.self_covariance[a] } else { self.cross.between(&rows[a], &rows[b]) };
+                    if a == b { ws.self_covariance[a] } else { self.prediction.between(&rows[a], &rows[b]) };
                 let reduction: f64 =
                     ws.cross.col_as_slice(a).iter().zip(ws.cross.col_as_slice(b)).map(|(u, v)| u * v).sum();
                 let mut latent = prior - reduction;
@@ -270,7 +289,7 @@ impl FactorizedGp {
                     *slot = xs[(start + q, i)];
                 }
                 let column = ws.cross.col_as_slice_mut(q);
-                ws.self_covariance[q] = self.cross.column_into(&ws.point, column, &mut ws.scratch);
+                ws.self_covariance[q] = self.prediction.column_into(&ws.point, column, &mut ws.scratch);
                 // Eight accumulators (vectorized), not one sequential sum: the sum's rounding
                 // order differs from the textbook loop's, by an ulp or so.
                 let dot = crate::kernel::training::dot(column, &self.alpha);

@@ -9,12 +9,16 @@
 //! O(n²·|Q|) for predicting afresh. A Boltzmann sampler's candidate set (a few thousand
 //! sigma points) is thereby re-scored after a report in milliseconds.
 //!
+//! The same holds for a GP that predicts the integrated outcome g (`kernel::NoiseIntegral`):
+//! k(X, Q) and k(x, Q) are then Cov(f, g) and k(q, q) is Var g(q), while the bordering of L
+//! still uses f's own kernel.
+//!
 //! The rows are kept in the order observations arrived here, which need not be the dataset's
 //! (a trial that completes late sits earlier in the dataset); the posterior does not depend
 //! on the order, and `order` maps each row to its dataset index.
 
 use super::GpEnsemble;
-use crate::kernel::{CrossKernel, PointSet};
+use crate::kernel::{PointSet, PredictionKernel};
 use crate::posterior::Posterior;
 use std::sync::Arc;
 
@@ -33,8 +37,9 @@ struct MemberMoments {
     diagonal_add: f64,
     /// The GP's hyperparameter vector: carrying forward needs exactly the same.
     hyper: Arc<[f64]>,
-    /// The kernel between the queries (as its point set) and any point, at this GP's θ.
-    query_kernel: Arc<CrossKernel>,
+    /// The covariance between f at any point and the prediction at each query (the
+    /// queries as its point set), at this GP's θ.
+    query_kernel: Arc<PredictionKernel>,
 }
 
 /// Moments of an ensemble at fixed queries (see the module docs).
@@ -84,10 +89,10 @@ impl QueryMoments {
             // k(X, Q) one query column at a time, then V = L⁻¹ k(X, Q) in one blocked solve.
             let mut cross = super::zeroed_matrix(n, n_queries);
             let mut prior_variance = vec![0.0; n_queries];
-            let mut scratch = gp.cross_kernel().scratch();
+            let prediction = gp.prediction_kernel();
+            let mut scratch = prediction.scratch();
             for (q, point) in queries.chunks_exact(dim).enumerate() {
-                prior_variance[q] =
-                    gp.cross_kernel().column_into(point, cross.col_as_slice_mut(q), &mut scratch);
+                prior_variance[q] = prediction.column_into(point, cross.col_as_slice_mut(q), &mut scratch);
             }
             faer::linalg::triangular_solve::solve_lower_triangular_in_place(
                 gp.chol_factor(),
@@ -110,7 +115,7 @@ impl QueryMoments {
                 reduction,
                 diagonal_add: gp.noise_variance() + gp.jitter(),
                 hyper: gp.hyperparameters().into(),
-                query_kernel: Arc::new(gp.cross_kernel().with_points(query_points.clone())),
+                query_kernel: Arc::new(prediction.with_points(query_points.clone())),
             });
         }
         Some(Self { dim, n_queries, points: training_rows(ensemble), order: (0..n).collect(), members })
@@ -250,7 +255,9 @@ impl QueryMoments {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::{AlgorithmSettings, HyperparameterMethod, StrategyKind};
+    use crate::config::{
+        AlgorithmSettings, HyperparameterMethod, KernelKind, StrategyKind, UnscentedVariant,
+    };
     use crate::gp::{fit_ensemble, ModelSettings};
     use crate::rng::EngineRng;
     use crate::space::UnitPoint;
@@ -290,10 +297,21 @@ mod tests {
     #[test]
     fn moments_carried_through_appended_and_inserted_observations_match_fresh_predictions() {
         let dim = 3;
-        for method in [HyperparameterMethod::Map, HyperparameterMethod::Mcmc] {
+        let variants = [
+            (HyperparameterMethod::Map, false),
+            (HyperparameterMethod::Mcmc, false),
+            (HyperparameterMethod::Mcmc, true),
+        ];
+        for (method, exact) in variants {
             let mut algorithm = AlgorithmSettings::paper_defaults(StrategyKind::UboBoltz, dim);
             algorithm.hyperparameters = method;
             algorithm.learn_observation_noise = true;
+            if exact {
+                // Moments of the integrated g: Cov(f, g) columns, f's own bordering.
+                algorithm.kernel = KernelKind::SquaredExponentialArd;
+                algorithm.unscented_variant = UnscentedVariant::Exact;
+                algorithm.input_noise = vec![0.04, 0.0, 0.07];
+            }
             let mut model = ModelSettings::from_algorithm(&algorithm);
             model.burn_in_sweeps = 5;
             model.n_samples = 3;

@@ -1,6 +1,7 @@
 //! k(x, X) between new points and a training set at a fixed θ: the prediction-side kernel.
 
 use super::{matern, KernelSpec, PointSet};
+use crate::EngineError;
 
 /// The kernel between arbitrary query points and one training set at one fixed θ, with
 /// everything that depends only on θ and the training set precomputed (inverse squared
@@ -97,7 +98,7 @@ impl CrossKernel {
                 let inv = self.inv_sq_len[component * dim + i];
                 add_scaled_sq_diff(distances, self.points.dimension(i), x_i, inv, i == 0);
             }
-            matern::matern52_batch_in_place(distances);
+            self.spec.base().batch_in_place(distances);
             if spartan {
                 let weight_x = scratch.weights[component];
                 self_covariance += weight_x * weight_x;
@@ -109,6 +110,127 @@ impl CrossKernel {
             }
         }
         self_covariance
+    }
+}
+
+/// Covariances of the integrated outcome g(x) = E_ε f(x + ε), ε ~ N(0, diag σ²), for a
+/// GP f with a squared-exponential ARD kernel of unit amplitude and lengthscales ℓ: a
+/// Gaussian convolved with a Gaussian is a Gaussian, so (Girard et al. 2003; Dallaire et al.
+/// 2011)
+///
+/// - Cov(f(x′), g(x)) = c₁·exp(−½ Σ_i Δ_i²/(ℓ_i² + σ_i²)), c₁ = Π_i (1 + σ_i²/ℓ_i²)^(−½);
+/// - Cov(g(x), g(x′)) = c₂·exp(−½ Σ_i Δ_i²/(ℓ_i² + 2σ_i²)), c₂ = Π_i (1 + 2σ_i²/ℓ_i²)^(−½).
+///
+/// Both are squared-exponential kernels with widened lengthscales, scaled: the batched
+/// [`CrossKernel`] evaluates them unchanged. Conditioning on observations of f at the
+/// training points then gives ĝ and s_g exactly, with no sigma points and no quadrature
+/// error.
+#[derive(Debug, Clone)]
+pub struct NoiseIntegral {
+    /// exp(−½ Σ Δ²/(ℓ² + σ²)) against the training points.
+    single: CrossKernel,
+    /// c₁.
+    single_scale: f64,
+    /// log √(ℓ² + 2σ²) per dimension.
+    double_theta: Vec<f64>,
+    /// c₂.
+    double_scale: f64,
+}
+
+impl NoiseIntegral {
+    /// The integral of `kernel` (its training points and θ) over input noise with standard
+    /// deviations `input_noise` (unit-cube units, one per dimension, 0 for none). Only a
+    /// squared-exponential kernel has one.
+    pub fn new(kernel: &CrossKernel, input_noise: &[f64]) -> Result<Self, EngineError> {
+        if kernel.spec != KernelSpec::SquaredExponentialArd {
+            return Err(EngineError::InvalidSetting(format!(
+                "the exact noise integral needs the squared-exponential kernel, not {:?}",
+                kernel.spec
+            )));
+        }
+        let dim = kernel.points.dim();
+        if input_noise.len() != dim {
+            return Err(EngineError::DimensionMismatch { expected: dim, got: input_noise.len() });
+        }
+        let (mut single_theta, mut double_theta) = (vec![0.0; dim], vec![0.0; dim]);
+        let (mut single_scale, mut double_scale) = (1.0, 1.0);
+        for i in 0..dim {
+            let length_sq = (2.0 * kernel.theta[i]).exp();
+            let noise_sq = input_noise[i] * input_noise[i];
+            single_theta[i] = 0.5 * (length_sq + noise_sq).ln();
+            double_theta[i] = 0.5 * (length_sq + 2.0 * noise_sq).ln();
+            single_scale /= (1.0 + noise_sq / length_sq).sqrt();
+            double_scale /= (1.0 + 2.0 * noise_sq / length_sq).sqrt();
+        }
+        Ok(Self {
+            single: CrossKernel::new(KernelSpec::SquaredExponentialArd, kernel.points.clone(), &single_theta),
+            single_scale,
+            double_theta,
+            double_scale,
+        })
+    }
+
+    /// Writes Cov(f(x_b), g(x)) for every training point b into `out[..n]` and returns
+    /// Var g(x) = c₂ before conditioning.
+    pub fn column_into(&self, x: &[f64], out: &mut [f64], scratch: &mut CrossScratch) -> f64 {
+        self.single.column_into(x, out, scratch);
+        let n = self.single.points.len();
+        out[..n].iter_mut().for_each(|value| *value *= self.single_scale);
+        self.double_scale
+    }
+
+    /// Cov(g(x), g(x′)) before conditioning.
+    pub fn between(&self, x: &[f64], x_prime: &[f64]) -> f64 {
+        self.double_scale * KernelSpec::SquaredExponentialArd.eval(&self.double_theta, x, x_prime)
+    }
+
+    /// The same integral against another point set (Cov(f(point), g(x)) for its points).
+    pub fn with_points(&self, points: PointSet) -> Self {
+        Self { single: self.single.with_points(points), ..self.clone() }
+    }
+}
+
+/// What a GP predicts at a query point: the latent f itself, or the integrated outcome g.
+#[derive(Debug, Clone)]
+pub enum PredictionKernel {
+    /// Cov(f(x_b), f(x)): the training kernel.
+    Latent(CrossKernel),
+    /// Cov(f(x_b), g(x)) in closed form.
+    Integrated(NoiseIntegral),
+}
+
+impl PredictionKernel {
+    /// Writes the covariance between each training point's f and the prediction at `x` into
+    /// `out[..n]`; returns the prediction's prior variance.
+    pub fn column_into(&self, x: &[f64], out: &mut [f64], scratch: &mut CrossScratch) -> f64 {
+        match self {
+            Self::Latent(kernel) => kernel.column_into(x, out, scratch),
+            Self::Integrated(integral) => integral.column_into(x, out, scratch),
+        }
+    }
+
+    /// The prior covariance between the predictions at two query points.
+    pub fn between(&self, x: &[f64], x_prime: &[f64]) -> f64 {
+        match self {
+            Self::Latent(kernel) => kernel.between(x, x_prime),
+            Self::Integrated(integral) => integral.between(x, x_prime),
+        }
+    }
+
+    /// The same prediction against another point set.
+    pub fn with_points(&self, points: PointSet) -> Self {
+        match self {
+            Self::Latent(kernel) => Self::Latent(kernel.with_points(points)),
+            Self::Integrated(integral) => Self::Integrated(integral.with_points(points)),
+        }
+    }
+
+    /// Buffers for [`Self::column_into`].
+    pub fn scratch(&self) -> CrossScratch {
+        match self {
+            Self::Latent(kernel) => kernel.scratch(),
+            Self::Integrated(integral) => integral.single.scratch(),
+        }
     }
 }
 
@@ -160,6 +282,7 @@ mod tests {
         let points = PointSet::from_rows(2, rows.iter().map(|r| r.as_slice())).expect("2-D rows");
         let specs = [
             (KernelSpec::Matern52Ard, vec![-1.0, 0.5]),
+            (KernelSpec::SquaredExponentialArd, vec![-1.0, 0.5]),
             (KernelSpec::Spartan(SpartanSpec::default()), vec![0.45, 0.5, -2.0, -1.5, 0.0, 0.3]),
             (
                 KernelSpec::Spartan(SpartanSpec {
@@ -187,6 +310,72 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// ∫ h(ε) N(ε; 0, σ²) dε by the trapezoid rule on ±10σ (spectrally accurate for smooth h
+    /// decaying like the Gaussian): an independent reference for the closed forms.
+    fn gaussian_average(sigma: f64, mut h: impl FnMut(f64) -> f64) -> f64 {
+        let steps = 2000;
+        let step = 20.0 * sigma / steps as f64;
+        let norm = 1.0 / (sigma * (2.0 * std::f64::consts::PI).sqrt());
+        (0..=steps)
+            .map(|k| {
+                let e = -10.0 * sigma + k as f64 * step;
+                let end = if k == 0 || k == steps { 0.5 } else { 1.0 };
+                end * step * norm * (-0.5 * (e / sigma).powi(2)).exp() * h(e)
+            })
+            .sum()
+    }
+
+    #[test]
+    fn the_noise_integral_of_the_squared_exponential_kernel_matches_quadrature() {
+        // Separable: kernel and noise are products over dimensions, so per-dimension 1-D
+        // (single) and 2-D (double) quadratures give the reference.
+        let rows = [[0.2, 0.7, 0.5], [0.55, 0.35, 0.5], [0.9, 0.1, 0.45]];
+        let points = PointSet::from_rows(3, rows.iter().map(|r| r.as_slice())).expect("3-D rows");
+        let theta = [0.15_f64.ln(), 0.4_f64.ln(), 0.08_f64.ln()];
+        let noise = [0.05, 0.12, 0.0];
+        let kernel = CrossKernel::new(KernelSpec::SquaredExponentialArd, points, &theta);
+        let integral = NoiseIntegral::new(&kernel, &noise).expect("SE kernel");
+        let factor = |i: usize, delta: f64| (-0.5 * (delta / theta[i].exp()).powi(2)).exp();
+        let single = |i: usize, delta: f64| {
+            if noise[i] == 0.0 {
+                factor(i, delta)
+            } else {
+                gaussian_average(noise[i], |e| factor(i, delta + e))
+            }
+        };
+        let double = |i: usize, delta: f64| {
+            if noise[i] == 0.0 {
+                factor(i, delta)
+            } else {
+                gaussian_average(noise[i], |e| gaussian_average(noise[i], |e2| factor(i, delta + e - e2)))
+            }
+        };
+        let x = [0.4, 0.5, 0.47];
+        let mut column = vec![0.0; 3];
+        let mut scratch = kernel.scratch();
+        let prior = integral.column_into(&x, &mut column, &mut scratch);
+        assert_relative_eq!(prior, (0..3).map(|i| double(i, 0.0)).product::<f64>(), max_relative = 1e-9);
+        for (b, row) in rows.iter().enumerate() {
+            let expected: f64 = (0..3).map(|i| single(i, x[i] - row[i])).product();
+            assert_relative_eq!(column[b], expected, max_relative = 1e-9);
+        }
+        let other = [0.3, 0.65, 0.5];
+        let expected: f64 = (0..3).map(|i| double(i, x[i] - other[i])).product();
+        assert_relative_eq!(integral.between(&x, &other), expected, max_relative = 1e-9);
+        // Without noise it is the kernel itself.
+        let none = NoiseIntegral::new(&kernel, &[0.0; 3]).expect("SE kernel");
+        let mut plain = vec![0.0; 3];
+        assert_eq!(none.column_into(&x, &mut column, &mut scratch), 1.0);
+        kernel.column_into(&x, &mut plain, &mut scratch);
+        for (a, b) in column.iter().zip(&plain) {
+            assert_relative_eq!(a, b, max_relative = 1e-14);
+        }
+        // Only the squared-exponential kernel has a closed form.
+        let matern = CrossKernel::new(KernelSpec::Matern52Ard, kernel.points().clone(), &theta);
+        assert!(NoiseIntegral::new(&matern, &noise).is_err());
+        assert!(NoiseIntegral::new(&kernel, &noise[..2]).is_err());
     }
 
     #[test]

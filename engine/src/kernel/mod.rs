@@ -1,5 +1,5 @@
-//! Covariance functions on the unit cube: Matérn-5/2 ARD and the Spartan kernel of the paper
-//! (docs/design.md §4.2).
+//! Covariance functions on the unit cube: Matérn-5/2 ARD, squared-exponential ARD and the
+//! Spartan kernel of the paper (docs/design.md §4.2).
 //!
 //! - [`KernelSpec`] is the fixed structure of a kernel (which kind, Spartan windows) and
 //!   knows the layout and prior of its hyperparameter vector θ.
@@ -23,11 +23,12 @@
 
 pub mod matern;
 pub mod spartan;
+pub mod squared_exponential;
 
 mod cross;
 pub mod training;
 
-pub use cross::{CrossKernel, CrossScratch};
+pub use cross::{CrossKernel, CrossScratch, NoiseIntegral, PredictionKernel};
 pub use spartan::{SpartanSpec, WeightForm};
 pub use training::TrainingKernel;
 
@@ -48,15 +49,73 @@ pub const LOG_LENGTHSCALE_PRIOR_STD: f64 = 5.0;
 /// The structure of a covariance function; its hyperparameters θ are passed separately.
 ///
 /// θ layout (docs/design.md §4.2), for input dimension d:
-/// - Matérn-5/2 ARD: `[log ℓ (d)]`.
+/// - Matérn-5/2 ARD and squared-exponential ARD: `[log ℓ (d)]`.
 /// - Spartan with M local kernels: `[θ_p (d, raw), log ℓ_local_1 (d), …, log ℓ_local_M (d),
 ///   log ℓ_global (d)]`, i.e. (M + 2)·d values; 3d for the default M = 1.
 #[derive(Debug, Clone, PartialEq)]
 pub enum KernelSpec {
     /// One Matérn-5/2 ARD kernel.
     Matern52Ard,
+    /// One squared-exponential ARD kernel, e^(−r²/2): smoother than Matérn-5/2, and the one
+    /// kernel whose integral over Gaussian input noise has a closed form.
+    SquaredExponentialArd,
     /// Σ_j λ_j(x)λ_j(x′)k_j(x, x′) over M local and one global Matérn-5/2 ARD kernel.
     Spartan(SpartanSpec),
+}
+
+/// The correlation of one base kernel as a function of the squared scaled distance r².
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum BaseFunction {
+    /// (1 + √5 r + 5r²/3)·e^(−√5 r) (every Spartan component, and Matérn-5/2 ARD).
+    Matern52,
+    /// e^(−r²/2).
+    SquaredExponential,
+}
+
+impl BaseFunction {
+    /// k at squared scaled distance `r_sq`.
+    #[inline]
+    pub fn from_sq(self, r_sq: f64) -> f64 {
+        match self {
+            Self::Matern52 => matern::matern52_from_sq(r_sq),
+            Self::SquaredExponential => squared_exponential::squared_exponential_from_sq(r_sq),
+        }
+    }
+
+    /// ∂k/∂(r²) from the value `k` already computed at `r_sq`.
+    #[inline(always)]
+    pub fn dk_dsq_from_value(self, r_sq: f64, k: f64) -> f64 {
+        match self {
+            Self::Matern52 => matern::matern52_dk_dsq_from_value(r_sq, k),
+            Self::SquaredExponential => squared_exponential::squared_exponential_dk_dsq_from_value(k),
+        }
+    }
+
+    /// `out[p] = k(r_sq[p])`, vectorized, negligible values flushed to 0.
+    pub fn batch(self, r_sq: &[f64], out: &mut [f64]) {
+        match self {
+            Self::Matern52 => matern::matern52_batch(r_sq, out),
+            Self::SquaredExponential => squared_exponential::squared_exponential_batch(r_sq, out),
+        }
+    }
+
+    /// `values[p] ← k(values[p])` in place.
+    pub fn batch_in_place(self, values: &mut [f64]) {
+        match self {
+            Self::Matern52 => matern::matern52_batch_in_place(values),
+            Self::SquaredExponential => squared_exponential::squared_exponential_batch_in_place(values),
+        }
+    }
+
+    /// `k_out[p] = k(scaled[p] + delta·sq_diff[p])`: one lengthscale changed.
+    pub fn update_batch(self, scaled: &[f64], sq_diff: &[f64], delta: f64, k_out: &mut [f64]) {
+        match self {
+            Self::Matern52 => matern::matern52_update_batch(scaled, sq_diff, delta, k_out),
+            Self::SquaredExponential => {
+                squared_exponential::squared_exponential_update_batch(scaled, sq_diff, delta, k_out)
+            }
+        }
+    }
 }
 
 /// What one coordinate of θ controls.
@@ -82,13 +141,22 @@ impl KernelSpec {
         match kind {
             KernelKind::Spartan => Self::Spartan(SpartanSpec::default()),
             KernelKind::Matern52Ard => Self::Matern52Ard,
+            KernelKind::SquaredExponentialArd => Self::SquaredExponentialArd,
         }
     }
 
-    /// Number of base Matérn kernels (1, or M + 1 for Spartan).
+    /// The correlation function of every base kernel.
+    pub fn base(&self) -> BaseFunction {
+        match self {
+            Self::SquaredExponentialArd => BaseFunction::SquaredExponential,
+            Self::Matern52Ard | Self::Spartan(_) => BaseFunction::Matern52,
+        }
+    }
+
+    /// Number of base kernels (1, or M + 1 for Spartan).
     pub fn n_components(&self) -> usize {
         match self {
-            Self::Matern52Ard => 1,
+            Self::Matern52Ard | Self::SquaredExponentialArd => 1,
             Self::Spartan(spartan) => spartan.n_local() + 1,
         }
     }
@@ -96,7 +164,7 @@ impl KernelSpec {
     /// Length of θ for input dimension `dim`.
     pub fn n_hyperparameters(&self, dim: usize) -> usize {
         match self {
-            Self::Matern52Ard => dim,
+            Self::Matern52Ard | Self::SquaredExponentialArd => dim,
             Self::Spartan(_) => dim * (self.n_components() + 1),
         }
     }
@@ -104,7 +172,7 @@ impl KernelSpec {
     /// Index in θ of the first log-lengthscale of base kernel `component`.
     pub fn lengthscale_offset(&self, dim: usize, component: usize) -> usize {
         match self {
-            Self::Matern52Ard => 0,
+            Self::Matern52Ard | Self::SquaredExponentialArd => 0,
             Self::Spartan(_) => dim * (component + 1),
         }
     }
@@ -113,7 +181,9 @@ impl KernelSpec {
     pub fn role(&self, dim: usize, coord: usize) -> CoordinateRole {
         let dim = dim.max(1);
         match self {
-            Self::Matern52Ard => CoordinateRole::LogLengthscale { component: 0, dim: coord },
+            Self::Matern52Ard | Self::SquaredExponentialArd => {
+                CoordinateRole::LogLengthscale { component: 0, dim: coord }
+            }
             Self::Spartan(_) if coord < dim => CoordinateRole::Centre { dim: coord },
             Self::Spartan(_) => {
                 CoordinateRole::LogLengthscale { component: coord / dim - 1, dim: coord % dim }
@@ -166,10 +236,10 @@ impl KernelSpec {
     }
 
     /// Writes the weights λ_j(x) of every base kernel into `lambda[..n_components]` for the
-    /// point `x` under `theta` (all ones for Matérn).
+    /// point `x` under `theta` (one, for the single-kernel specs).
     pub fn weights(&self, theta: &[f64], x: &[f64], lambda: &mut [f64]) {
         match self {
-            Self::Matern52Ard => lambda[0] = 1.0,
+            Self::Matern52Ard | Self::SquaredExponentialArd => lambda[0] = 1.0,
             Self::Spartan(spartan) => spartan.weights(&theta[..x.len()], x, lambda),
         }
     }
@@ -198,6 +268,7 @@ impl KernelSpec {
     pub fn eval(&self, theta: &[f64], x: &[f64], x_prime: &[f64]) -> f64 {
         let dim = x.len();
         let n_components = self.n_components();
+        let base = self.base();
         let mut lambda = vec![0.0; n_components];
         let mut lambda_prime = vec![0.0; n_components];
         self.weights(theta, x, &mut lambda);
@@ -211,7 +282,7 @@ impl KernelSpec {
                         scaled * scaled
                     })
                     .sum();
-                lambda[component] * lambda_prime[component] * matern::matern52_from_sq(r_sq)
+                lambda[component] * lambda_prime[component] * base.from_sq(r_sq)
             })
             .sum()
     }

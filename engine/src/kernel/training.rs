@@ -187,7 +187,7 @@ impl TrainingKernel {
                 let cache = &self.components[component];
                 let delta = (-2.0 * value).exp() - cache.inv_sq_len[length_dim];
                 let diffs = &self.sq_diff[length_dim * self.n_pairs..(length_dim + 1) * self.n_pairs];
-                matern::matern52_update_batch(&cache.scaled, diffs, delta, &mut self.staged_base);
+                self.spec.base().update_batch(&cache.scaled, diffs, delta, &mut self.staged_base);
                 self.staged = Staged::Lengthscale { component, dim: length_dim, value };
             }
         }
@@ -336,17 +336,17 @@ impl TrainingKernel {
             } else {
                 &self.lambda[component * n..(component + 1) * n]
             };
+            let squared_exponential = self.spec.base() == super::BaseFunction::SquaredExponential;
             for b in 0..n.saturating_sub(1) {
                 let pairs = column_offset(n, b)..column_offset(n, b) + (n - 1 - b);
-                gradient_terms(
-                    &w.col_as_slice(b)[b + 1..n],
-                    &weights[b + 1..],
-                    weights[b],
-                    &cache.scaled[pairs.clone()],
-                    &cache.base[pairs.clone()],
-                    &mut self.pair_buf[pairs.clone()],
-                    &mut self.pair_buf_u[pairs.clone()],
-                );
+                let (w_b, weights_a) = (&w.col_as_slice(b)[b + 1..n], &weights[b + 1..]);
+                let base = &cache.base[pairs.clone()];
+                let (t, u) = (&mut self.pair_buf[pairs.clone()], &mut self.pair_buf_u[pairs.clone()]);
+                if squared_exponential {
+                    gradient_terms_squared_exponential(w_b, weights_a, weights[b], base, t, u);
+                } else {
+                    gradient_terms(w_b, weights_a, weights[b], &cache.scaled[pairs.clone()], base, t, u);
+                }
                 let u = &self.pair_buf_u[pairs];
                 self.row_sums[b] += sum(u);
                 add_assign(&mut self.row_sums[b + 1..], u);
@@ -386,7 +386,7 @@ impl TrainingKernel {
             *inv = (-2.0 * self.theta[offset + i]).exp();
         }
         Self::scaled_distances(&self.sq_diff, self.n_pairs, &cache.inv_sq_len, &mut cache.scaled);
-        matern::matern52_batch(&cache.scaled, &mut cache.base);
+        self.spec.base().batch(&cache.scaled, &mut cache.base);
     }
 
     /// r² = Σ_i inv_sq_len[i]·sq_diff_i per pair.
@@ -415,7 +415,7 @@ impl TrainingKernel {
 
 multiversion! {
     /// One column b of the gradient terms: for each a > b (slices start at a = b + 1),
-    /// `t = W_ab λ_a λ_b k′(r²)` and `u = W_ab λ_a λ_b k`.
+    /// `t = W_ab λ_a λ_b k′(r²)` and `u = W_ab λ_a λ_b k` for the Matérn-5/2 kernel.
     fn gradient_terms / gradient_terms_portable(
         w: &[f64],
         weights_a: &[f64],
@@ -429,6 +429,25 @@ multiversion! {
         for ((t, u), (((&w_ab, &weight_a), &r_sq), &k)) in t_out.iter_mut().zip(u_out.iter_mut()).zip(inputs) {
             let weighted = w_ab * weight_a * weight_b;
             *t = weighted * matern::matern52_dk_dsq_from_value(r_sq, k);
+            *u = weighted * k;
+        }
+    }
+}
+
+multiversion! {
+    /// [`gradient_terms`] for the squared-exponential kernel, whose k′(r²) = −k/2 needs no r².
+    fn gradient_terms_squared_exponential / gradient_terms_squared_exponential_portable(
+        w: &[f64],
+        weights_a: &[f64],
+        weight_b: f64,
+        base: &[f64],
+        t_out: &mut [f64],
+        u_out: &mut [f64],
+    ) {
+        let inputs = w.iter().zip(weights_a).zip(base);
+        for ((t, u), ((&w_ab, &weight_a), &k)) in t_out.iter_mut().zip(u_out.iter_mut()).zip(inputs) {
+            let weighted = w_ab * weight_a * weight_b;
+            *t = weighted * super::squared_exponential::squared_exponential_dk_dsq_from_value(k);
             *u = weighted * k;
         }
     }
@@ -547,7 +566,12 @@ mod tests {
 
     #[test]
     fn assembled_matrix_matches_the_pointwise_definition() {
-        for spec in [KernelSpec::Matern52Ard, KernelSpec::Spartan(SpartanSpec::default()), funnel()] {
+        for spec in [
+            KernelSpec::Matern52Ard,
+            KernelSpec::SquaredExponentialArd,
+            KernelSpec::Spartan(SpartanSpec::default()),
+            funnel(),
+        ] {
             let points = random_points(9, 3, 1);
             let theta = theta_for(&spec, 3);
             let kernel = TrainingKernel::new(spec, points, &theta);
@@ -559,7 +583,12 @@ mod tests {
 
     #[test]
     fn staged_and_committed_updates_match_a_fresh_computation() {
-        for spec in [KernelSpec::Matern52Ard, KernelSpec::Spartan(SpartanSpec::default()), funnel()] {
+        for spec in [
+            KernelSpec::Matern52Ard,
+            KernelSpec::SquaredExponentialArd,
+            KernelSpec::Spartan(SpartanSpec::default()),
+            funnel(),
+        ] {
             let dim = 2;
             let points = random_points(7, dim, 2);
             let theta = theta_for(&spec, dim);
@@ -632,12 +661,22 @@ mod tests {
         for (a, b) in t_fast.iter().chain(&u_fast).zip(t_slow.iter().chain(&u_slow)) {
             assert_relative_eq!(*a, *b, max_relative = 1e-14, epsilon = 1e-300);
         }
+        gradient_terms_squared_exponential(&values, &other, 0.4, &k, &mut t_fast, &mut u_fast);
+        gradient_terms_squared_exponential_portable(&values, &other, 0.4, &k, &mut t_slow, &mut u_slow);
+        for (a, b) in t_fast.iter().chain(&u_fast).zip(t_slow.iter().chain(&u_slow)) {
+            assert_relative_eq!(*a, *b, max_relative = 1e-14, epsilon = 1e-300);
+        }
     }
 
     #[test]
     fn gradient_contraction_matches_finite_differences() {
         // f(θ) = ½ Σ_ab W_ab K_ab(θ) for a fixed symmetric W; ∂f/∂θ_k = ½ tr(W ∂K/∂θ_k).
-        for spec in [KernelSpec::Matern52Ard, KernelSpec::Spartan(SpartanSpec::default()), funnel()] {
+        for spec in [
+            KernelSpec::Matern52Ard,
+            KernelSpec::SquaredExponentialArd,
+            KernelSpec::Spartan(SpartanSpec::default()),
+            funnel(),
+        ] {
             let dim = 2;
             let n = 8;
             let points = random_points(n, dim, 3);

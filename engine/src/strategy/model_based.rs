@@ -167,9 +167,12 @@ impl ModelStrategy {
             }
             _ => UnscentedTransform::from_settings(settings)?,
         };
+        // The exact integral has no quadrature error to estimate.
         let reference = match kind {
             StrategyKind::Ubo | StrategyKind::UboBoltz
-                if settings.recommendation_quadrature_error && settings.has_input_noise() =>
+                if settings.recommendation_quadrature_error
+                    && settings.has_input_noise()
+                    && settings.unscented_variant != UnscentedVariant::Exact =>
             {
                 let cubature =
                     AlgorithmSettings { unscented_variant: UnscentedVariant::Cubature5, ..settings.clone() };
@@ -177,7 +180,9 @@ impl ModelStrategy {
             }
             _ => None,
         };
-        // Validate the Boltzmann form now rather than at the first Suggest.
+        // Validate the model (e.g. EXACT without the squared-exponential kernel) and the
+        // Boltzmann form now rather than at the first Suggest.
+        model.validate(dim)?;
         BoltzmannDensity::from_settings(settings.boltzmann, settings.glie_schedule, 1, 1.0)?;
         Ok(Self {
             config: Arc::new(Config {
@@ -971,7 +976,7 @@ impl ModelFit {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::HyperparameterMethod;
+    use crate::config::{HyperparameterMethod, KernelKind};
     use crate::rng::{stage_rng, Stage};
 
     /// A 1-D objective (minimized) with a broad basin at 0.3 and a narrow dip at 0.8.
@@ -1296,6 +1301,49 @@ mod tests {
         let propose =
             |model: &ModelFit| model.propose(&ctx, 2, &mut stage_rng(3, 10, Stage::Propose, 0)).unwrap();
         assert_eq!(propose(&trials_only), propose(&searching));
+    }
+
+    /// The EXACT path end to end: no sigma points (identity rule, no quadrature error), the
+    /// recommendation's ĝ and s are the integrated posterior's own moments, the answer stays
+    /// in the best trial's noise ball, and Boltzmann draws keep out of each other's ball.
+    #[test]
+    fn the_exact_integral_serves_the_whole_robust_strategy() {
+        let data = dataset(10);
+        let mut settings = AlgorithmSettings::robust_defaults(StrategyKind::UboBoltz, 1);
+        settings.input_noise = vec![0.02];
+        settings.initial_trials = 5;
+        settings.kernel = KernelKind::SquaredExponentialArd;
+        settings.unscented_variant = UnscentedVariant::Exact;
+        let strategy = ModelStrategy::new(&settings, 1).unwrap();
+        assert_eq!(strategy.config.transform.n_points(), 1, "no sigma points");
+        assert!(strategy.config.reference.is_none(), "no quadrature error to estimate");
+        let model = fit_concrete(&strategy, &data, 3);
+        let answer = model.recommend().unwrap();
+        assert_eq!(answer.method, RecommendationMethod::RobustModelOptimum);
+        let point = answer.point.clone().unwrap();
+        assert!((point.0[0] - data.observations[answer.index].x.0[0]).abs() <= 2.0 * 0.02 + 1e-12);
+        // ĝ and s at the answer: the integrated ensemble's mixture moments, directly.
+        use crate::posterior::Posterior;
+        let ensemble = model.ensemble.as_ref().unwrap();
+        let (mut sum, mut sum_sq, mut within) = (0.0_f64, 0.0_f64, 0.0_f64);
+        for sample in 0..ensemble.n_samples() {
+            let (mut mean, mut variance) = ([0.0], [0.0]);
+            let xs = MatRef::from_row_major_slice(&point.0, 1, 1);
+            ensemble.predict_sample(sample, xs, &mut mean, &mut variance);
+            (sum, sum_sq, within) = (sum + mean[0], sum_sq + mean[0] * mean[0], within + variance[0]);
+        }
+        let count = ensemble.n_samples() as f64;
+        let spread = (within / count + (sum_sq / count - (sum / count).powi(2)).max(0.0)).sqrt();
+        assert!((answer.robust_value.unwrap() - sum / count).abs() < 1e-9);
+        assert!((answer.robust_std_dev.unwrap() - spread).abs() < 1e-9);
+        let ctx = ProposalContext { next_trial_index: 10, pending: &[] };
+        let draws = model.propose(&ctx, 3, &mut stage_rng(3, 10, Stage::Propose, 0)).unwrap();
+        assert_eq!(draws.len(), 3);
+        assert!(closest(&draws, &[]) >= 0.02, "draws keep out of each other's noise ball");
+        // EXACT needs the squared-exponential kernel, and says so at build time.
+        settings.kernel = KernelKind::Spartan;
+        let message = ModelStrategy::new(&settings, 1).err().unwrap().to_string();
+        assert!(message.contains("SQUARED_EXPONENTIAL_ARD"), "{message}");
     }
 
     #[test]
