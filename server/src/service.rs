@@ -290,8 +290,14 @@ impl OptimizerService {
             data_version: 0,
             revision: 0,
         };
-        // Refuse strategies the engine lacks now, not at the first Suggest.
-        EngineParts::of(&record)?;
+        // Refuse strategies the engine lacks, and settings it cannot combine (e.g. the EXACT
+        // integral without its kernel), now and as the caller's error, not at the first Suggest.
+        EngineParts::of(&record).map_err(|err| match err {
+            ServiceError::Engine(robopt_engine::EngineError::InvalidSetting(detail)) => {
+                ServiceError::InvalidArgument(format!("spec.algorithm: {detail}"))
+            }
+            other => other,
+        })?;
         let _guard = self.create_lock.lock().await;
         if let Some(existing) = self.store.study(&record.name).await? {
             return if existing.spec == record.spec {

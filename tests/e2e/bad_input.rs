@@ -143,6 +143,23 @@ async fn every_kind_of_bad_input_gets_its_status_code_and_the_server_survives() 
         Code::InvalidArgument,
         c.create_study(pb::CreateStudyRequest { spec: None }).await.map(|_| ()),
     );
+    let mut exact_without_its_kernel = spec("bad", pb::Strategy::UboBoltz, vec![double("a", 0.0, 1.0)]);
+    exact_without_its_kernel.algorithm = Some(pb::AlgorithmConfig {
+        strategy: pb::Strategy::UboBoltz as i32,
+        input_noise: vec![0.02],
+        kernel: pb::Kernel::Spartan as i32,
+        unscented_variant: pb::UnscentedVariant::Exact as i32,
+        ..Default::default()
+    });
+    let status = create_status(&mut c, exact_without_its_kernel).await;
+    if let Err(status) = &status {
+        assert!(
+            status.message().contains("SQUARED_EXPONENTIAL_ARD"),
+            "says what to fix: {}",
+            status.message()
+        );
+    }
+    row("EXACT integral with the Spartan kernel", Code::InvalidArgument, status);
     row("count = 0", Code::InvalidArgument, suggest_status(&mut c, "ok", 0).await);
     row("count above the limit", Code::InvalidArgument, suggest_status(&mut c, "ok", 11).await);
     row(
