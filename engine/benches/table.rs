@@ -8,6 +8,7 @@
 //! ROBOPT_BENCH_REPS=5 …                                        # repetitions per cell
 //! ROBOPT_BENCH_ONLY=UBO_BOLTZ/MCMC …                            # cells whose label contains this
 //! ROBOPT_BENCH_SKIP_REFIT=1 …                                   # time Suggests only (profiling)
+//! ROBOPT_BENCH_EXACT=1 …                                        # UBO on SE + the EXACT integral
 //! ```
 //!
 //! Each cell is "median wall time (median thread CPU time)" in ms; on a shared machine the CPU

@@ -4,7 +4,9 @@
 // Each bench binary uses a different subset of these helpers.
 #![allow(dead_code)]
 
-use robopt_engine::config::{AlgorithmSettings, HyperparameterMethod, KernelKind, Preset, StrategyKind};
+use robopt_engine::config::{
+    AlgorithmSettings, HyperparameterMethod, KernelKind, Preset, StrategyKind, UnscentedVariant,
+};
 use robopt_engine::rng::{stage_rng, Stage};
 use robopt_engine::space::UnitPoint;
 use robopt_engine::strategy::{
@@ -55,7 +57,8 @@ impl Case {
             Preset::Robust => "-robust",
             Preset::Paper => "",
         };
-        format!("{}{sampler}{preset}/{}/n{}/d{}", self.kind.name(), method, self.n, self.dim)
+        let exact = if exact_integral() && self.kind != StrategyKind::Bo { "-exact" } else { "" };
+        format!("{}{sampler}{preset}{exact}/{}/n{}/d{}", self.kind.name(), method, self.n, self.dim)
     }
 
     /// The paper's settings for UBO strategies (Spartan, σ = 0.02); BO uses Matérn-5/2 ARD,
@@ -69,9 +72,19 @@ impl Case {
             settings.kernel = KernelKind::Matern52Ard;
         } else {
             settings.input_noise = vec![0.02; self.dim];
+            if exact_integral() {
+                settings.kernel = KernelKind::SquaredExponentialArd;
+                settings.unscented_variant = UnscentedVariant::Exact;
+            }
         }
         settings
     }
+}
+
+/// `ROBOPT_BENCH_EXACT=1`: UBO cases use the squared-exponential kernel and the EXACT
+/// integral instead of Spartan and sigma points, to time one against the other.
+pub fn exact_integral() -> bool {
+    std::env::var_os("ROBOPT_BENCH_EXACT").is_some()
 }
 
 /// A smooth multimodal test function on [0, 1]^d (minimized).
