@@ -194,6 +194,11 @@ pub struct AlgorithmSettings {
     /// the rule becomes ĝ + κ·√(s_g² + e_q²), so a point whose ĝ the rule cannot resolve
     /// (f curving sharply at the scale of the noise) does not win on an optimistic ĝ.
     pub recommendation_quadrature_error: bool,
+    /// Whether the recommendation's s includes the support error e_s at each trial: how far
+    /// ĝ there moves without the trial's own observation
+    /// ([`crate::acquisition::support_gap`]). A trial whose low ĝ rests on its single lucky
+    /// (or cliff-edge) evaluation then does not win on it.
+    pub recommendation_support_error: bool,
     /// How the greedy search polishes its best batch points.
     pub acquisition_polish: AcquisitionPolish,
     /// Whether Boltzmann draws of one call, and draws near pending trials, are redrawn when
@@ -298,6 +303,7 @@ impl AlgorithmSettings {
             recommendation_kappa: 0.0,
             recommend_model_optimum: false,
             recommendation_quadrature_error: false,
+            recommendation_support_error: false,
             acquisition_polish: AcquisitionPolish::NelderMead,
             separate_draws: false,
             use_executed_parameters: false,

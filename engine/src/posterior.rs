@@ -22,6 +22,21 @@ pub trait Posterior: Send + Sync {
     /// `variance[..n]`; variances are ≥ 0.
     fn predict_sample(&self, sample: usize, xs: MatRef<'_, f64>, mean: &mut [f64], variance: &mut [f64]);
 
+    /// The mean of sample `sample` at the rows of `xs` had training observation `left_out`
+    /// (the fitted dataset's order) not been observed, at the same hyperparameters, into
+    /// `mean[..n]`: how much a prediction rests on one observation. `false` when the model
+    /// cannot leave one out (the default) or the index is out of range.
+    fn predict_mean_without(
+        &self,
+        sample: usize,
+        xs: MatRef<'_, f64>,
+        left_out: usize,
+        mean: &mut [f64],
+    ) -> bool {
+        let _ = (sample, xs, left_out, mean);
+        false
+    }
+
     /// Joint latent mean and covariance of sample `sample` at the rows of `xs` (`m × d`,
     /// m ≤ 256): `mean[..m]`, `covariance[..m·m]` row-major. The default knows only the
     /// marginals and leaves the off-diagonal at 0; GPs override it.

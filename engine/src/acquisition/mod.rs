@@ -342,6 +342,50 @@ pub fn quadrature_gap(
     Ok(())
 }
 
+/// The support error e_s of ĝ at `centre` (d coordinates): |ĝ(centre) − ĝ₋ᵢ(centre)|, the
+/// shift of ĝ had training observation `left_out` not been made, at the same hyperparameters.
+/// At a trial whose own observation is `left_out` it says how much ĝ there rests on that
+/// one evaluation: little where neighbours confirm it, the whole surprise where a single
+/// lucky (or cliff-edge) value carries it — what s_g misses when the kernel is smoother
+/// than f. 0 when the posterior cannot leave observations out.
+pub fn support_gap(
+    posterior: &dyn Posterior,
+    transform: &UnscentedTransform,
+    centre: &[f64],
+    left_out: usize,
+) -> Result<f64, EngineError> {
+    let (dim, n_samples) = checked_sizes(posterior, transform)?;
+    if centre.len() != dim {
+        return Err(EngineError::DimensionMismatch { expected: dim, got: centre.len() });
+    }
+    let k = transform.n_points();
+    let mut points = vec![0.0; k * dim];
+    transform.write_points(centre, &mut points);
+    let view = MatRef::from_row_major_slice(&points, k, dim);
+    let (mut with, mut without) = (vec![0.0; k], vec![0.0; k]);
+    let mut variance = vec![0.0; k];
+    let mut shift = 0.0;
+    for sample in 0..n_samples {
+        if !posterior.predict_mean_without(sample, view, left_out, &mut without) {
+            return Ok(0.0);
+        }
+        posterior.predict_sample(sample, view, &mut with, &mut variance);
+        let weights = transform.point_weights();
+        shift += weights.iter().zip(with.iter().zip(&without)).map(|(w, (a, b))| w * (a - b)).sum::<f64>();
+    }
+    Ok((shift / n_samples as f64).abs())
+}
+
+/// The error terms the recommendation adds to s_g in quadrature: s = √(s_g² + e_q² + e_s²).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct AnswerErrors<'a> {
+    /// e_q ([`quadrature_gap`]): the gap of the study's rule to this more accurate one.
+    pub reference: Option<&'a UnscentedTransform>,
+    /// e_s ([`support_gap`]): how far ĝ at a trial moves without that trial's own
+    /// observation (`observed[i]` must then be the fitted dataset's observation i).
+    pub support: bool,
+}
+
 /// The robust recommendation among observed points: argmin of ĝ + κ·s_g.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RobustChoice {
@@ -378,17 +422,17 @@ pub fn robust_choice_given(
     kappa: f64,
     outcome: &[f64],
 ) -> Result<Option<RobustChoice>, EngineError> {
-    robust_choice_with_error(posterior, transform, None, observed, kappa, outcome)
+    robust_choice_with_error(posterior, transform, AnswerErrors::default(), observed, kappa, outcome)
 }
 
-/// [`robust_choice_given`] with the quadrature error e_q of `transform` against `reference`
-/// ([`quadrature_gap`]) added to s_g in quadrature: the rule is ĝ + κ·√(s_g² + e_q²), and
-/// [`RobustChoice::std_dev`] is √(s_g² + e_q²). Like s_g, e_q is computed only at points
+/// [`robust_choice_given`] with the `errors` added to s_g in quadrature: with the quadrature
+/// error e_q and the support error e_s the rule is ĝ + κ·√(s_g² + e_q² + e_s²), and
+/// [`RobustChoice::std_dev`] is that s. Like s_g, the errors are computed only at points
 /// that can still win.
 pub fn robust_choice_with_error(
     posterior: &dyn Posterior,
     transform: &UnscentedTransform,
-    reference: Option<&UnscentedTransform>,
+    errors: AnswerErrors<'_>,
     observed: &[UnitPoint],
     kappa: f64,
     outcome: &[f64],
@@ -406,10 +450,13 @@ pub fn robust_choice_with_error(
     let spread_at = |i: usize, out: &mut f64| {
         let point = &flat[i * dim..(i + 1) * dim];
         unscented_spread(posterior, transform, point, std::slice::from_mut(out))?;
-        if let Some(reference) = reference {
+        if let Some(reference) = errors.reference {
             let mut gap = [0.0];
             quadrature_gap(posterior, transform, reference, point, &mut gap)?;
             *out = out.hypot(gap[0]);
+        }
+        if errors.support {
+            *out = out.hypot(support_gap(posterior, transform, point, i)?);
         }
         Ok::<(), EngineError>(())
     };
@@ -829,9 +876,9 @@ mod tests {
         let mut outcome = [0.0; 2];
         unscented_outcome(&posterior, &rule, &xs, &mut outcome, &mut AcquisitionWorkspace::default())
             .unwrap();
-        let choice = robust_choice_with_error(&posterior, &rule, Some(&reference), &observed, 1.0, &outcome)
-            .unwrap()
-            .unwrap();
+        let errors = AnswerErrors { reference: Some(&reference), support: false };
+        let choice =
+            robust_choice_with_error(&posterior, &rule, errors, &observed, 1.0, &outcome).unwrap().unwrap();
         assert_eq!(choice.index, 0);
         assert_relative_eq!(choice.std_dev, 20.0 * sigma.powi(4), max_relative = 1e-9);
     }

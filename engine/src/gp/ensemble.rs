@@ -451,6 +451,21 @@ impl Posterior for GpEnsemble {
         self.predict_sample_with(sample, xs, mean, variance, &mut ws);
     }
 
+    fn predict_mean_without(
+        &self,
+        sample: usize,
+        xs: MatRef<'_, f64>,
+        left_out: usize,
+        mean: &mut [f64],
+    ) -> bool {
+        match self.members.get(sample) {
+            Some(member) if xs.ncols() == self.dim() => {
+                member.mean_without_into(xs, left_out, mean, &mut self.workspace())
+            }
+            _ => false,
+        }
+    }
+
     fn predict_sample_joint(
         &self,
         sample: usize,

@@ -4,7 +4,7 @@ use super::{Factorization, OutputTransform};
 use crate::hyper::HyperLayout;
 use crate::kernel::{CrossKernel, CrossScratch, NoiseIntegral, PointSet, PredictionKernel, TrainingKernel};
 use crate::EngineError;
-use faer::linalg::triangular_solve::solve_lower_triangular_in_place;
+use faer::linalg::triangular_solve::{solve_lower_triangular_in_place, solve_upper_triangular_in_place};
 use faer::{Mat, MatRef, Par};
 
 /// Query points are processed in blocks of this many columns, which bounds the workspace
@@ -217,12 +217,40 @@ impl FactorizedGp {
         variance: &mut [f64],
         ws: &mut PredictWorkspace,
     ) {
-        self.predict_impl(xs, mean, Some(variance), ws);
+        self.predict_impl(xs, &self.alpha, mean, Some(variance), ws);
     }
 
     /// Latent mean only (no triangular solve), in dataset units, at the rows of `xs`.
     pub fn mean_into(&self, xs: MatRef<'_, f64>, mean: &mut [f64], ws: &mut PredictWorkspace) {
-        self.predict_impl(xs, mean, None, ws);
+        self.predict_impl(xs, &self.alpha, mean, None, ws);
+    }
+
+    /// The mean, in dataset units, at the rows of `xs` had observation `left_out` (dataset
+    /// order) not been in the data, at the same hyperparameters: k(x, X)ᵀα₋ᵢ with
+    /// α₋ᵢ = α − K⁻¹eᵢ·αᵢ/[K⁻¹]ᵢᵢ, which is 0 at i and conditions on the others (the block
+    /// inverse of K; Rasmussen & Williams 2006, §5.4.2, there at x = xᵢ). O(n²) for K⁻¹eᵢ.
+    /// How far a prediction moves without one observation is how much it rests on it.
+    /// `false` (and `mean` untouched) for an index out of range.
+    pub fn mean_without_into(
+        &self,
+        xs: MatRef<'_, f64>,
+        left_out: usize,
+        mean: &mut [f64],
+        ws: &mut PredictWorkspace,
+    ) -> bool {
+        let n = self.n_observations();
+        if left_out >= n {
+            return false;
+        }
+        let mut column = super::zeroed_matrix(n, 1);
+        column[(left_out, 0)] = 1.0;
+        solve_lower_triangular_in_place(self.chol.as_ref(), column.as_mut(), Par::Seq);
+        solve_upper_triangular_in_place(self.chol.transpose(), column.as_mut(), Par::Seq);
+        let precision = column[(left_out, 0)];
+        let ratio = self.alpha[left_out] / precision;
+        let alpha: Vec<f64> = (0..n).map(|j| self.alpha[j] - column[(j, 0)] * ratio).collect();
+        self.predict_impl(xs, &alpha, mean, None, ws);
+        true
     }
 
     /// Joint latent posterior of the rows of `xs` (`m × d`, m ≤ 256): means into `mean[..m]`
@@ -273,6 +301,7 @@ impl FactorizedGp {
     fn predict_impl(
         &self,
         xs: MatRef<'_, f64>,
+        alpha: &[f64],
         mean: &mut [f64],
         mut variance: Option<&mut [f64]>,
         ws: &mut PredictWorkspace,
@@ -292,7 +321,7 @@ impl FactorizedGp {
                 ws.self_covariance[q] = self.prediction.column_into(&ws.point, column, &mut ws.scratch);
                 // Eight accumulators (vectorized), not one sequential sum: the sum's rounding
                 // order differs from the textbook loop's, by an ulp or so.
-                let dot = crate::kernel::training::dot(column, &self.alpha);
+                let dot = crate::kernel::training::dot(column, alpha);
                 mean[start + q] = transform.mean_to_data(transform.prior_mean + dot);
             }
             if let Some(variance) = variance.as_deref_mut() {
@@ -330,7 +359,7 @@ mod tests {
     /// The closed form against the definition: condition on the other n − 1 observations by
     /// solving with K without row and column i, at the same hyperparameters.
     #[test]
-    fn leave_one_out_matches_refitting_without_each_observation() {
+    fn leave_one_out_and_the_mean_without_one_match_solving_without_each_observation() {
         let dim = 2;
         let observations: Vec<Observation> = (0..12)
             .map(|i| {
@@ -376,5 +405,26 @@ mod tests {
             approx::assert_relative_eq!(loo[i].variance, scale * scale * variance, max_relative = 1e-8);
             assert!(loo[i].variance > gp.noise_variance() * scale * scale * 0.999, "at least the noise");
         }
+        // The mean without observation i at other points, against the same solve.
+        let queries = [[0.31, 0.72], [0.9, 0.05], [0.5, 0.5]];
+        let xs = faer::Mat::from_fn(3, dim, |r, c| queries[r][c]);
+        let mut ws = super::PredictWorkspace::new(gp);
+        let mut scratch = gp.cross_kernel().scratch();
+        for i in [0, 5, n - 1] {
+            let mut mean = [0.0; 3];
+            assert!(gp.mean_without_into(xs.as_ref(), i, &mut mean, &mut ws));
+            let others: Vec<usize> = (0..n).filter(|&j| j != i).collect();
+            let k_others: Vec<Vec<f64>> =
+                others.iter().map(|&a| others.iter().map(|&b| k(a, b)).collect()).collect();
+            let weights = solve(k_others, others.iter().map(|&j| r[j]).collect());
+            for (q, query) in queries.iter().enumerate() {
+                let mut column = vec![0.0; n];
+                gp.cross_kernel().column_into(query, &mut column, &mut scratch);
+                let dot: f64 = others.iter().zip(&weights).map(|(&j, w)| column[j] * w).sum();
+                let expected = gp.transform().mean_to_data(gp.transform().prior_mean + dot);
+                approx::assert_relative_eq!(mean[q], expected, max_relative = 1e-8, epsilon = 1e-10);
+            }
+        }
+        assert!(!gp.mean_without_into(xs.as_ref(), n, &mut [0.0; 3], &mut ws), "out of range");
     }
 }

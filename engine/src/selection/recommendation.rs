@@ -13,7 +13,8 @@
 
 use super::{nelder_mead, LogTarget};
 use crate::acquisition::{
-    quadrature_gap, unscented_outcome, unscented_spread, AcquisitionWorkspace, UnscentedTransform,
+    quadrature_gap, support_gap, unscented_outcome, unscented_spread, AcquisitionWorkspace,
+    UnscentedTransform,
 };
 use crate::posterior::Posterior;
 use crate::EngineError;
@@ -36,14 +37,17 @@ pub const MODEL_OPTIMUM_STEP: f64 = 0.25;
 /// docs/performance.md), against 1.2–1.4× with 25·d.
 pub const MODEL_OPTIMUM_EVALUATIONS_PER_DIM: usize = 15;
 
-/// The recommendation's rule ĝ + κ·s, s = s_g, or √(s_g² + e_q²) with a quadrature-error
-/// `reference` ([`quadrature_gap`]).
+/// The recommendation's rule ĝ + κ·s, s = s_g, with the quadrature error e_q
+/// ([`quadrature_gap`]) and the support error e_s ([`support_gap`]) in quadrature when on.
 #[derive(Debug, Clone, Copy)]
 pub struct RobustRule<'a> {
     /// The study's sigma-point rule, which gives ĝ and s_g.
     pub transform: &'a UnscentedTransform,
     /// The more accurate rule whose gap to `transform` is e_q, if the error term is on.
     pub reference: Option<&'a UnscentedTransform>,
+    /// The trial (fitted dataset index) whose observation the support error e_s leaves out,
+    /// if that term is on ([`support_gap`]).
+    pub support_of: Option<usize>,
     /// κ ≥ 0.
     pub kappa: f64,
 }
@@ -65,6 +69,12 @@ impl RobustRule<'_> {
             quadrature_gap(posterior, self.transform, reference, points, &mut gap)?;
             for (s, e) in spread.iter_mut().zip(&gap) {
                 *s = s.hypot(*e);
+            }
+        }
+        if let Some(trial) = self.support_of {
+            let dim = self.transform.dim();
+            for (s, point) in spread.iter_mut().zip(points.chunks_exact(dim)) {
+                *s = s.hypot(support_gap(posterior, self.transform, point, trial)?);
             }
         }
         Ok(())
@@ -112,7 +122,8 @@ pub fn robust_model_optimum(
     // The search holds e_q at the trial's value: it changes little within one noise ball,
     // and the degree-5 cubature's 2d² + 1 points at every step would triple the search's
     // cost. The point found is then scored with its own e_q, and must win by that.
-    let held_gap = match rule.reference {
+    // The support error e_s is held the same way (it needs a solve with K per step).
+    let held_quadrature = match rule.reference {
         Some(reference) => {
             let mut gap = [0.0];
             quadrature_gap(posterior, rule.transform, reference, start, &mut gap)?;
@@ -120,9 +131,14 @@ pub fn robust_model_optimum(
         }
         None => 0.0,
     };
+    let held_support = match rule.support_of {
+        Some(trial) => support_gap(posterior, rule.transform, start, trial)?,
+        None => 0.0,
+    };
+    let held_gap = held_quadrature.hypot(held_support);
     let mut target = RuleTarget {
         posterior,
-        rule: RobustRule { reference: None, ..*rule },
+        rule: RobustRule { reference: None, support_of: None, ..*rule },
         held_gap,
         box_: &box_,
         error: None,
@@ -175,7 +191,8 @@ impl SearchBox {
 struct RuleTarget<'a> {
     posterior: &'a dyn Posterior,
     rule: RobustRule<'a>,
-    /// A quadrature error held fixed over the search, added to s_g in quadrature.
+    /// The quadrature and support errors held fixed over the search, added to s_g in
+    /// quadrature.
     held_gap: f64,
     box_: &'a SearchBox,
     /// The first error of a rule evaluation (the point then scores −∞).
@@ -237,7 +254,7 @@ mod tests {
     }
 
     fn rule(transform: &UnscentedTransform, kappa: f64) -> RobustRule<'_> {
-        RobustRule { transform, reference: None, kappa }
+        RobustRule { transform, reference: None, support_of: None, kappa }
     }
 
     /// The search from `start` with κ and per-axis noise, scored from the start's own rule value.

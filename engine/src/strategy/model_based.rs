@@ -32,7 +32,7 @@ use super::{
 };
 use crate::acquisition::{
     robust_choice, robust_choice_given, robust_choice_with_error, unscented_outcome, unscented_spread,
-    AcquisitionWorkspace, EiAcquisition, UnscentedTransform,
+    AcquisitionWorkspace, AnswerErrors, EiAcquisition, UnscentedTransform,
 };
 use crate::config::{
     AcquisitionPolish, AlgorithmSettings, BoltzmannForm, BoltzmannSampler, StrategyKind, UnscentedVariant,
@@ -109,6 +109,9 @@ struct Config {
     /// The degree-5 cubature whose gap to `transform` estimates the recommendation's
     /// quadrature error (`recommendation_quadrature_error`), else `None`.
     reference: Option<UnscentedTransform>,
+    /// Whether the recommendation's s includes the support error
+    /// (`recommendation_support_error`, UBO strategies with input noise).
+    support_error: bool,
 }
 
 impl ModelStrategy {
@@ -180,6 +183,9 @@ impl ModelStrategy {
             }
             _ => None,
         };
+        let support_error = matches!(kind, StrategyKind::Ubo | StrategyKind::UboBoltz)
+            && settings.recommendation_support_error
+            && settings.has_input_noise();
         // Validate the model (e.g. EXACT without the squared-exponential kernel) and the
         // Boltzmann form now rather than at the first Suggest.
         model.validate(dim)?;
@@ -193,6 +199,7 @@ impl ModelStrategy {
                 selection,
                 transform,
                 reference,
+                support_error,
             }),
         })
     }
@@ -483,13 +490,15 @@ impl ModelFit {
         })
     }
 
-    /// The trial the recommendation names: the incumbent, or with a quadrature-error
-    /// reference the trial with the least ĝ + κ·√(s_g² + e_q²) (computed once). The search's
-    /// anchors stay the incumbent's, so the error term changes the answer, not the trials.
+    /// The trial the recommendation names: the incumbent, or with error terms the trial with
+    /// the least ĝ + κ·√(s_g² + e_q² + e_s²) (computed once). The search's anchors stay the
+    /// incumbent's, so the error terms change the answer, not the trials.
     fn answer(&self) -> Option<Incumbent> {
-        let Some(reference) = self.config.reference.as_ref() else {
+        let errors =
+            AnswerErrors { reference: self.config.reference.as_ref(), support: self.config.support_error };
+        if errors.reference.is_none() && !errors.support {
             return self.incumbent();
-        };
+        }
         *self.answer.get_or_init(|| {
             let ensemble = self.ensemble.as_ref()?;
             let incumbent = self.incumbent()?;
@@ -500,10 +509,9 @@ impl ModelFit {
             unscented_outcome(ensemble, transform, &flat, &mut outcome, &mut AcquisitionWorkspace::default())
                 .ok()?;
             let kappa = self.config.settings.recommendation_kappa;
-            let found =
-                robust_choice_with_error(ensemble, transform, Some(reference), &points, kappa, &outcome)
-                    .ok()
-                    .flatten()?;
+            let found = robust_choice_with_error(ensemble, transform, errors, &points, kappa, &outcome)
+                .ok()
+                .flatten()?;
             Some(Incumbent {
                 index: found.index,
                 robust_value: found.value,
@@ -534,6 +542,7 @@ impl ModelFit {
                 let rule = RobustRule {
                     transform: &self.config.transform,
                     reference: self.config.reference.as_ref(),
+                    support_of: self.config.support_error.then_some(incumbent.index),
                     kappa,
                 };
                 robust_model_optimum(ensemble, &rule, &settings.input_noise, start, start_score)
@@ -1344,6 +1353,46 @@ mod tests {
         settings.kernel = KernelKind::Spartan;
         let message = ModelStrategy::new(&settings, 1).err().unwrap().to_string();
         assert!(message.contains("SQUARED_EXPONENTIAL_ARD"), "{message}");
+    }
+
+    /// A lone evaluation far below its neighbours (a lucky draw at a cliff edge): s_g at it is
+    /// small, since f was observed right there, but ĝ there rests on that one value. The
+    /// support error sees it, and the answer moves to a trial its neighbours confirm.
+    #[test]
+    fn the_support_error_keeps_a_lone_lucky_trial_from_winning() {
+        let mut data = dataset(16);
+        let lucky = data.observations.len();
+        data.observations.push(Observation { x: UnitPoint(vec![0.62]), y: -2.5, executed: None });
+        let build = |support: bool| {
+            let mut settings = AlgorithmSettings::robust_defaults(StrategyKind::UboBoltz, 1);
+            settings.input_noise = vec![0.02];
+            settings.initial_trials = 5;
+            settings.recommend_model_optimum = false;
+            settings.recommendation_support_error = support;
+            ModelStrategy::new(&settings, 1).unwrap()
+        };
+        let (plain, supported) =
+            (fit_concrete(&build(false), &data, 4), fit_concrete(&build(true), &data, 4));
+        let ensemble = supported.ensemble.as_ref().unwrap();
+        let transform = &supported.config.transform;
+        let gap = |i: usize| {
+            crate::acquisition::support_gap(ensemble, transform, &data.observations[i].x.0, i).unwrap()
+        };
+        let basin = (0..lucky).min_by(|&a, &b| {
+            let distance = |i: usize| (data.observations[i].x.0[0] - 0.3).abs();
+            distance(a).total_cmp(&distance(b))
+        });
+        let basin = basin.unwrap();
+        assert!(
+            gap(lucky) > 1.5 * gap(basin),
+            "lone trial {} against the basin's {}",
+            gap(lucky),
+            gap(basin)
+        );
+        assert_eq!(plain.recommend().unwrap().index, lucky, "without it the lucky trial wins");
+        let answer = supported.recommend().unwrap();
+        assert_ne!(answer.index, lucky, "with it the answer has support");
+        assert!(answer.robust_std_dev.unwrap() >= gap(answer.index));
     }
 
     #[test]
