@@ -84,7 +84,7 @@ impl Case {
 /// `ROBOPT_BENCH_EXACT=1`: UBO cases use the squared-exponential kernel and the EXACT
 /// integral instead of Spartan and sigma points, to time one against the other.
 pub fn exact_integral() -> bool {
-    std::env::var_os("ROBOPT_BENCH_EXACT").is_some()
+    std::env::var("ROBOPT_BENCH_EXACT").is_ok_and(|value| !value.is_empty() && value != "0")
 }
 
 /// A smooth multimodal test function on [0, 1]^d (minimized).
