@@ -342,17 +342,20 @@ pub fn quadrature_gap(
     Ok(())
 }
 
-/// The support error e_s of ĝ at `centre` (d coordinates): |ĝ(centre) − ĝ₋ᵢ(centre)|, the
-/// shift of ĝ had training observation `left_out` not been made, at the same hyperparameters.
-/// At a trial whose own observation is `left_out` it says how much ĝ there rests on that
-/// one evaluation: little where neighbours confirm it, the whole surprise where a single
-/// lucky (or cliff-edge) value carries it — what s_g misses when the kernel is smoother
-/// than f. 0 when the posterior cannot leave observations out.
+/// The support error e_s of ĝ at `centre` (d coordinates), whose ĝ is `value`:
+/// |ĝ(centre) − ĝ₋ᵢ(centre)|, the shift of ĝ had training observation `left_out` not been
+/// made, at the same hyperparameters. At a trial whose own observation is `left_out` it says
+/// how much ĝ there rests on that one evaluation: little where neighbours confirm it, the
+/// whole surprise where a single lucky (or cliff-edge) value carries it — what s_g misses
+/// when the kernel is smoother than f. 0 when the posterior cannot leave observations out.
+/// Callers have ĝ already (it is what the rule ranks), so only ĝ₋ᵢ is computed: means, no
+/// variances.
 pub fn support_gap(
     posterior: &dyn Posterior,
     transform: &UnscentedTransform,
     centre: &[f64],
     left_out: usize,
+    value: f64,
 ) -> Result<f64, EngineError> {
     let (dim, n_samples) = checked_sizes(posterior, transform)?;
     if centre.len() != dim {
@@ -362,18 +365,15 @@ pub fn support_gap(
     let mut points = vec![0.0; k * dim];
     transform.write_points(centre, &mut points);
     let view = MatRef::from_row_major_slice(&points, k, dim);
-    let (mut with, mut without) = (vec![0.0; k], vec![0.0; k]);
-    let mut variance = vec![0.0; k];
-    let mut shift = 0.0;
+    let mut without = vec![0.0; k];
+    let mut total = 0.0;
     for sample in 0..n_samples {
         if !posterior.predict_mean_without(sample, view, left_out, &mut without) {
             return Ok(0.0);
         }
-        posterior.predict_sample(sample, view, &mut with, &mut variance);
-        let weights = transform.point_weights();
-        shift += weights.iter().zip(with.iter().zip(&without)).map(|(w, (a, b))| w * (a - b)).sum::<f64>();
+        total += transform.point_weights().iter().zip(&without).map(|(w, m)| w * m).sum::<f64>();
     }
-    Ok((shift / n_samples as f64).abs())
+    Ok((value - total / n_samples as f64).abs())
 }
 
 /// The error terms the recommendation adds to s_g in quadrature: s = √(s_g² + e_q² + e_s²).
@@ -456,7 +456,7 @@ pub fn robust_choice_with_error(
             *out = out.hypot(gap[0]);
         }
         if errors.support {
-            *out = out.hypot(support_gap(posterior, transform, point, i)?);
+            *out = out.hypot(support_gap(posterior, transform, point, i, outcome[i])?);
         }
         Ok::<(), EngineError>(())
     };

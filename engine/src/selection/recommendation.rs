@@ -73,8 +73,8 @@ impl RobustRule<'_> {
         }
         if let Some(trial) = self.support_of {
             let dim = self.transform.dim();
-            for (s, point) in spread.iter_mut().zip(points.chunks_exact(dim)) {
-                *s = s.hypot(support_gap(posterior, self.transform, point, trial)?);
+            for ((s, point), g) in spread.iter_mut().zip(points.chunks_exact(dim)).zip(value.iter()) {
+                *s = s.hypot(support_gap(posterior, self.transform, point, trial, *g)?);
             }
         }
         Ok(())
@@ -132,7 +132,17 @@ pub fn robust_model_optimum(
         None => 0.0,
     };
     let held_support = match rule.support_of {
-        Some(trial) => support_gap(posterior, rule.transform, start, trial)?,
+        Some(trial) => {
+            let mut value = [0.0];
+            unscented_outcome(
+                posterior,
+                rule.transform,
+                start,
+                &mut value,
+                &mut AcquisitionWorkspace::default(),
+            )?;
+            support_gap(posterior, rule.transform, start, trial, value[0])?
+        }
         None => 0.0,
     };
     let held_gap = held_quadrature.hypot(held_support);

@@ -1376,7 +1376,10 @@ mod tests {
         let ensemble = supported.ensemble.as_ref().unwrap();
         let transform = &supported.config.transform;
         let gap = |i: usize| {
-            crate::acquisition::support_gap(ensemble, transform, &data.observations[i].x.0, i).unwrap()
+            let x = &data.observations[i].x.0;
+            let mut g = [0.0];
+            unscented_outcome(ensemble, transform, x, &mut g, &mut AcquisitionWorkspace::default()).unwrap();
+            crate::acquisition::support_gap(ensemble, transform, x, i, g[0]).unwrap()
         };
         let basin = (0..lucky).min_by(|&a, &b| {
             let distance = |i: usize| (data.observations[i].x.0[0] - 0.3).abs();
