@@ -359,7 +359,7 @@ impl ImportanceResampler {
     /// One draw from p restricted to outside the boxes of half-widths `radii` around
     /// `centres` (`k × d`): a candidate outside them picked ∝ weight, then moved by kernel
     /// steps of `target`, which the caller wraps in [`super::Excluding`] so moves into a box
-    /// are rejected. If every candidate is excluded, an unrestricted draw.
+    /// are rejected. If p is zero at every candidate outside them, an unrestricted draw.
     pub fn draw_excluding(
         &self,
         target: &mut dyn LogTarget,
@@ -370,26 +370,31 @@ impl ImportanceResampler {
         if centres.is_empty() {
             return self.draw(target, rng);
         }
-        let mut previous = 0.0;
-        let mut running = 0.0;
-        let restricted: Vec<f64> = self
-            .cumulative
+        // Weights renormalized over the candidates outside the boxes from their log weights,
+        // not from the set's normalized ones: under a sharp density those are exactly zero
+        // beyond the few candidates near its mode, and when the boxes hold the mode (the
+        // earlier draws went there) the restricted density would look empty and the draw
+        // would land inside a box.
+        let log_weights: Vec<f64> = self
+            .log_values
             .iter()
+            .zip(&self.log_proposal)
             .zip(self.candidates.chunks_exact(self.dim))
-            .map(|(&c, point)| {
-                let weight = c - previous;
-                previous = c;
-                if !super::excluded(centres, radii, point) {
-                    running += weight;
-                }
-                running
-            })
+            .map(
+                |((lp, lq), point)| {
+                    if super::excluded(centres, radii, point) {
+                        f64::NEG_INFINITY
+                    } else {
+                        lp - lq
+                    }
+                },
+            )
             .collect();
-        if running <= 0.0 {
-            return self.draw(target, rng);
+        match cumulative_weights(&log_weights) {
+            Some(restricted) => self.move_from(pick(&restricted, rng), target, rng),
+            // p is zero at every candidate outside the boxes.
+            None => self.draw(target, rng),
         }
-        let normalized: Vec<f64> = restricted.iter().map(|c| c / running).collect();
-        self.move_from(pick(&normalized, rng), target, rng)
     }
 
     /// One draw from p: a candidate picked ∝ weight, then moved by the kernel steps.
@@ -503,7 +508,7 @@ fn pick(cumulative: &[f64], rng: &mut EngineRng) -> usize {
 mod tests {
     use super::*;
     use crate::selection::greedy::{self, GreedySettings};
-    use crate::selection::FnTarget;
+    use crate::selection::{Excluding, FnTarget};
     use rand::SeedableRng;
 
     #[test]
@@ -781,6 +786,25 @@ mod tests {
             (0..200).map(|_| metropolis_hastings_draw(&mut target, &[0.1], 1000, &mut rng)[0]).collect();
         let mean = draws.iter().sum::<f64>() / draws.len() as f64;
         assert!((mean - 0.6).abs() < 0.01, "mean {mean}");
+    }
+
+    #[test]
+    fn restricted_draws_stay_outside_the_boxes_when_the_weight_outside_underflows() {
+        // So sharp that every candidate outside the box has weight exp(−4000) or less next
+        // to those at the mode: normalized over the whole set it is exactly zero.
+        let log_density = |x: &[f64]| -1e7 * (x[0] - 0.3).powi(2);
+        let mut target = FnTarget::new(1, log_density);
+        let mut rng = EngineRng::seed_from_u64(11);
+        let set =
+            ImportanceResampler::build(&mut target, &[vec![0.3]], &ResamplerSettings::default(), &mut rng)
+                .unwrap();
+        let (centres, radii) = (vec![0.3], vec![0.02]);
+        for _ in 0..20 {
+            let mut restricted = FnTarget::new(1, log_density);
+            let mut excluding = Excluding::with_radii(&mut restricted, centres.clone(), radii.clone());
+            let draw = set.draw_excluding(&mut excluding, &centres, &radii, &mut rng);
+            assert!((draw[0] - 0.3).abs() >= 0.02, "a draw inside the box: {draw:?}");
+        }
     }
 
     #[test]
