@@ -204,12 +204,6 @@ pub struct AlgorithmSettings {
     /// Whether Boltzmann draws of one call, and draws near pending trials, are redrawn when
     /// they land within the input-noise ball of each other.
     pub separate_draws: bool,
-    /// Whether a Boltzmann draw is made from the density of the model conditioned on the
-    /// pending trials (and the call's earlier draws) valued at the posterior mean, the
-    /// Kriging believer: the density then falls where a pending trial will already tell,
-    /// not only inside its noise ball, so concurrent workers spread over the promising
-    /// region instead of crowding its mode. Hyperparameters stay the fit's.
-    pub pending_fantasies: bool,
     /// Whether the GP is fitted at the executed parameters workers report (a model of f,
     /// integrated over the noise) rather than at the intended ones (a noisy model of g).
     pub use_executed_parameters: bool,
@@ -312,7 +306,6 @@ impl AlgorithmSettings {
             recommendation_support_error: false,
             acquisition_polish: AcquisitionPolish::NelderMead,
             separate_draws: false,
-            pending_fantasies: false,
             use_executed_parameters: false,
             warm_burn_in_sweeps: PAPER_BURN_IN_SWEEPS,
             mcmc_thinning: 1,

@@ -18,10 +18,8 @@
 //! in the same call) are fantasized with the ensemble's mean, hyperparameters fixed
 //! (Kriging believer, [`GpEnsemble::condition_on`]), the incumbent is lowered to the best
 //! fantasy so EI vanishes at them, and the search excludes a [`MIN_SEPARATION`] box around
-//! each of them. Boltzmann draws use no fantasies by default: k calls (or `count = k`)
-//! get k independent draws from one fitted model. With `pending_fantasies` each draw is from
-//! the density of the Kriging believer of the pending trials (and the call's earlier draws),
-//! still independent of how concurrent calls interleave given the pending set each sees.
+//! each of them. Boltzmann draws use no fantasies: k calls (or `count = k`)
+//! get k independent draws from one fitted model.
 //!
 //! Work that every Suggest of one fit shares — the unscented incumbent, and for UBO_BOLTZ
 //! the sampler's weighted candidate set and start point — is computed lazily, once, behind a
@@ -632,11 +630,6 @@ impl ModelFit {
         ensemble: &GpEnsemble,
         fantasies: &[UnitPoint],
     ) -> Result<GpEnsemble, EngineError> {
-        ensemble.condition_on(&self.believed_data(ensemble, fantasies)?)
-    }
-
-    /// The data plus `fantasies` valued at the ensemble's posterior mean.
-    fn believed_data(&self, ensemble: &GpEnsemble, fantasies: &[UnitPoint]) -> Result<Dataset, EngineError> {
         let dim = self.dim();
         let flat: Vec<f64> = fantasies.iter().flat_map(|p| p.0.iter().copied()).collect();
         let mut means = vec![0.0; fantasies.len()];
@@ -650,7 +643,7 @@ impl ModelFit {
             }
             data.observations.push(Observation { x: x.clone(), y, executed: None });
         }
-        Ok(data)
+        ensemble.condition_on(&data)
     }
 
     /// The incumbent with fantasies counted as observations: min over them of the
@@ -764,77 +757,6 @@ impl ModelFit {
     /// `pending` points and the earlier draws (two evaluations within one noise ball tell
     /// about g little more than one does).
     fn propose_boltzmann(
-        &self,
-        ensemble: &GpEnsemble,
-        pending: &[UnitPoint],
-        count: usize,
-        rng: &mut EngineRng,
-    ) -> Result<Vec<UnitPoint>, EngineError> {
-        let dim = self.dim();
-        let pending: Vec<UnitPoint> = pending.iter().filter(|p| p.0.len() == dim).cloned().collect();
-        if self.config.settings.pending_fantasies && !pending.is_empty() && self.incumbent().is_some() {
-            return self.propose_boltzmann_believing(ensemble, pending, count, rng);
-        }
-        self.draw_boltzmann(ensemble, &pending, count, rng)
-    }
-
-    /// Boltzmann draws from the Kriging believer (`pending_fantasies`): each from the density
-    /// of this fit conditioned on `fantasies` (the pending trials, then the call's earlier
-    /// draws) valued at this fit's posterior mean, with the noise balls still excluded when
-    /// `separate_draws` is on. The conditioned model re-weights this fit's candidate set
-    /// ([`Inheritance`]), so a draw costs O(n·|Q|) per fantasy, not a new candidate set.
-    fn propose_boltzmann_believing(
-        &self,
-        ensemble: &GpEnsemble,
-        mut fantasies: Vec<UnitPoint>,
-        count: usize,
-        rng: &mut EngineRng,
-    ) -> Result<Vec<UnitPoint>, EngineError> {
-        // The believer inherits only a prepared candidate set.
-        if self.config.settings.boltzmann_sampler == BoltzmannSampler::ImportanceResampling {
-            self.prepare_candidates(ensemble);
-        }
-        let mut draws = Vec::with_capacity(count);
-        for _ in 0..count {
-            let believer = self.believer(ensemble, &fantasies)?;
-            let Some(believed) = believer.ensemble.as_ref() else {
-                return Err(EngineError::Numerical("the Kriging believer has no model".into()));
-            };
-            let point = believer.draw_boltzmann(believed, &fantasies, 1, rng)?.remove(0);
-            fantasies.push(point.clone());
-            draws.push(point);
-        }
-        Ok(draws)
-    }
-
-    /// The sampler state and the moments at its candidates' sigma points, which conditioned
-    /// children inherit (importance resampling only; idempotent, once per fit).
-    fn prepare_candidates(&self, ensemble: &GpEnsemble) {
-        let Some(incumbent) = self.incumbent() else { return };
-        let Ok(acquisition) = EiAcquisition::new(ensemble, self.config.transform.clone(), incumbent.value)
-        else {
-            return;
-        };
-        if let Ok(state) = self.boltzmann_state(ensemble, &acquisition) {
-            if let Some(resampler) = &state.resampler {
-                state.moments.get_or_init(|| {
-                    QueryMoments::build(ensemble, &sigma_rows(&self.config.transform, resampler.candidates()))
-                        .map(Arc::new)
-                });
-            }
-        }
-    }
-
-    /// This fit conditioned on its data plus `fantasies` valued at the ensemble's mean
-    /// (hyperparameters fixed), as a fit of its own: its incumbent counts the fantasies, so
-    /// EI vanishes at them as it does at an observation.
-    fn believer(&self, ensemble: &GpEnsemble, fantasies: &[UnitPoint]) -> Result<ModelFit, EngineError> {
-        self.conditioned(&self.believed_data(ensemble, fantasies)?)
-    }
-
-    /// `count` draws from this fit's Boltzmann density, outside the noise balls of `pending`
-    /// when `separate_draws` is on.
-    fn draw_boltzmann(
         &self,
         ensemble: &GpEnsemble,
         pending: &[UnitPoint],
@@ -968,7 +890,19 @@ impl FittedModel for ModelFit {
                 self.data.observations.iter().flat_map(|o| o.x.0.iter().copied()).collect();
             QueryMoments::build(ensemble, &sigma_rows(&self.config.transform, &observed)).map(Arc::new)
         });
-        self.prepare_candidates(ensemble);
+        let Some(incumbent) = self.incumbent() else { return };
+        let Ok(acquisition) = EiAcquisition::new(ensemble, self.config.transform.clone(), incumbent.value)
+        else {
+            return;
+        };
+        if let Ok(state) = self.boltzmann_state(ensemble, &acquisition) {
+            if let Some(resampler) = &state.resampler {
+                state.moments.get_or_init(|| {
+                    QueryMoments::build(ensemble, &sigma_rows(&self.config.transform, resampler.candidates()))
+                        .map(Arc::new)
+                });
+            }
+        }
     }
 
     fn independent_proposals(&self, next_trial_index: u64) -> bool {
@@ -1268,28 +1202,6 @@ mod tests {
         // ones keep a noise radius from each other and from the pending trial.
         assert!(together < noise, "independent draws were {together} apart at the closest");
         assert!(apart >= noise, "separated draws came {apart} close");
-    }
-
-    #[test]
-    fn believed_pending_trials_push_boltzmann_draws_away_and_change_nothing_without_them() {
-        let data = dataset(10);
-        let noise = 0.02;
-        let build = |fantasies: bool| {
-            let mut settings = AlgorithmSettings::robust_defaults(StrategyKind::UboBoltz, 1);
-            settings.input_noise = vec![noise];
-            settings.initial_trials = 5;
-            settings.pending_fantasies = fantasies;
-            let mut model = ModelSettings::from_algorithm(&settings);
-            model.hyperparameters = HyperparameterMethod::Map;
-            ModelStrategy::with_model(&settings, 1, model, SelectionSettings::default()).unwrap()
-        };
-        let (plain, believing) = (fit(&build(false), &data, 3), fit(&build(true), &data, 3));
-        // With nothing pending the option changes nothing, draw for draw.
-        assert_eq!(propose(plain.as_ref(), 10, &[], 4, 9), propose(believing.as_ref(), 10, &[], 4, 9));
-        // Pending trials: the believer's draws still keep out of their noise balls.
-        let pending = [UnitPoint(vec![0.3]), UnitPoint(vec![0.8])];
-        let draws = propose(believing.as_ref(), 10, &pending, 6, 2);
-        assert!(closest(&draws, &pending) >= noise, "{draws:?}");
     }
 
     #[test]
