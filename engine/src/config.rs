@@ -199,6 +199,12 @@ pub struct AlgorithmSettings {
     /// ([`crate::acquisition::support_gap`]). A trial whose low ĝ rests on its single lucky
     /// (or cliff-edge) evaluation then does not win on it.
     pub recommendation_support_error: bool,
+    /// Every m-th trial (trial index divisible by m; 0 = never) re-evaluates the current
+    /// recommendation while fewer than [`ANSWER_CHECK_SUPPORT`] of the study's trials were
+    /// meant within its noise ball (±σ per axis). Each repeat runs at a new perturbation,
+    /// so the answer's ĝ comes to rest on several samples of its own noise ball instead of
+    /// one evaluation that may have been lucky, or beside a cliff the kernel smooths over.
+    pub answer_check_every: u32,
     /// How the greedy search polishes its best batch points.
     pub acquisition_polish: AcquisitionPolish,
     /// Whether Boltzmann draws of one call, and draws near pending trials, are redrawn when
@@ -280,6 +286,11 @@ pub const ROBUST_SLICE_WIDTH_SDS: f64 = 4.0;
 /// pessimism, so a point the model has seen once, and luckily, does not win on its mean.
 pub const ROBUST_RECOMMENDATION_KAPPA: f64 = 1.0;
 
+/// Trials meant within the recommendation's noise ball (its own trial included) after which
+/// `answer_check_every` stops re-evaluating it: the trial and two repeats at independent
+/// perturbations, enough to expose an answer whose ĝ rested on one lucky draw.
+pub const ANSWER_CHECK_SUPPORT: usize = 3;
+
 impl AlgorithmSettings {
     /// The paper's settings for a `dim`-dimensional study with the given strategy.
     pub fn paper_defaults(strategy: StrategyKind, dim: usize) -> Self {
@@ -304,6 +315,7 @@ impl AlgorithmSettings {
             recommend_model_optimum: false,
             recommendation_quadrature_error: false,
             recommendation_support_error: false,
+            answer_check_every: 0,
             acquisition_polish: AcquisitionPolish::NelderMead,
             separate_draws: false,
             use_executed_parameters: false,

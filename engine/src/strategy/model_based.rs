@@ -36,6 +36,7 @@ use crate::acquisition::{
 };
 use crate::config::{
     AcquisitionPolish, AlgorithmSettings, BoltzmannForm, BoltzmannSampler, StrategyKind, UnscentedVariant,
+    ANSWER_CHECK_SUPPORT,
 };
 use crate::gp::{fit_ensemble, GpEnsemble, ModelSettings, QueryMoments};
 use crate::rng::EngineRng;
@@ -112,6 +113,8 @@ struct Config {
     /// Whether the recommendation's s includes the support error
     /// (`recommendation_support_error`, UBO strategies with input noise).
     support_error: bool,
+    /// `answer_check_every` where it applies (UBO strategies with input noise), else 0.
+    answer_check_every: u64,
 }
 
 impl ModelStrategy {
@@ -186,6 +189,12 @@ impl ModelStrategy {
         let support_error = matches!(kind, StrategyKind::Ubo | StrategyKind::UboBoltz)
             && settings.recommendation_support_error
             && settings.has_input_noise();
+        let answer_check_every = match kind {
+            StrategyKind::Ubo | StrategyKind::UboBoltz if settings.has_input_noise() => {
+                u64::from(settings.answer_check_every)
+            }
+            _ => 0,
+        };
         // Validate the model (e.g. EXACT without the squared-exponential kernel) and the
         // Boltzmann form now rather than at the first Suggest.
         model.validate(dim)?;
@@ -200,6 +209,7 @@ impl ModelStrategy {
                 transform,
                 reference,
                 support_error,
+                answer_check_every,
             }),
         })
     }
@@ -611,6 +621,32 @@ impl ModelFit {
         Ok(proposals)
     }
 
+    /// The answer check of a call whose model proposals become trials `first..first + count`:
+    /// the slot of the first trial index divisible by `answer_check_every`, and the current
+    /// recommendation's point, if fewer than [`ANSWER_CHECK_SUPPORT`] trials (finished or
+    /// `pending`) were meant within its noise ball. Decided by trial index and the shared
+    /// data, so concurrent workers need no coordination: a pending repeat counts as support.
+    fn answer_check(&self, first: u64, count: usize, pending: &[UnitPoint]) -> Option<(usize, UnitPoint)> {
+        let every = self.config.answer_check_every;
+        if every == 0 {
+            return None;
+        }
+        let slot = (0..count).find(|&i| (first + i as u64).is_multiple_of(every))?;
+        let recommendation = self.recommend().filter(|r| r.robust_value.is_some())?;
+        let point = match recommendation.point {
+            Some(point) => point,
+            None => self.data.observations.get(recommendation.index)?.x.clone(),
+        };
+        let sigma = &self.config.settings.input_noise;
+        let within = |other: &UnitPoint| {
+            other.0.len() == point.0.len()
+                && other.0.iter().zip(&point.0).zip(sigma).all(|((a, b), s)| (a - b).abs() <= *s)
+        };
+        let support = self.data.observations.iter().filter(|o| within(&o.x)).count()
+            + pending.iter().filter(|p| within(p)).count();
+        (support < ANSWER_CHECK_SUPPORT).then_some((slot, point))
+    }
+
     /// Whether `point` repeats each of the last `force_jump` observations (within
     /// [`MIN_SEPARATION`]): the greedy search is stuck exploiting one point.
     fn is_stuck(&self, point: &[f64]) -> bool {
@@ -823,18 +859,20 @@ impl FittedModel for ModelFit {
             proposals.extend(sobol::points(dim, first + n_design as u64, remaining));
             return Ok(proposals);
         };
-        let model_points = match self.config.kind {
-            StrategyKind::UboBoltz => {
-                let mut pending: Vec<UnitPoint> = ctx.pending.to_vec();
-                pending.extend(proposals.iter().cloned());
-                self.propose_boltzmann(ensemble, &pending, remaining, rng)?
-            }
-            _ => {
-                let mut pending: Vec<UnitPoint> = ctx.pending.to_vec();
-                pending.extend(proposals.iter().cloned());
-                self.propose_greedy(ensemble, &pending, remaining, rng)?
-            }
+        let mut pending: Vec<UnitPoint> = ctx.pending.to_vec();
+        pending.extend(proposals.iter().cloned());
+        let check = self.answer_check(first + n_design as u64, remaining, &pending);
+        if let Some((_, point)) = &check {
+            pending.push(point.clone());
+        }
+        let drawn = remaining - usize::from(check.is_some());
+        let mut model_points = match self.config.kind {
+            StrategyKind::UboBoltz => self.propose_boltzmann(ensemble, &pending, drawn, rng)?,
+            _ => self.propose_greedy(ensemble, &pending, drawn, rng)?,
         };
+        if let Some((slot, point)) = check {
+            model_points.insert(slot, point);
+        }
         proposals.extend(model_points);
         Ok(proposals)
     }
@@ -1271,6 +1309,39 @@ mod tests {
         let best = (0..g.len()).min_by(|&a, &b| g[a].total_cmp(&g[b])).unwrap();
         assert_eq!(recommendation.index, best);
         assert_eq!(recommendation.robust_value, Some(g[best]));
+    }
+
+    /// Every m-th trial repeats the recommendation until its noise ball holds
+    /// [`ANSWER_CHECK_SUPPORT`] trials; pending repeats count, other trials draw as before.
+    #[test]
+    fn answer_checks_repeat_the_recommendation_until_its_ball_has_support() {
+        let data = dataset(10);
+        let mut settings = settings(StrategyKind::UboBoltz, 0.02);
+        settings.recommendation_kappa = 1.0;
+        settings.separate_draws = true;
+        let plain = fit(&ModelStrategy::new(&settings, 1).unwrap(), &data, 3);
+        settings.answer_check_every = 5;
+        let checking = fit(&ModelStrategy::new(&settings, 1).unwrap(), &data, 3);
+        let answer = checking.recommend().unwrap();
+        let answer = answer.point.unwrap_or_else(|| data.observations[answer.index].x.clone());
+        let support = data.observations.iter().filter(|o| (o.x.0[0] - answer.0[0]).abs() <= 0.02).count();
+        assert_eq!(support, 1, "only the answer's own trial is in its ball");
+
+        assert_eq!(propose(checking.as_ref(), 15, &[], 1, 1), vec![answer.clone()], "trial 15 checks");
+        assert_ne!(propose(plain.as_ref(), 15, &[], 1, 1), vec![answer.clone()], "off: a draw");
+        assert_ne!(propose(checking.as_ref(), 16, &[], 1, 1), vec![answer.clone()], "16 is no check");
+        let batch = propose(checking.as_ref(), 13, &[], 3, 1);
+        assert_eq!(batch[2], answer, "the check takes the slot of trial 15");
+        assert!(batch[..2].iter().all(|p| (p.0[0] - answer.0[0]).abs() > 0.02), "draws avoid its ball");
+        // One repeat pending makes two in the ball; a second makes three, and checks stop.
+        let one = [answer.clone()];
+        assert_eq!(propose(checking.as_ref(), 20, &one, 1, 1), vec![answer.clone()]);
+        let two = [answer.clone(), answer.clone()];
+        assert_ne!(propose(checking.as_ref(), 20, &two, 1, 1), vec![answer.clone()], "supported");
+        // BO ignores the option: its answer is the best trial, with no noise ball to fill.
+        let bo =
+            ModelStrategy::new(&AlgorithmSettings { strategy: StrategyKind::Bo, ..settings }, 1).unwrap();
+        assert_eq!(bo.config.answer_check_every, 0);
     }
 
     #[test]
