@@ -43,7 +43,7 @@ use crate::rng::EngineRng;
 use crate::selection::boltzmann::{self, ImportanceResampler, ResamplerSettings, PAPER_STEPS_PER_DIM};
 use crate::selection::greedy::{self, GreedySettings};
 use crate::selection::recommendation::{robust_model_optimum, ModelOptimum, RobustRule};
-use crate::selection::{AcquisitionTarget, BoltzmannDensity, Excluding, LogTarget, TargetScale};
+use crate::selection::{excluded, AcquisitionTarget, BoltzmannDensity, Excluding, LogTarget, TargetScale};
 use crate::space::UnitPoint;
 use crate::{sobol, EngineError};
 use faer::MatRef;
@@ -637,11 +637,10 @@ impl ModelFit {
             Some(point) => point,
             None => self.data.observations.get(recommendation.index)?.x.clone(),
         };
+        // The same box test as the draws' exclusion of pending trials' noise balls.
         let sigma = &self.config.settings.input_noise;
-        let within = |other: &UnitPoint| {
-            other.0.len() == point.0.len()
-                && other.0.iter().zip(&point.0).zip(sigma).all(|((a, b), s)| (a - b).abs() <= *s)
-        };
+        let within =
+            |other: &UnitPoint| other.0.len() == point.0.len() && excluded(&point.0, sigma, &other.0);
         let support = self.data.observations.iter().filter(|o| within(&o.x)).count()
             + pending.iter().filter(|p| within(p)).count();
         (support < ANSWER_CHECK_SUPPORT).then_some((slot, point))
