@@ -1,5 +1,6 @@
 """A real robopt-server for the tests: the release binary (ROBOPT_SERVER overrides the
-path), on a free port, with a fresh data directory, stopped after the session."""
+path; otherwise it is looked for in Cargo's target directory, CARGO_TARGET_DIR when set), on a
+free port, with a fresh data directory, stopped after the session."""
 
 import os
 import socket
@@ -24,7 +25,11 @@ def _free_port() -> int:
 
 
 def _start(extra):
-    binary = Path(os.environ.get("ROBOPT_SERVER", ROOT / "target" / "release" / "robopt-server"))
+    target = Path(os.environ.get("CARGO_TARGET_DIR") or ROOT / "target")
+    if not target.is_absolute():
+        # Relative to where cargo ran: scripts/test.sh runs it from the repository root.
+        target = ROOT / target
+    binary = Path(os.environ.get("ROBOPT_SERVER", target / "release" / "robopt-server"))
     if not binary.is_file():
         pytest.fail(f"{binary} is missing: build it with `cargo build --release --bin robopt-server`")
     data = tempfile.TemporaryDirectory()
