@@ -81,8 +81,9 @@ pub struct ExperimentArgs {
     /// Seconds to wait for a socket evaluator's reply.
     #[arg(long, default_value_t = 60.0, value_name = "SECONDS")]
     pub socket_timeout: f64,
-    /// Run nothing: rewrite the reports from the finished runs of --methods × --reps found in
-    /// the output directory (e.g. after shards or different method lists added runs).
+    /// Run nothing: rewrite the reports from the finished runs of repetitions 1..=--reps in
+    /// the output directory (e.g. after shards added runs). Reports always cover --methods
+    /// first, then every other method with runs there.
     #[arg(long)]
     pub report_only: bool,
     /// AlgorithmConfig fields in proto3 JSON laid over every method's, for ablations, e.g.
@@ -267,9 +268,16 @@ pub async fn execute(
         out.clear()?;
     }
     out.adopt_settings(&settings)?;
-    let method_names: Vec<String> = methods.iter().map(ToString::to_string).collect();
+    // The reports cover the methods given, then every other method with runs in the directory.
+    let mut reported: Vec<Method> = methods.to_vec();
+    for method in out.methods_on_disk()? {
+        if !reported.contains(&method) {
+            reported.push(method);
+        }
+    }
+    let method_names: Vec<String> = reported.iter().map(ToString::to_string).collect();
     if mode == ExecuteMode::ReportOnly {
-        let runs = finished_runs(&out, methods, reps.count)?;
+        let runs = finished_runs(&out, &reported, reps.count)?;
         let files = write_reports(&out, &settings, &method_names, &runs)?;
         let curves = summary::curves(&method_names, &runs);
         return Ok(Outcome { settings, runs, curves, files });
@@ -307,7 +315,7 @@ pub async fn execute(
                 out.save_run(method, &record)?;
                 progress.finish_run(&settings, &record);
                 // Reports cover every finished run on disk, also those of other shards.
-                let runs = finished_runs(&out, methods, reps.count)?;
+                let runs = finished_runs(&out, &reported, reps.count)?;
                 files = write_reports(&out, &settings, &method_names, &runs)?;
             }
         }
@@ -325,7 +333,7 @@ pub async fn execute(
         server.stop().await?;
     }
     result?;
-    let runs = finished_runs(&out, methods, reps.count)?;
+    let runs = finished_runs(&out, &reported, reps.count)?;
     if files.is_empty() {
         files = write_reports(&out, &settings, &method_names, &runs)?;
     }

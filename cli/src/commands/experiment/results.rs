@@ -172,6 +172,26 @@ impl OutputDir {
         self.root.join("runs").join(format!("{method}-rep{rep:03}.json"))
     }
 
+    /// The methods with at least one run record on disk, in `Method` order: a later
+    /// `--methods` list that names only some of them must not drop the others from the
+    /// reports (the settings check makes every record there comparable).
+    pub fn methods_on_disk(&self) -> anyhow::Result<Vec<Method>> {
+        let runs = self.root.join("runs");
+        let mut methods = std::collections::BTreeSet::new();
+        for entry in std::fs::read_dir(&runs).with_context(|| format!("listing {}", runs.display()))? {
+            let name = entry?.file_name();
+            let Some(stem) = name.to_str().and_then(|n| n.strip_suffix(".json")) else { continue };
+            let Some((method, rep)) = stem.rsplit_once("-rep") else { continue };
+            if rep.is_empty() || !rep.chars().all(|c| c.is_ascii_digit()) {
+                continue;
+            }
+            if let Ok(method) = method.parse::<Method>() {
+                methods.insert(method);
+            }
+        }
+        Ok(methods.into_iter().collect())
+    }
+
     /// Records `settings`, or checks them against those already there (resume).
     pub fn adopt_settings(&self, settings: &Settings) -> anyhow::Result<()> {
         let path = self.settings_path();
@@ -343,6 +363,31 @@ mod tests {
         out.save_run(&method, &record).unwrap();
         assert_eq!(out.load_run(&method, 1).unwrap(), Some(record));
         assert!(out.run_path(&method, 1).ends_with("runs/ubo-boltz-x4-rep001.json"));
+    }
+
+    #[test]
+    fn methods_on_disk_are_read_from_the_run_records_names_only() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = OutputDir::create(dir.path()).unwrap();
+        assert!(out.methods_on_disk().unwrap().is_empty());
+        for name in [
+            "robust-rep002.json",
+            "bo-rep001.json",
+            "ubo-boltz-x4-rep010.json",
+            "robust-rep001.json",
+            "notes.json",
+            "bo-repx.json",
+            "sideways-rep001.json",
+            "bo-rep003.txt",
+        ] {
+            std::fs::write(dir.path().join("runs").join(name), b"{}").unwrap();
+        }
+        let found: Vec<String> = out.methods_on_disk().unwrap().iter().map(ToString::to_string).collect();
+        let mut expected: Vec<Method> =
+            ["robust", "bo", "ubo-boltz-x4"].iter().map(|m| m.parse().unwrap()).collect();
+        expected.sort();
+        let expected: Vec<String> = expected.iter().map(ToString::to_string).collect();
+        assert_eq!(found, expected);
     }
 
     #[test]
