@@ -232,7 +232,10 @@ pub struct AlgorithmSettings {
 /// or two of 128 candidates), 32% at d = 1, where the paper's β = 1 floor usually already
 /// holds. Measured (docs/quality.md): an absolute 5% explored too long in 4-D, an absolute
 /// 1% made the 1-D search greedy (rkhs stuck on the sharp peak); per axis, one constant
-/// serves both. `10^(-1/2)`⁴ is exactly 0.01 in f64 (`config::tests`).
+/// serves both. `10^(-1/2)`⁴ is exactly 0.01 in f64 (`config::tests`). The share is of the
+/// temperature set, sized like the sampler's uniform stage, so the two are one setting: at
+/// d = 4 an 8× larger stage (an ESS of ten candidates) and a share of 10^(−3/4) per axis (an
+/// ESS floored at one) both measured worse on michalewicz4 (docs/quality.md, session 17).
 pub const ROBUST_ESS_SHARE_PER_AXIS: f64 = 0.316_227_766_016_837_94;
 
 /// β of the POWER density, and the floor of the ADAPTIVE one, when the spec gives none:
