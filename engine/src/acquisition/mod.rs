@@ -282,7 +282,7 @@ pub fn unscented_outcome(
 /// The posterior standard deviation s_g of the integrated outcome G(x) = Σ_k w_k f(X_k) at
 /// each row of `xs` (`m × d`), under the hyperparameter mixture: per sample the variance
 /// wᵀ C_s w of the sigma points' joint posterior C_s, then the mixture's
-/// E_s[Var_s] + Var_s[E_s]. With the identity transform it is the latent posterior std.
+/// `E_s[Var_s] + Var_s[E_s]`. With the identity transform it is the latent posterior std.
 pub fn unscented_spread(
     posterior: &dyn Posterior,
     transform: &UnscentedTransform,

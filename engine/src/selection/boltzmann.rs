@@ -9,8 +9,8 @@
 //! - [`ImportanceResampler`], the default: sampling–importance–resampling over a weighted
 //!   candidate set built once per fitted model, followed by a few steps of the same
 //!   Metropolis–Hastings kernel. The candidates come from two stages, each an exact
-//!   importance sample of p: a randomly shifted Sobol set (proposal U[0,1]^d) and draws from a
-//!   defensive mixture q = δ·U[0,1]^d + (1 − δ)·(Gaussians around a mode estimate — the best
+//!   importance sample of p: a randomly shifted Sobol set (proposal U([0, 1]^d)) and draws from a
+//!   defensive mixture q = δ·U([0, 1]^d) + (1 − δ)·(Gaussians around a mode estimate — the best
 //!   stage-1 point or caller's centre, polished by Nelder–Mead —, the caller's centres (good
 //!   observed points) and stage-1 points resampled ∝ p, at several widths). Weights are
 //!   p/q per stage (never larger than p/δ, which bounds their variance). A draw picks a
