@@ -382,12 +382,10 @@ mod tests {
         ] {
             std::fs::write(dir.path().join("runs").join(name), b"{}").unwrap();
         }
-        let found: Vec<String> = out.methods_on_disk().unwrap().iter().map(ToString::to_string).collect();
         let mut expected: Vec<Method> =
             ["robust", "bo", "ubo-boltz-x4"].iter().map(|m| m.parse().unwrap()).collect();
         expected.sort();
-        let expected: Vec<String> = expected.iter().map(ToString::to_string).collect();
-        assert_eq!(found, expected);
+        assert_eq!(out.methods_on_disk().unwrap(), expected);
     }
 
     #[test]
