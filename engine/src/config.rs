@@ -160,6 +160,11 @@ pub struct AlgorithmSettings {
     pub seed: u64,
     /// GP kernel.
     pub kernel: KernelKind,
+    /// Whether the kernel is mixed with a first-order additive kernel, with the share learned
+    /// ([`crate::kernel::KernelSpec::Additive`]): a model that can carry what it learned along
+    /// one axis to combinations of the others it has not tried, when f is close to a sum of
+    /// one-dimensional terms.
+    pub additive_kernel: bool,
     /// Hyperparameter estimation.
     pub hyperparameters: HyperparameterMethod,
     /// Unscented spread α.
@@ -303,6 +308,7 @@ impl AlgorithmSettings {
             initial_trials: default_initial_trials(dim),
             seed: 0,
             kernel: KernelKind::Spartan,
+            additive_kernel: false,
             hyperparameters: HyperparameterMethod::Mcmc,
             unscented_alpha: 1.0,
             unscented_kappa: 0.0,

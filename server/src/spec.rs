@@ -101,6 +101,7 @@ pub fn resolve(raw: &pb::StudySpec) -> Result<pb::StudySpec, Vec<FieldViolation>
     algorithm.recommendation_quadrature_error.get_or_insert(defaults.recommendation_quadrature_error);
     algorithm.recommendation_support_error.get_or_insert(defaults.recommendation_support_error);
     algorithm.answer_check_every.get_or_insert(defaults.answer_check_every);
+    algorithm.additive_kernel.get_or_insert(defaults.additive_kernel);
     if algorithm.kernel == pb::Kernel::Unspecified as i32 {
         algorithm.kernel = match defaults.kernel {
             KernelKind::Spartan => pb::Kernel::Spartan,
@@ -254,6 +255,8 @@ pub fn engine_view(spec: &pb::StudySpec) -> Result<(SearchSpace, AlgorithmSettin
     settings.recommendation_support_error = algorithm.recommendation_support_error.unwrap_or(false);
     // A spec stored before the option existed never re-evaluated its answer.
     settings.answer_check_every = algorithm.answer_check_every.unwrap_or(0);
+    // A spec stored before the option existed used the kernel alone.
+    settings.additive_kernel = algorithm.additive_kernel.unwrap_or(false);
     settings.glie_schedule = algorithm.glie_schedule;
     settings.output_scaling = match pb::OutputScaling::try_from(algorithm.output_scaling) {
         Ok(pb::OutputScaling::None) => OutputScaling::None,

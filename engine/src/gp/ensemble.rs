@@ -65,7 +65,7 @@ impl ModelSettings {
     /// The model a study's settings ask for, with the paper's sampler budget.
     pub fn from_algorithm(settings: &AlgorithmSettings) -> Self {
         Self {
-            kernel: KernelSpec::from_kind(settings.kernel),
+            kernel: KernelSpec::from_settings(settings.kernel, settings.additive_kernel),
             hyperparameters: settings.hyperparameters,
             output_scaling: settings.output_scaling,
             observation_noise: settings.observation_noise,
@@ -109,8 +109,8 @@ impl ModelSettings {
         if let Some(noise) = &self.integrated_input_noise {
             if self.kernel != KernelSpec::SquaredExponentialArd {
                 return Err(EngineError::InvalidSetting(
-                    "the EXACT noise integral needs kernel SQUARED_EXPONENTIAL_ARD (no other kernel has a closed \
-                     form); choose that kernel or another unscented variant"
+                    "the EXACT noise integral needs kernel SQUARED_EXPONENTIAL_ARD without additive_kernel (no \
+                     other kernel has a closed form here); choose that kernel or another unscented variant"
                         .into(),
                 ));
             }
@@ -1145,6 +1145,66 @@ mod tests {
             // Conditioning on a point shrinks the variance there.
             assert!(predict(&conditioned, sample, &xs).1[0] < predict(&ensemble, sample, &xs).1[0]);
         }
+    }
+
+    #[test]
+    fn the_additive_share_follows_the_structure_of_the_data() {
+        // 4-D, 48 Sobol points, learned noise, the robust preset's sampler. A sum of narrow
+        // one-dimensional bumps (Michalewicz-like ridges) is what the additive kernel is for:
+        // its share must come out high and its held-out error well below the plain kernel's.
+        // A product of bumps along the diagonal has no additive structure at this scale: the
+        // share must come out lower, and the mix must predict about as well as the kernel alone.
+        let dim = 4;
+        let separable = |x: &[f64]| x.iter().map(|v| (-((v - 0.3) / 0.12).powi(2)).exp()).sum::<f64>();
+        let interacting = |x: &[f64]| (-x.iter().map(|v| ((v - 0.5) / 0.3).powi(2)).sum::<f64>()).exp();
+        let data_of = |f: &dyn Fn(&[f64]) -> f64, points: &[UnitPoint]| Dataset {
+            observations: points
+                .iter()
+                .map(|x| Observation { x: x.clone(), y: f(&x.0), executed: None })
+                .collect(),
+        };
+        let train = crate::sobol::points(dim, 0, 48);
+        let test = crate::sobol::points(dim, 200, 100);
+        let mut algorithm = AlgorithmSettings::robust_defaults(StrategyKind::UboBoltz, dim);
+        let fit = |algorithm: &AlgorithmSettings, f: &dyn Fn(&[f64]) -> f64| {
+            let model = ModelSettings { burn_in_sweeps: 60, ..ModelSettings::from_algorithm(algorithm) };
+            let ensemble = fit_ensemble(&data_of(f, &train), dim, &model, None, &mut rng(21)).expect("fit");
+            let xs = Mat::from_fn(test.len(), dim, |r, c| test[r].0[c]);
+            let mut mean = vec![0.0; test.len()];
+            ensemble.mean_all(xs.as_ref(), &mut mean);
+            let rmse = (test.iter().zip(&mean).map(|(x, m)| (f(&x.0) - m).powi(2)).sum::<f64>()
+                / test.len() as f64)
+                .sqrt();
+            let mut shares: Vec<f64> = ensemble
+                .hyperparameter_samples()
+                .iter()
+                .filter_map(|h| model.kernel.additive_share(dim, &h[..model.layout(dim).n_kernel()]))
+                .collect();
+            shares.sort_by(f64::total_cmp);
+            (rmse, shares.get(shares.len() / 2).copied())
+        };
+        let (plain_separable, none) = fit(&algorithm, &separable);
+        let (plain_interacting, _) = fit(&algorithm, &interacting);
+        assert_eq!(none, None);
+        algorithm.additive_kernel = true;
+        let (additive_separable, share_separable) = fit(&algorithm, &separable);
+        let (additive_interacting, share_interacting) = fit(&algorithm, &interacting);
+        let (share_separable, share_interacting) =
+            (share_separable.expect("a share"), share_interacting.expect("a share"));
+        eprintln!(
+            "separable: RMSE {plain_separable:.4} → {additive_separable:.4}, share {share_separable:.3}; \
+             interacting: RMSE {plain_interacting:.4} → {additive_interacting:.4}, share {share_interacting:.3}"
+        );
+        // Observed on an AVX-512 machine: RMSE 0.473 → 0.047 with share 0.86 (separable),
+        // 0.187 → 0.120 with share 0.26 (interacting); the bounds leave room for other CPUs'
+        // rounding, which moves a chain.
+        assert!(share_separable > 0.7, "share {share_separable} on a sum of one-dimensional bumps");
+        assert!(share_interacting < share_separable, "{share_interacting} vs {share_separable}");
+        assert!(additive_separable < 0.5 * plain_separable, "{additive_separable} vs {plain_separable}");
+        assert!(
+            additive_interacting < 1.25 * plain_interacting,
+            "{additive_interacting} vs {plain_interacting}"
+        );
     }
 
     #[test]

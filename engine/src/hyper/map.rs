@@ -79,6 +79,10 @@ pub fn maximize_posterior(
                         prior.means[k] + prior.stds[k] * z
                     }
                     CoordinateRole::LogLengthscale { .. } => rng.random_range(0.05_f64.ln()..2.0_f64.ln()),
+                    CoordinateRole::AdditiveShare => {
+                        let z: f64 = StandardNormal.sample(rng);
+                        prior.means[k] + prior.stds[k] * z
+                    }
                 }
             })
             .collect();

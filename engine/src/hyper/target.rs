@@ -269,6 +269,11 @@ mod tests {
                 dim,
                 noise: NoiseModel::Learned,
             },
+            HyperLayout {
+                kernel: KernelSpec::Additive(Box::new(KernelSpec::Spartan(SpartanSpec::default()))),
+                dim,
+                noise: NoiseModel::Learned,
+            },
         ]
     }
 
@@ -280,6 +285,7 @@ mod tests {
                 _ if k >= layout.n_kernel() => -1.0,
                 crate::kernel::CoordinateRole::Centre { .. } => -0.1 + 0.05 * k as f64,
                 crate::kernel::CoordinateRole::LogLengthscale { .. } => -2.0 + 0.3 * k as f64,
+                crate::kernel::CoordinateRole::AdditiveShare => 0.7,
             };
         }
         hyper
@@ -339,6 +345,41 @@ mod tests {
         let proposed = target.propose(1, -3.0);
         let mut candidate = committed.clone();
         candidate[1] = -3.0;
+        assert_relative_eq!(proposed, fresh(&candidate), max_relative = 1e-12);
+    }
+
+    #[test]
+    fn far_centre_proposals_see_changes_of_the_additive_share_and_lengthscales() {
+        // K with every local weight 0 is (1 − w)·global + w·additive: a change of w or of an
+        // additive lengthscale must invalidate the cached likelihood, and a proposal of w
+        // itself must not be read from it.
+        let (points, residual) = dataset(12, 2, 5);
+        let layout = layouts(2).swap_remove(3);
+        let mut target =
+            HyperTarget::new(layout.clone(), points.clone(), residual.clone(), &interesting_point(&layout));
+        let fresh = |hyper: &[f64]| {
+            HyperTarget::new(layout.clone(), points.clone(), residual.clone(), hyper).log_density()
+        };
+        let mut committed = interesting_point(&layout);
+        committed[0] = 3.5;
+        target.propose(0, 3.5);
+        target.accept();
+        let share = layout.n_kernel() - 1;
+        for (coord, delta) in [(share, 0.8), (share - 1, -0.4), (share, -1.5)] {
+            let proposed = target.propose(1, -3.0);
+            let mut candidate = committed.clone();
+            candidate[1] = -3.0;
+            assert_relative_eq!(proposed, fresh(&candidate), max_relative = 1e-12);
+            let proposed = target.propose(coord, committed[coord] + delta);
+            let mut candidate = committed.clone();
+            candidate[coord] += delta;
+            assert_relative_eq!(proposed, fresh(&candidate), max_relative = 1e-12);
+            target.accept();
+            committed = candidate;
+        }
+        let proposed = target.propose(1, 4.0);
+        let mut candidate = committed.clone();
+        candidate[1] = 4.0;
         assert_relative_eq!(proposed, fresh(&candidate), max_relative = 1e-12);
     }
 

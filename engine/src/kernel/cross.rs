@@ -11,9 +11,11 @@ pub struct CrossKernel {
     spec: KernelSpec,
     points: PointSet,
     theta: Vec<f64>,
-    /// 1/ℓ_ji², component-major (C × d).
+    /// 1/ℓ_ji², component-major (C × d); 0 along an axis the component ignores.
     inv_sq_len: Vec<f64>,
-    /// λ_j(x_b) of the training points, component-major (C × n). Empty for Matérn.
+    /// The axes each component measures distance along (all, or one for an additive one).
+    axes: Vec<std::ops::Range<usize>>,
+    /// λ_j(x_b) of the training points, component-major (C × n). Empty for a single kernel.
     train_lambda: Vec<f64>,
 }
 
@@ -31,16 +33,17 @@ impl CrossKernel {
     pub fn new(spec: KernelSpec, points: PointSet, theta: &[f64]) -> Self {
         let dim = points.dim();
         let n = points.len();
-        let n_components = spec.n_components();
+        let n_components = spec.n_components(dim);
         let mut inv_sq_len = vec![0.0; n_components * dim];
         for component in 0..n_components {
-            let offset = spec.lengthscale_offset(dim, component);
             for i in 0..dim {
-                inv_sq_len[component * dim + i] = (-2.0 * theta[offset + i]).exp();
+                inv_sq_len[component * dim + i] =
+                    spec.lengthscale_index(dim, component, i).map_or(0.0, |k| (-2.0 * theta[k]).exp());
             }
         }
+        let axes = (0..n_components).map(|component| spec.component_axes(dim, component)).collect();
         let mut train_lambda = Vec::new();
-        if matches!(spec, KernelSpec::Spartan(_)) {
+        if spec.has_weights() {
             train_lambda = vec![0.0; n_components * n];
             let mut point = vec![0.0; dim];
             let mut weights = vec![0.0; n_components];
@@ -52,7 +55,7 @@ impl CrossKernel {
                 }
             }
         }
-        Self { spec, points, theta: theta.to_vec(), inv_sq_len, train_lambda }
+        Self { spec, points, theta: theta.to_vec(), inv_sq_len, axes, train_lambda }
     }
 
     /// The same kernel (spec and θ) against another point set: e.g. a fixed set of query
@@ -63,7 +66,10 @@ impl CrossKernel {
 
     /// Buffers sized for this kernel.
     pub fn scratch(&self) -> CrossScratch {
-        CrossScratch { distances: vec![0.0; self.points.len()], weights: vec![0.0; self.spec.n_components()] }
+        CrossScratch {
+            distances: vec![0.0; self.points.len()],
+            weights: vec![0.0; self.spec.n_components(self.points.dim())],
+        }
     }
 
     /// The training points.
@@ -84,22 +90,22 @@ impl CrossKernel {
         let dim = self.points.dim();
         let n = self.points.len();
         let out = &mut out[..n];
-        let spartan = !self.train_lambda.is_empty();
-        if spartan {
+        let weighted = !self.train_lambda.is_empty();
+        if weighted {
             self.spec.weights(&self.theta, x, &mut scratch.weights);
         }
         let mut self_covariance = 0.0;
-        for component in 0..self.spec.n_components() {
+        for (component, axes) in self.axes.iter().enumerate() {
             let distances = &mut scratch.distances[..n];
-            if dim == 0 {
+            if axes.is_empty() {
                 distances.fill(0.0);
             }
-            for (i, &x_i) in x.iter().enumerate().take(dim) {
+            for i in axes.clone() {
                 let inv = self.inv_sq_len[component * dim + i];
-                add_scaled_sq_diff(distances, self.points.dimension(i), x_i, inv, i == 0);
+                add_scaled_sq_diff(distances, self.points.dimension(i), x[i], inv, i == axes.start);
             }
             self.spec.base().batch_in_place(distances);
-            if spartan {
+            if weighted {
                 let weight_x = scratch.weights[component];
                 self_covariance += weight_x * weight_x;
                 let train = &self.train_lambda[component * n..(component + 1) * n];
@@ -291,6 +297,11 @@ mod tests {
                     ..SpartanSpec::default()
                 }),
                 vec![0.45, 0.5, -2.0, -1.5, -1.0, -0.5, 0.0, 0.3],
+            ),
+            (KernelSpec::Additive(Box::new(KernelSpec::Matern52Ard)), vec![-1.0, 0.5, -2.0, -0.7, 0.8]),
+            (
+                KernelSpec::Additive(Box::new(KernelSpec::Spartan(SpartanSpec::default()))),
+                vec![0.45, 0.5, -2.0, -1.5, 0.0, 0.3, -1.2, -2.5, -1.1],
             ),
         ];
         for (spec, theta) in specs {

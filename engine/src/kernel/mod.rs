@@ -45,6 +45,12 @@ pub const CENTRE_PRIOR_STD: f64 = 0.2;
 pub const LOG_LENGTHSCALE_PRIOR_MEAN: f64 = 1.0;
 /// Prior standard deviation of every log-lengthscale.
 pub const LOG_LENGTHSCALE_PRIOR_STD: f64 = 5.0;
+/// Prior mean of the logit of the additive share w of [`KernelSpec::Additive`]: w = ½, no
+/// preference between the inner kernel and the additive one.
+pub const ADDITIVE_SHARE_PRIOR_MEAN: f64 = 0.0;
+/// Prior standard deviation of the logit of w: w within 0.05–0.95 at two standard deviations,
+/// so the data, not the prior, decide how additive the function is.
+pub const ADDITIVE_SHARE_PRIOR_STD: f64 = 1.5;
 
 /// The structure of a covariance function; its hyperparameters θ are passed separately.
 ///
@@ -52,6 +58,7 @@ pub const LOG_LENGTHSCALE_PRIOR_STD: f64 = 5.0;
 /// - Matérn-5/2 ARD and squared-exponential ARD: `[log ℓ (d)]`.
 /// - Spartan with M local kernels: `[θ_p (d, raw), log ℓ_local_1 (d), …, log ℓ_local_M (d),
 ///   log ℓ_global (d)]`, i.e. (M + 2)·d values; 3d for the default M = 1.
+/// - Additive over an inner kernel: `[inner θ, log ℓ_additive (d), logit w]`.
 #[derive(Debug, Clone, PartialEq)]
 pub enum KernelSpec {
     /// One Matérn-5/2 ARD kernel.
@@ -61,6 +68,14 @@ pub enum KernelSpec {
     SquaredExponentialArd,
     /// Σ_j λ_j(x)λ_j(x′)k_j(x, x′) over M local and one global Matérn-5/2 ARD kernel.
     Spartan(SpartanSpec),
+    /// (1 − w)·k_inner(x, x′) + w·(1/d)·Σ_i k(|x_i − x′_i|/ℓ_i), with w learned: the inner
+    /// kernel mixed with a first-order additive kernel of the same base function (Duvenaud
+    /// et al. 2011). Where f is (nearly) a sum of one-dimensional terms, every observation
+    /// informs each term along its own axis, so the model can predict a ridge along an axis
+    /// at combinations it has not tried; where it is not, the likelihood sends w to 0. The
+    /// additive components follow the inner ones (component C_in + i acts on axis i only),
+    /// and each is weighted √(w/d) at every point, the inner weights by √(1 − w).
+    Additive(Box<KernelSpec>),
 }
 
 /// The correlation of one base kernel as a function of the squared scaled distance r².
@@ -128,11 +143,14 @@ pub enum CoordinateRole {
     },
     /// The log-lengthscale of base kernel `component` along input dimension `dim`.
     LogLengthscale {
-        /// Base kernel index (Spartan: locals first, the global last; Matérn: 0).
+        /// Base kernel index (Spartan: locals first, the global last; Matérn: 0; additive
+        /// components after the inner kernel's).
         component: usize,
         /// Input dimension.
         dim: usize,
     },
+    /// The logit of the additive share w of [`KernelSpec::Additive`].
+    AdditiveShare,
 }
 
 impl KernelSpec {
@@ -145,19 +163,47 @@ impl KernelSpec {
         }
     }
 
+    /// [`from_kind`](Self::from_kind), mixed with an additive kernel when `additive`.
+    pub fn from_settings(kind: KernelKind, additive: bool) -> Self {
+        let inner = Self::from_kind(kind);
+        if additive {
+            Self::Additive(Box::new(inner))
+        } else {
+            inner
+        }
+    }
+
     /// The correlation function of every base kernel.
     pub fn base(&self) -> BaseFunction {
         match self {
             Self::SquaredExponentialArd => BaseFunction::SquaredExponential,
             Self::Matern52Ard | Self::Spartan(_) => BaseFunction::Matern52,
+            Self::Additive(inner) => inner.base(),
         }
     }
 
-    /// Number of base kernels (1, or M + 1 for Spartan).
-    pub fn n_components(&self) -> usize {
+    /// The Spartan structure, if the kernel (or its inner kernel) is one.
+    pub fn spartan(&self) -> Option<&SpartanSpec> {
+        match self {
+            Self::Spartan(spartan) => Some(spartan),
+            Self::Additive(inner) => inner.spartan(),
+            Self::Matern52Ard | Self::SquaredExponentialArd => None,
+        }
+    }
+
+    /// Whether the base kernels carry per-point weights λ_j(x) (Spartan windows, the
+    /// additive share), rather than a single base kernel of weight 1.
+    pub fn has_weights(&self) -> bool {
+        matches!(self, Self::Spartan(_) | Self::Additive(_))
+    }
+
+    /// Number of base kernels for input dimension `dim` (1, M + 1 for Spartan, and d more
+    /// for the additive mix).
+    pub fn n_components(&self, dim: usize) -> usize {
         match self {
             Self::Matern52Ard | Self::SquaredExponentialArd => 1,
             Self::Spartan(spartan) => spartan.n_local() + 1,
+            Self::Additive(inner) => inner.n_components(dim) + dim,
         }
     }
 
@@ -165,15 +211,48 @@ impl KernelSpec {
     pub fn n_hyperparameters(&self, dim: usize) -> usize {
         match self {
             Self::Matern52Ard | Self::SquaredExponentialArd => dim,
-            Self::Spartan(_) => dim * (self.n_components() + 1),
+            Self::Spartan(_) => dim * (self.n_components(dim) + 1),
+            Self::Additive(inner) => inner.n_hyperparameters(dim) + dim + 1,
         }
     }
 
-    /// Index in θ of the first log-lengthscale of base kernel `component`.
-    pub fn lengthscale_offset(&self, dim: usize, component: usize) -> usize {
+    /// Index in θ of the log-lengthscale of base kernel `component` along `axis`, or `None`
+    /// when that kernel ignores the axis (an additive component, along any other axis).
+    pub fn lengthscale_index(&self, dim: usize, component: usize, axis: usize) -> Option<usize> {
         match self {
-            Self::Matern52Ard | Self::SquaredExponentialArd => 0,
-            Self::Spartan(_) => dim * (component + 1),
+            Self::Matern52Ard | Self::SquaredExponentialArd => Some(axis),
+            Self::Spartan(_) => Some(dim * (component + 1) + axis),
+            Self::Additive(inner) => {
+                let n_inner = inner.n_components(dim);
+                if component < n_inner {
+                    inner.lengthscale_index(dim, component, axis)
+                } else {
+                    (component - n_inner == axis).then(|| inner.n_hyperparameters(dim) + axis)
+                }
+            }
+        }
+    }
+
+    /// The axes base kernel `component` measures distance along: every axis, or one for
+    /// an additive component.
+    pub fn component_axes(&self, dim: usize, component: usize) -> std::ops::Range<usize> {
+        match self {
+            Self::Additive(inner) if component >= inner.n_components(dim) => {
+                let axis = component - inner.n_components(dim);
+                axis..axis + 1
+            }
+            _ => 0..dim,
+        }
+    }
+
+    /// The additive share w ∈ (0, 1) in `theta`, or `None` for a kernel without one.
+    pub fn additive_share(&self, dim: usize, theta: &[f64]) -> Option<f64> {
+        match self {
+            Self::Additive(_) => {
+                let logit = theta[self.n_hyperparameters(dim) - 1];
+                Some(1.0 / (1.0 + (-logit).exp()))
+            }
+            _ => None,
         }
     }
 
@@ -188,6 +267,17 @@ impl KernelSpec {
             Self::Spartan(_) => {
                 CoordinateRole::LogLengthscale { component: coord / dim - 1, dim: coord % dim }
             }
+            Self::Additive(inner) => {
+                let n_inner = inner.n_hyperparameters(dim);
+                if coord < n_inner {
+                    inner.role(dim, coord)
+                } else if coord < n_inner + dim {
+                    let axis = coord - n_inner;
+                    CoordinateRole::LogLengthscale { component: inner.n_components(dim) + axis, dim: axis }
+                } else {
+                    CoordinateRole::AdditiveShare
+                }
+            }
         }
     }
 
@@ -197,6 +287,7 @@ impl KernelSpec {
             .map(|coord| match self.role(dim, coord) {
                 CoordinateRole::Centre { .. } => CENTRE_PRIOR_MEAN,
                 CoordinateRole::LogLengthscale { .. } => LOG_LENGTHSCALE_PRIOR_MEAN,
+                CoordinateRole::AdditiveShare => ADDITIVE_SHARE_PRIOR_MEAN,
             })
             .collect()
     }
@@ -207,12 +298,21 @@ impl KernelSpec {
             .map(|coord| match self.role(dim, coord) {
                 CoordinateRole::Centre { .. } => CENTRE_PRIOR_STD,
                 CoordinateRole::LogLengthscale { .. } => LOG_LENGTHSCALE_PRIOR_STD,
+                CoordinateRole::AdditiveShare => ADDITIVE_SHARE_PRIOR_STD,
             })
             .collect()
     }
 
     /// Checks the fixed constants (window widths positive and finite, centre finite).
     pub fn validate(&self) -> Result<(), EngineError> {
+        if let Self::Additive(inner) = self {
+            if matches!(**inner, Self::Additive(_)) {
+                return Err(EngineError::InvalidSetting(
+                    "an additive kernel mixes one inner kernel; it cannot nest another additive one".into(),
+                ));
+            }
+            return inner.validate();
+        }
         if let Self::Spartan(spartan) = self {
             if spartan.local_widths.is_empty() {
                 return Err(EngineError::InvalidSetting(
@@ -236,11 +336,22 @@ impl KernelSpec {
     }
 
     /// Writes the weights λ_j(x) of every base kernel into `lambda[..n_components]` for the
-    /// point `x` under `theta` (one, for the single-kernel specs).
+    /// point `x` under `theta` (one, for the single-kernel specs). Σ_j λ_j(x)² = 1.
     pub fn weights(&self, theta: &[f64], x: &[f64], lambda: &mut [f64]) {
         match self {
             Self::Matern52Ard | Self::SquaredExponentialArd => lambda[0] = 1.0,
             Self::Spartan(spartan) => spartan.weights(&theta[..x.len()], x, lambda),
+            Self::Additive(inner) => {
+                let dim = x.len();
+                let n_inner = inner.n_components(dim);
+                inner.weights(theta, x, &mut lambda[..n_inner]);
+                // √(1 − w) and √(w/d) from the logit u without cancellation: 1 − w = 1/(1 + eᵘ).
+                let logit = theta[self.n_hyperparameters(dim) - 1];
+                let inner_scale = (1.0 / (1.0 + logit.exp())).sqrt();
+                let additive_weight = (1.0 / ((1.0 + (-logit).exp()) * dim as f64)).sqrt();
+                lambda[..n_inner].iter_mut().for_each(|weight| *weight *= inner_scale);
+                lambda[n_inner..n_inner + dim].fill(additive_weight);
+            }
         }
     }
 
@@ -267,7 +378,7 @@ impl KernelSpec {
     /// below are the fast paths; this is their reference and the test vectors' entry point.
     pub fn eval(&self, theta: &[f64], x: &[f64], x_prime: &[f64]) -> f64 {
         let dim = x.len();
-        let n_components = self.n_components();
+        let n_components = self.n_components(dim);
         let base = self.base();
         let mut lambda = vec![0.0; n_components];
         let mut lambda_prime = vec![0.0; n_components];
@@ -275,11 +386,11 @@ impl KernelSpec {
         self.weights(theta, x_prime, &mut lambda_prime);
         (0..n_components)
             .map(|component| {
-                let offset = self.lengthscale_offset(dim, component);
                 let r_sq: f64 = (0..dim)
-                    .map(|i| {
-                        let scaled = (x[i] - x_prime[i]) / theta[offset + i].exp();
-                        scaled * scaled
+                    .filter_map(|i| {
+                        let index = self.lengthscale_index(dim, component, i)?;
+                        let scaled = (x[i] - x_prime[i]) / theta[index].exp();
+                        Some(scaled * scaled)
                     })
                     .sum();
                 lambda[component] * lambda_prime[component] * base.from_sq(r_sq)
@@ -419,6 +530,32 @@ mod tests {
     }
 
     #[test]
+    fn additive_mix_is_the_share_weighted_sum_of_the_inner_and_one_dimensional_kernels() {
+        let spec = KernelSpec::Additive(Box::new(KernelSpec::Matern52Ard));
+        // θ = [log ℓ (2), log ℓ_additive (2), logit w] with w = σ(0.8).
+        let theta = [0.3_f64.ln(), 2.0_f64.ln(), 0.1_f64.ln(), 0.5_f64.ln(), 0.8];
+        let w = 1.0 / (1.0 + (-0.8_f64).exp());
+        let (x, x_prime) = ([0.1, 0.9], [0.4, 0.1]);
+        let inner = matern::matern52(1.16_f64.sqrt());
+        let one_dimensional = 0.5 * (matern::matern52(0.3 / 0.1) + matern::matern52(0.8 / 0.5));
+        let expected = (1.0 - w) * inner + w * one_dimensional;
+        assert_relative_eq!(spec.eval(&theta, &x, &x_prime), expected, epsilon = 1e-14);
+        assert_relative_eq!(spec.eval(&theta, &x, &x), 1.0, epsilon = 1e-14);
+        assert_eq!(spec.n_hyperparameters(2), 5);
+        assert_eq!(spec.n_components(2), 3);
+        assert_eq!(spec.role(2, 4), CoordinateRole::AdditiveShare);
+        assert_eq!(spec.role(2, 3), CoordinateRole::LogLengthscale { component: 2, dim: 1 });
+        assert_eq!(spec.lengthscale_index(2, 2, 0), None);
+        assert_eq!(spec.lengthscale_index(2, 2, 1), Some(3));
+        assert_eq!(spec.prior_means(2), vec![1.0, 1.0, 1.0, 1.0, ADDITIVE_SHARE_PRIOR_MEAN]);
+        let spartan = KernelSpec::Additive(Box::new(KernelSpec::Spartan(SpartanSpec::default())));
+        assert_eq!(spartan.n_hyperparameters(4), 17);
+        assert_eq!(spartan.spartan(), Some(&SpartanSpec::default()));
+        let nested = KernelSpec::Additive(Box::new(spec));
+        assert!(nested.validate().is_err());
+    }
+
+    #[test]
     fn cross_matrix_matches_the_pointwise_definition() {
         let spec = KernelSpec::Spartan(SpartanSpec::default());
         let theta = [0.4, 0.6, 0.2_f64.ln(), 0.3_f64.ln(), 0.0, 2.0_f64.ln()];
@@ -445,7 +582,7 @@ mod tests {
         let funnel =
             KernelSpec::Spartan(SpartanSpec { local_widths: vec![0.05, 0.2], ..SpartanSpec::default() });
         assert_eq!(funnel.n_hyperparameters(3), 12);
-        assert_eq!(funnel.lengthscale_offset(3, 2), 9);
+        assert_eq!(funnel.lengthscale_index(3, 2, 0), Some(9));
         assert_eq!(KernelSpec::Matern52Ard.prior_means(3), vec![1.0; 3]);
     }
 

@@ -9,15 +9,16 @@
 //! - `sq_diff`: (x_ai − x_bi)² per dimension (d packed triangles), fixed for the data set;
 //! - per base kernel j: its inverse squared lengthscales, its scaled squared distances
 //!   r_j² = Σ_i (x_ai − x_bi)²/ℓ_ji², and its matrix k_j(r_j) (Matérn-5/2);
-//! - the Spartan weights λ_j(x_a) (C × n).
+//! - the weights λ_j(x_a) (C × n): Spartan windows, scaled by the additive share.
 //!
 //! A change of one log-lengthscale of kernel j updates r_j² by one multiply-add per pair and
-//! recomputes k_j only; a change of one centre coordinate recomputes the n weights only. The
+//! recomputes k_j only; a change of one centre coordinate or of the additive share
+//! recomputes the n·C weights only. The
 //! change is first *staged* (so the slice sampler can evaluate a candidate) and either
 //! *committed* (the candidate was accepted) or simply overwritten by the next stage.
 
 use super::matern::multiversion;
-use super::{column_offset, matern, n_pairs, CoordinateRole, KernelSpec, PointSet};
+use super::{column_offset, matern, n_pairs, CoordinateRole, KernelSpec, PointSet, SpartanSpec};
 use faer::{Mat, MatMut};
 
 /// Off-diagonal kernel-matrix entries below this are stored as 0 (see the assembly).
@@ -34,7 +35,7 @@ pub struct TrainingKernel {
     /// The committed θ.
     theta: Vec<f64>,
     components: Vec<ComponentCache>,
-    /// λ_j(x_a) at the committed centre, component-major (C × n). Empty for Matérn.
+    /// λ_j(x_a) at the committed θ, component-major (C × n). Empty for a single kernel.
     lambda: Vec<f64>,
     staged: Staged,
     /// Changes whenever the global kernel's matrix does (see [`TrainingKernel::global_version`]).
@@ -67,8 +68,18 @@ struct ComponentCache {
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Staged {
     Nothing,
-    Centre { dim: usize, value: f64 },
-    Lengthscale { component: usize, dim: usize, value: f64 },
+    /// A coordinate that changes only the weights λ: a Spartan centre coordinate or the
+    /// additive share.
+    Weights {
+        coord: usize,
+        centre: bool,
+        value: f64,
+    },
+    Lengthscale {
+        component: usize,
+        dim: usize,
+        value: f64,
+    },
 }
 
 impl TrainingKernel {
@@ -91,8 +102,8 @@ impl TrainingKernel {
                 }
             }
         }
-        let n_components = spec.n_components();
-        let spartan = matches!(spec, KernelSpec::Spartan(_));
+        let n_components = spec.n_components(dim);
+        let weighted = spec.has_weights();
         let components = (0..n_components)
             .map(|_| ComponentCache {
                 inv_sq_len: vec![0.0; dim],
@@ -107,11 +118,11 @@ impl TrainingKernel {
             sq_diff,
             theta: theta.to_vec(),
             components,
-            lambda: if spartan { vec![0.0; n_components * n] } else { Vec::new() },
+            lambda: if weighted { vec![0.0; n_components * n] } else { Vec::new() },
             staged: Staged::Nothing,
             global_version: 0,
             staged_base: vec![0.0; n_pairs],
-            staged_lambda: if spartan { vec![0.0; n_components * n] } else { Vec::new() },
+            staged_lambda: if weighted { vec![0.0; n_components * n] } else { Vec::new() },
             point_buf: vec![0.0; dim],
             weight_buf: vec![0.0; n_components],
             pair_buf: vec![0.0; n_pairs],
@@ -172,7 +183,7 @@ impl TrainingKernel {
     pub fn stage(&mut self, coord: usize, value: f64) {
         let dim = self.dim();
         match self.spec.role(dim, coord) {
-            CoordinateRole::Centre { dim: centre_dim } => {
+            role @ (CoordinateRole::Centre { .. } | CoordinateRole::AdditiveShare) => {
                 let mut theta = std::mem::take(&mut self.theta);
                 let old = theta[coord];
                 theta[coord] = value;
@@ -181,7 +192,8 @@ impl TrainingKernel {
                 theta[coord] = old;
                 self.theta = theta;
                 self.staged_lambda = staged_lambda;
-                self.staged = Staged::Centre { dim: centre_dim, value };
+                let centre = matches!(role, CoordinateRole::Centre { .. });
+                self.staged = Staged::Weights { coord, centre, value };
             }
             CoordinateRole::LogLengthscale { component, dim: length_dim } => {
                 let cache = &self.components[component];
@@ -199,14 +211,15 @@ impl TrainingKernel {
     /// sampler's step-out brackets for θ_p (width 6 against a prior sd of 0.2) land there
     /// often.
     pub fn staged_locals_vanish(&self) -> bool {
-        let n_local = self.components.len() - 1;
-        matches!(self.staged, Staged::Centre { .. })
-            && !self.staged_lambda.is_empty()
+        let n_local = self.n_local();
+        n_local > 0
+            && matches!(self.staged, Staged::Weights { centre: true, .. })
             && self.staged_lambda[..n_local * self.n()].iter().all(|&weight| weight == 0.0)
     }
 
-    /// A counter that changes whenever the committed global kernel (the last component; the
-    /// only one for Matérn) changes, so that a cache keyed on it is invalidated.
+    /// A counter that changes whenever the committed kernel changes in anything but the
+    /// Spartan locals (their lengthscales and centre), so that a cache of K with every local
+    /// weight 0 that is keyed on it is invalidated.
     pub fn global_version(&self) -> u64 {
         self.global_version
     }
@@ -216,14 +229,20 @@ impl TrainingKernel {
         let dim = self.dim();
         match self.staged {
             Staged::Nothing => {}
-            Staged::Centre { dim: centre_dim, value } => {
-                self.theta[centre_dim] = value;
+            Staged::Weights { coord, centre, value } => {
+                self.theta[coord] = value;
                 std::mem::swap(&mut self.lambda, &mut self.staged_lambda);
+                if !centre {
+                    self.global_version += 1;
+                }
             }
             Staged::Lengthscale { component, dim: length_dim, value } => {
-                let offset = self.spec.lengthscale_offset(dim, component);
-                self.theta[offset + length_dim] = value;
-                if component + 1 == self.components.len() {
+                let index = self
+                    .spec
+                    .lengthscale_index(dim, component, length_dim)
+                    .expect("a staged lengthscale is one of the component's own");
+                self.theta[index] = value;
+                if component >= self.n_local() {
                     self.global_version += 1;
                 }
                 let cache = &mut self.components[component];
@@ -249,7 +268,7 @@ impl TrainingKernel {
     pub fn assemble_staged(&self, diag_add: f64, out: MatMut<'_, f64>) {
         match self.staged {
             Staged::Nothing => self.assemble(diag_add, out),
-            Staged::Centre { .. } => self.assemble_with(&self.staged_lambda, None, diag_add, out),
+            Staged::Weights { .. } => self.assemble_with(&self.staged_lambda, None, diag_add, out),
             Staged::Lengthscale { component, .. } => {
                 self.assemble_with(&self.lambda, Some((component, &self.staged_base)), diag_add, out)
             }
@@ -320,11 +339,19 @@ impl TrainingKernel {
     /// Formulas, for θ = log ℓ_ji: ∂K_ab = λ_j(a)λ_j(b)·k_j′(r²)·(−2 (x_ai − x_bi)²/ℓ_ji²);
     /// for the centre c_i: ∂K_ab = Σ_j λ_j(a)λ_j(b)k_j(ab)·½(h_j(a) + h_j(b)) with
     /// h_j(x) = ∂ log λ_j²(x)/∂c_i = g_j(x) − Σ_p λ_p(x)² g_p(x), g_j = ∂ log ω_j/∂c_i.
+    /// With an additive share w = σ(u) (λ² scaled by 1 − w for the inner components, w/d for
+    /// the additive ones), h_j uses the inner weights normalized by 1 − w, and
+    /// ∂K_ab/∂u = −w·Σ_inner λλk + (1 − w)·Σ_additive λλk.
     /// Diagonal entries do not depend on θ (k_j(x, x) = 1 and Σ_j λ_j² = 1).
     pub fn accumulate_gradient(&mut self, w: &Mat<f64>, grad: &mut [f64]) {
         let n = self.n();
         let dim = self.dim();
         let n_pairs = self.n_pairs;
+        let share = self.spec.additive_share(dim, &self.theta);
+        let n_inner = match &self.spec {
+            KernelSpec::Additive(inner) => inner.n_components(dim),
+            _ => self.components.len(),
+        };
         for component in 0..self.components.len() {
             let cache = &self.components[component];
             // pair_buf[p] = W_ab λ_j(a)λ_j(b) k_j′(r²), pair_buf_u[p] = W_ab λλ k_j, and
@@ -351,24 +378,39 @@ impl TrainingKernel {
                 self.row_sums[b] += sum(u);
                 add_assign(&mut self.row_sums[b + 1..], u);
             }
-            let offset = self.spec.lengthscale_offset(dim, component);
-            for i in 0..dim {
+            for i in self.spec.component_axes(dim, component) {
+                let index = self.spec.lengthscale_index(dim, component, i).expect("the component's own axis");
                 let diffs = &self.sq_diff[i * n_pairs..(i + 1) * n_pairs];
                 let dot = dot(&self.pair_buf, diffs);
-                grad[offset + i] += -2.0 * cache.inv_sq_len[i] * dot;
+                grad[index] += -2.0 * cache.inv_sq_len[i] * dot;
             }
-            if let KernelSpec::Spartan(spartan) = &self.spec {
+            if let Some(share) = share {
+                let coefficient = if component < n_inner { -share } else { 1.0 - share };
+                grad[self.theta.len() - 1] += 0.5 * coefficient * sum(&self.row_sums);
+            }
+            if let Some(spartan) = self.spec.spartan().filter(|_| component < n_inner) {
                 // ½ Σ_a h_ji(a)·row_sums[a] for every centre coordinate i.
                 for a in 0..n {
                     self.points.point_into(a, &mut self.point_buf);
+                    // Σ_{p inner} λ_p(a)²: 1 − w under an additive share (1 without one, where
+                    // the division is skipped so the pure Spartan gradient keeps its bits).
+                    let inner_total = if share.is_some() {
+                        (0..n_inner).map(|p| self.lambda[p * n + a].powi(2)).sum()
+                    } else {
+                        1.0
+                    };
+                    if inner_total == 0.0 {
+                        continue;
+                    }
                     for (i, (g, &x_i)) in grad.iter_mut().zip(&self.point_buf).enumerate() {
                         let c_i = self.theta[i];
-                        let mean_slope: f64 = (0..self.components.len())
+                        let mean_slope: f64 = (0..n_inner)
                             .map(|p| {
                                 let l = self.lambda[p * n + a];
                                 l * l * spartan.log_weight_centre_slope(p, x_i, c_i)
                             })
-                            .sum();
+                            .sum::<f64>()
+                            / inner_total;
                         let h = spartan.log_weight_centre_slope(component, x_i, c_i) - mean_slope;
                         *g += 0.5 * h * self.row_sums[a];
                     }
@@ -380,10 +422,10 @@ impl TrainingKernel {
     /// Recomputes r_j² and k_j of base kernel `component` from the committed θ.
     fn refresh_component(&mut self, component: usize) {
         let dim = self.dim();
-        let offset = self.spec.lengthscale_offset(dim, component);
         let cache = &mut self.components[component];
         for (i, inv) in cache.inv_sq_len.iter_mut().enumerate() {
-            *inv = (-2.0 * self.theta[offset + i]).exp();
+            *inv =
+                self.spec.lengthscale_index(dim, component, i).map_or(0.0, |k| (-2.0 * self.theta[k]).exp());
         }
         Self::scaled_distances(&self.sq_diff, self.n_pairs, &cache.inv_sq_len, &mut cache.scaled);
         self.spec.base().batch(&cache.scaled, &mut cache.base);
@@ -400,7 +442,12 @@ impl TrainingKernel {
         }
     }
 
-    /// λ_j(x_a) for every point at the centre in `theta`, component-major into `out`.
+    /// Number of Spartan local kernels (0 for a kernel without them).
+    fn n_local(&self) -> usize {
+        self.spec.spartan().map_or(0, SpartanSpec::n_local)
+    }
+
+    /// λ_j(x_a) for every point under `theta`, component-major into `out`.
     fn compute_weights(&mut self, theta: &[f64], out: &mut [f64]) {
         let n = self.n();
         for a in 0..n {
@@ -548,8 +595,13 @@ mod tests {
                 CoordinateRole::LogLengthscale { component, dim } => {
                     -1.5 + 0.4 * component as f64 + 0.2 * dim as f64
                 }
+                CoordinateRole::AdditiveShare => -0.4,
             })
             .collect()
+    }
+
+    fn additive(inner: KernelSpec) -> KernelSpec {
+        KernelSpec::Additive(Box::new(inner))
     }
 
     fn assert_matches_definition(kernel: &TrainingKernel, out: &Mat<f64>, diag_add: f64) {
@@ -571,6 +623,10 @@ mod tests {
             KernelSpec::SquaredExponentialArd,
             KernelSpec::Spartan(SpartanSpec::default()),
             funnel(),
+            additive(KernelSpec::Matern52Ard),
+            additive(KernelSpec::SquaredExponentialArd),
+            additive(KernelSpec::Spartan(SpartanSpec::default())),
+            additive(funnel()),
         ] {
             let points = random_points(9, 3, 1);
             let theta = theta_for(&spec, 3);
@@ -588,6 +644,10 @@ mod tests {
             KernelSpec::SquaredExponentialArd,
             KernelSpec::Spartan(SpartanSpec::default()),
             funnel(),
+            additive(KernelSpec::Matern52Ard),
+            additive(KernelSpec::SquaredExponentialArd),
+            additive(KernelSpec::Spartan(SpartanSpec::default())),
+            additive(funnel()),
         ] {
             let dim = 2;
             let points = random_points(7, dim, 2);
@@ -676,6 +736,10 @@ mod tests {
             KernelSpec::SquaredExponentialArd,
             KernelSpec::Spartan(SpartanSpec::default()),
             funnel(),
+            additive(KernelSpec::Matern52Ard),
+            additive(KernelSpec::SquaredExponentialArd),
+            additive(KernelSpec::Spartan(SpartanSpec::default())),
+            additive(funnel()),
         ] {
             let dim = 2;
             let n = 8;
