@@ -335,7 +335,9 @@ impl AlgorithmSettings {
         }
     }
 
-    /// robopt's robust defaults ([`Preset::Robust`]): the paper's model and transform with
+    /// robopt's robust defaults ([`Preset::Robust`]): the paper's model, mixed with an
+    /// additive kernel from d = 2 on (at d = 1 the "additive" part is one more stationary
+    /// kernel on the same axis, no structure of its own), and the paper's transform, with
     /// learned observation noise (y at x is a noisy sample of g(x), not a value to
     /// interpolate), the recommendation ĝ + κ·s_g with the rule's quadrature error in s and
     /// searched in the best trial's noise ball, the adaptive Boltzmann density drawn by
@@ -346,6 +348,7 @@ impl AlgorithmSettings {
                 min_beta: DEFAULT_BOLTZMANN_BETA,
                 ess_share_per_axis: ROBUST_ESS_SHARE_PER_AXIS,
             },
+            additive_kernel: dim >= 2,
             learn_observation_noise: true,
             preset: Preset::Robust,
             boltzmann_sampler: BoltzmannSampler::ImportanceResampling,

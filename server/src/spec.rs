@@ -101,7 +101,10 @@ pub fn resolve(raw: &pb::StudySpec) -> Result<pb::StudySpec, Vec<FieldViolation>
     algorithm.recommendation_quadrature_error.get_or_insert(defaults.recommendation_quadrature_error);
     algorithm.recommendation_support_error.get_or_insert(defaults.recommendation_support_error);
     algorithm.answer_check_every.get_or_insert(defaults.answer_check_every);
-    algorithm.additive_kernel.get_or_insert(defaults.additive_kernel);
+    // The EXACT integral has no closed form for the additive mix: a study that asks for it
+    // gets the kernel alone, unless it asks for the mix too (and is told why not).
+    let exact = algorithm.unscented_variant == pb::UnscentedVariant::Exact as i32;
+    algorithm.additive_kernel.get_or_insert(defaults.additive_kernel && !exact);
     if algorithm.kernel == pb::Kernel::Unspecified as i32 {
         algorithm.kernel = match defaults.kernel {
             KernelKind::Spartan => pb::Kernel::Spartan,
@@ -340,6 +343,7 @@ mod tests {
         assert!(algorithm.learn_observation_noise);
         assert_eq!(algorithm.separate_draws, Some(true));
         assert_eq!(algorithm.use_executed_parameters, Some(true));
+        assert_eq!(algorithm.additive_kernel, Some(true));
         assert_eq!(resolve(&spec).expect("valid"), spec, "resolving is idempotent");
         let (_, settings) = engine_view(&spec).expect("valid");
         let mut expected = AlgorithmSettings::robust_defaults(StrategyKind::UboBoltz, 2);
@@ -373,6 +377,20 @@ mod tests {
         let (_, settings) = engine_view(&fixed).expect("valid");
         assert!(!settings.learn_observation_noise);
         assert_eq!(settings.observation_noise, 1e-3);
+        // The EXACT integral asked for under the robust preset gets the kernel alone (it has
+        // no closed form for the additive mix); a spec stored before the mix existed too.
+        let exact = resolve(&spec_with(pb::AlgorithmConfig {
+            kernel: pb::Kernel::SquaredExponentialArd as i32,
+            unscented_variant: pb::UnscentedVariant::Exact as i32,
+            input_noise: vec![0.02],
+            ..Default::default()
+        }))
+        .expect("valid");
+        assert_eq!(exact.algorithm.as_ref().expect("filled").additive_kernel, Some(false));
+        assert!(!engine_view(&exact).expect("valid").1.additive_kernel);
+        let mut unmixed = spec.clone();
+        unmixed.algorithm.as_mut().expect("filled").additive_kernel = None;
+        assert!(!engine_view(&unmixed).expect("valid").1.additive_kernel);
     }
 
     #[test]

@@ -160,6 +160,20 @@ async fn every_kind_of_bad_input_gets_its_status_code_and_the_server_survives() 
         );
     }
     row("EXACT integral with the Spartan kernel", Code::InvalidArgument, status);
+    let mut exact_with_the_additive_mix = spec("bad", pb::Strategy::UboBoltz, vec![double("a", 0.0, 1.0)]);
+    exact_with_the_additive_mix.algorithm = Some(pb::AlgorithmConfig {
+        strategy: pb::Strategy::UboBoltz as i32,
+        input_noise: vec![0.02],
+        kernel: pb::Kernel::SquaredExponentialArd as i32,
+        unscented_variant: pb::UnscentedVariant::Exact as i32,
+        additive_kernel: Some(true),
+        ..Default::default()
+    });
+    let status = create_status(&mut c, exact_with_the_additive_mix).await;
+    if let Err(status) = &status {
+        assert!(status.message().contains("additive_kernel"), "says what to fix: {}", status.message());
+    }
+    row("EXACT integral with the additive mix", Code::InvalidArgument, status);
     row("count = 0", Code::InvalidArgument, suggest_status(&mut c, "ok", 0).await);
     row("count above the limit", Code::InvalidArgument, suggest_status(&mut c, "ok", 11).await);
     row(

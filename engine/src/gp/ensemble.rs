@@ -552,6 +552,7 @@ mod tests {
         let data = known_function_data(14, dim, 5);
         let mut algorithm = AlgorithmSettings::robust_defaults(StrategyKind::UboBoltz, dim);
         algorithm.kernel = KernelKind::SquaredExponentialArd;
+        algorithm.additive_kernel = false;
         let latent_settings = ModelSettings::from_algorithm(&algorithm);
         assert!(latent_settings.integrated_input_noise.is_none());
         algorithm.unscented_variant = crate::config::UnscentedVariant::Exact;
@@ -1166,6 +1167,7 @@ mod tests {
         let train = crate::sobol::points(dim, 0, 48);
         let test = crate::sobol::points(dim, 200, 100);
         let mut algorithm = AlgorithmSettings::robust_defaults(StrategyKind::UboBoltz, dim);
+        algorithm.additive_kernel = false;
         let fit = |algorithm: &AlgorithmSettings, f: &dyn Fn(&[f64]) -> f64| {
             let model = ModelSettings { burn_in_sweeps: 60, ..ModelSettings::from_algorithm(algorithm) };
             let ensemble = fit_ensemble(&data_of(f, &train), dim, &model, None, &mut rng(21)).expect("fit");
