@@ -13,9 +13,9 @@
 //!
 //! A change of one log-lengthscale of kernel j updates r_j² by one multiply-add per pair and
 //! recomputes k_j only; a change of one centre coordinate or of the additive share
-//! recomputes the n·C weights only. The
-//! change is first *staged* (so the slice sampler can evaluate a candidate) and either
-//! *committed* (the candidate was accepted) or simply overwritten by the next stage.
+//! recomputes the n·C weights only. The change is first *staged* (so the slice sampler can
+//! evaluate a candidate) and either *committed* (the candidate was accepted) or simply
+//! overwritten by the next stage.
 
 use super::matern::multiversion;
 use super::{column_offset, matern, n_pairs, CoordinateRole, KernelSpec, PointSet, SpartanSpec};
@@ -38,7 +38,8 @@ pub struct TrainingKernel {
     /// λ_j(x_a) at the committed θ, component-major (C × n). Empty for a single kernel.
     lambda: Vec<f64>,
     staged: Staged,
-    /// Changes whenever the global kernel's matrix does (see [`TrainingKernel::global_version`]).
+    /// Changes whenever K changes other than through the Spartan locals (see
+    /// [`TrainingKernel::global_version`]).
     global_version: u64,
     staged_base: Vec<f64>,
     staged_lambda: Vec<f64>,
