@@ -299,6 +299,16 @@ pub const ROBUST_RECOMMENDATION_KAPPA: f64 = 1.0;
 /// perturbations, enough to expose an answer whose ĝ rested on one lucky draw.
 pub const ANSWER_CHECK_SUPPORT: usize = 3;
 
+/// The robust preset's `answer_check_every`: every fifth trial re-evaluates the answer until
+/// [`ANSWER_CHECK_SUPPORT`] trials sit in its noise ball, about 13 of 100 evaluations.
+/// Measured on the full protocol (docs/quality.md, "An additive kernel", session 18): over the
+/// additive mix it is level on all seven settings and meets every mean target there. push4
+/// goes from 0.473 to 0.415 and beats BO resolved. It costs rover4 σ 0.015 one search tail
+/// (2.38; mean 0.405, 19 of 20 runs below 0.6). Over the Spartan kernel alone (session 16) it
+/// cost michalewicz4 and the rover more; the mix's model no longer needs those evaluations for
+/// the search.
+pub const ROBUST_ANSWER_CHECK_EVERY: u32 = 5;
+
 impl AlgorithmSettings {
     /// The paper's settings for a `dim`-dimensional study with the given strategy.
     pub fn paper_defaults(strategy: StrategyKind, dim: usize) -> Self {
@@ -340,7 +350,8 @@ impl AlgorithmSettings {
     /// kernel on the same axis, no structure of its own), and the paper's transform, with
     /// learned observation noise (y at x is a noisy sample of g(x), not a value to
     /// interpolate), the recommendation ĝ + κ·s_g with the rule's quadrature error in s and
-    /// searched in the best trial's noise ball, the adaptive Boltzmann density drawn by
+    /// searched in the best trial's noise ball, re-evaluated every fifth trial until three
+    /// trials sit in its noise ball, the adaptive Boltzmann density drawn by
     /// importance resampling, and draws kept apart.
     pub fn robust_defaults(strategy: StrategyKind, dim: usize) -> Self {
         Self {
@@ -355,6 +366,7 @@ impl AlgorithmSettings {
             recommendation_kappa: ROBUST_RECOMMENDATION_KAPPA,
             recommend_model_optimum: true,
             recommendation_quadrature_error: true,
+            answer_check_every: ROBUST_ANSWER_CHECK_EVERY,
             separate_draws: true,
             use_executed_parameters: true,
             warm_burn_in_sweeps: ROBUST_WARM_BURN_IN_SWEEPS,

@@ -344,6 +344,7 @@ mod tests {
         assert_eq!(algorithm.separate_draws, Some(true));
         assert_eq!(algorithm.use_executed_parameters, Some(true));
         assert_eq!(algorithm.additive_kernel, Some(true));
+        assert_eq!(algorithm.answer_check_every, Some(5));
         assert_eq!(resolve(&spec).expect("valid"), spec, "resolving is idempotent");
         let (_, settings) = engine_view(&spec).expect("valid");
         let mut expected = AlgorithmSettings::robust_defaults(StrategyKind::UboBoltz, 2);
