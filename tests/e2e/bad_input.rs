@@ -143,37 +143,32 @@ async fn every_kind_of_bad_input_gets_its_status_code_and_the_server_survives() 
         Code::InvalidArgument,
         c.create_study(pb::CreateStudyRequest { spec: None }).await.map(|_| ()),
     );
-    let mut exact_without_its_kernel = spec("bad", pb::Strategy::UboBoltz, vec![double("a", 0.0, 1.0)]);
-    exact_without_its_kernel.algorithm = Some(pb::AlgorithmConfig {
-        strategy: pb::Strategy::UboBoltz as i32,
-        input_noise: vec![0.02],
-        kernel: pb::Kernel::Spartan as i32,
-        unscented_variant: pb::UnscentedVariant::Exact as i32,
-        ..Default::default()
-    });
-    let status = create_status(&mut c, exact_without_its_kernel).await;
-    if let Err(status) = &status {
-        assert!(
-            status.message().contains("SQUARED_EXPONENTIAL_ARD"),
-            "says what to fix: {}",
-            status.message()
-        );
+    // The EXACT integral has a closed form for the squared-exponential kernel alone: with
+    // another kernel, or mixed with the additive one, CreateStudy names what to change.
+    for (what, kernel, additive, names) in [
+        ("EXACT integral with the Spartan kernel", pb::Kernel::Spartan, None, "SQUARED_EXPONENTIAL_ARD"),
+        (
+            "EXACT integral with the additive mix",
+            pb::Kernel::SquaredExponentialArd,
+            Some(true),
+            "additive_kernel",
+        ),
+    ] {
+        let mut exact = spec("bad", pb::Strategy::UboBoltz, vec![double("a", 0.0, 1.0)]);
+        exact.algorithm = Some(pb::AlgorithmConfig {
+            strategy: pb::Strategy::UboBoltz as i32,
+            input_noise: vec![0.02],
+            kernel: kernel as i32,
+            unscented_variant: pb::UnscentedVariant::Exact as i32,
+            additive_kernel: additive,
+            ..Default::default()
+        });
+        let status = create_status(&mut c, exact).await;
+        if let Err(status) = &status {
+            assert!(status.message().contains(names), "says what to fix: {}", status.message());
+        }
+        row(what, Code::InvalidArgument, status);
     }
-    row("EXACT integral with the Spartan kernel", Code::InvalidArgument, status);
-    let mut exact_with_the_additive_mix = spec("bad", pb::Strategy::UboBoltz, vec![double("a", 0.0, 1.0)]);
-    exact_with_the_additive_mix.algorithm = Some(pb::AlgorithmConfig {
-        strategy: pb::Strategy::UboBoltz as i32,
-        input_noise: vec![0.02],
-        kernel: pb::Kernel::SquaredExponentialArd as i32,
-        unscented_variant: pb::UnscentedVariant::Exact as i32,
-        additive_kernel: Some(true),
-        ..Default::default()
-    });
-    let status = create_status(&mut c, exact_with_the_additive_mix).await;
-    if let Err(status) = &status {
-        assert!(status.message().contains("additive_kernel"), "says what to fix: {}", status.message());
-    }
-    row("EXACT integral with the additive mix", Code::InvalidArgument, status);
     row("count = 0", Code::InvalidArgument, suggest_status(&mut c, "ok", 0).await);
     row("count above the limit", Code::InvalidArgument, suggest_status(&mut c, "ok", 11).await);
     row(
