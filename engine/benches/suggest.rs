@@ -64,7 +64,7 @@ fn cases() -> Vec<Case> {
         }
     }
     // robopt's default beside the paper's settings at the latency target's point.
-    cases.extend([100, 200].map(Case::robust_default));
+    cases.extend([100, 200].map(|n| Case::robust_default(n, 4)));
     cases
 }
 

@@ -9,6 +9,8 @@
 //! ROBOPT_BENCH_ONLY=UBO_BOLTZ/MCMC …                            # cells whose label contains this
 //! ROBOPT_BENCH_SKIP_REFIT=1 …                                   # time Suggests only (profiling)
 //! ROBOPT_BENCH_EXACT=1 …                                        # UBO on SE + the EXACT integral
+//! ROBOPT_BENCH_ROBUST_DIMS=4,12,60 …                            # dimensions of the robust cases
+//! ROBOPT_BENCH_ADDITIVE=0 …                                     # robust cases without the additive mix
 //! ```
 //!
 //! Each cell is "median wall time (median thread CPU time)" in ms; on a shared machine the CPU
@@ -94,8 +96,18 @@ fn main() {
             }
         }
     }
-    // robopt's default (robust preset) beside the paper's settings, UBO_BOLTZ/MCMC at d = 4.
-    cases.extend(ns.iter().map(|&n| Case::robust_default(n)));
+    // robopt's default (robust preset) beside the paper's settings, UBO_BOLTZ/MCMC at d = 4
+    // unless ROBOPT_BENCH_ROBUST_DIMS lists others.
+    let robust_dims: Vec<usize> = std::env::var("ROBOPT_BENCH_ROBUST_DIMS")
+        .ok()
+        .map(|list| {
+            list.split(',').filter_map(|dim| dim.trim().parse().ok()).filter(|&dim| dim > 0).collect()
+        })
+        .filter(|dims: &Vec<usize>| !dims.is_empty())
+        .unwrap_or_else(|| vec![4]);
+    for &dim in &robust_dims {
+        cases.extend(ns.iter().map(|&n| Case::robust_default(n, dim)));
+    }
     // The paper's Metropolis–Hastings sampler, for comparison, at the targets' point only.
     for method in [HyperparameterMethod::Map, HyperparameterMethod::Mcmc] {
         cases.push(Case {

@@ -31,14 +31,14 @@ pub struct Case {
 }
 
 impl Case {
-    /// robopt's default (robust preset, UBO_BOLTZ with MCMC) at n observations in 4-D: the
-    /// case both benches set beside the paper's settings.
-    pub fn robust_default(n: usize) -> Case {
+    /// robopt's default (robust preset, UBO_BOLTZ with MCMC) at n observations in `dim`
+    /// dimensions: the case both benches set beside the paper's settings (at d = 4).
+    pub fn robust_default(n: usize, dim: usize) -> Case {
         Case {
             kind: StrategyKind::UboBoltz,
             method: HyperparameterMethod::Mcmc,
             n,
-            dim: 4,
+            dim,
             sampler: BoltzmannSampler::ImportanceResampling,
             preset: Preset::Robust,
         }
@@ -58,7 +58,8 @@ impl Case {
             Preset::Paper => "",
         };
         let exact = if exact_integral() && self.kind != StrategyKind::Bo { "-exact" } else { "" };
-        format!("{}{sampler}{preset}{exact}/{}/n{}/d{}", self.kind.name(), method, self.n, self.dim)
+        let additive = if additive_off() && self.preset == Preset::Robust { "-noadditive" } else { "" };
+        format!("{}{sampler}{preset}{exact}{additive}/{}/n{}/d{}", self.kind.name(), method, self.n, self.dim)
     }
 
     /// The paper's settings for UBO strategies (Spartan, σ = 0.02); BO uses Matérn-5/2 ARD,
@@ -68,6 +69,10 @@ impl Case {
         settings.hyperparameters = self.method;
         settings.boltzmann_sampler = self.sampler;
         settings.initial_trials = 5;
+        // The Suggests timed here are acquisition proposals. An answer check (the robust
+        // preset's every fifth trial, n = 100 among them) proposes the recommendation
+        // instead, whose cost is the "recommendation" column.
+        settings.answer_check_every = 0;
         if self.kind == StrategyKind::Bo {
             settings.kernel = KernelKind::Matern52Ard;
         } else {
@@ -75,7 +80,11 @@ impl Case {
             if exact_integral() {
                 settings.kernel = KernelKind::SquaredExponentialArd;
                 settings.unscented_variant = UnscentedVariant::Exact;
+                settings.additive_kernel = false;
             }
+        }
+        if additive_off() {
+            settings.additive_kernel = false;
         }
         settings
     }
@@ -85,6 +94,12 @@ impl Case {
 /// integral instead of Spartan and sigma points, to time one against the other.
 pub fn exact_integral() -> bool {
     std::env::var("ROBOPT_BENCH_EXACT").is_ok_and(|value| !value.is_empty() && value != "0")
+}
+
+/// `ROBOPT_BENCH_ADDITIVE=0`: the robust preset without its additive kernel mix, to time the
+/// mix's share of the work.
+pub fn additive_off() -> bool {
+    std::env::var("ROBOPT_BENCH_ADDITIVE").is_ok_and(|value| value == "0")
 }
 
 /// A smooth multimodal test function on [0, 1]^d (minimized).

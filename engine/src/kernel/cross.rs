@@ -2,6 +2,18 @@
 
 use super::{matern, KernelSpec, PointSet};
 use crate::EngineError;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+/// How many recent coordinates each one-axis component keeps its kernel values for. The
+/// sigma points of one centre move one axis at a time (the scaled unscented transform's
+/// 2d + 1 points), so a component that measures one axis, such as an additive term, sees
+/// three values of it over them: the centre's, +h and −h. The other 2d − 2 of its columns
+/// are the centre's again and need no kernel evaluation.
+const AXIS_MEMO_SLOTS: usize = 3;
+
+/// Source of [`CrossKernel`] identities, which tell a [`CrossScratch`] whose kernel values it
+/// holds. 0 is never issued: it marks an empty memo.
+static NEXT_CROSS_KERNEL_ID: AtomicU64 = AtomicU64::new(1);
 
 /// The kernel between arbitrary query points and one training set at one fixed θ, with
 /// everything that depends only on θ and the training set precomputed (inverse squared
@@ -17,6 +29,12 @@ pub struct CrossKernel {
     axes: Vec<std::ops::Range<usize>>,
     /// λ_j(x_b) of the training points, component-major (C × n). Empty for a single kernel.
     train_lambda: Vec<f64>,
+    /// For each component that measures one axis, its index among those components (its
+    /// place in a scratch's memo); `None` for a component over several axes.
+    memo_index: Vec<Option<usize>>,
+    /// Identity of this kernel's spec, points and θ (shared by clones, which are equal): a
+    /// memo filled by one kernel is never read by another.
+    id: u64,
 }
 
 /// Reusable buffers for [`CrossKernel::column_into`], sized once per batch.
@@ -26,6 +44,55 @@ pub struct CrossScratch {
     distances: Vec<f64>,
     /// λ_j(x) of the query point.
     weights: Vec<f64>,
+    /// The one-axis components' kernel values at recent coordinates.
+    memo: AxisMemo,
+}
+
+/// Kernel columns of one-axis components at their last few coordinates, for the one kernel
+/// `owner`. A column depends on nothing but the kernel and the one coordinate, so a hit
+/// returns exactly the values a recomputation would.
+#[derive(Debug, Clone, Default)]
+struct AxisMemo {
+    /// The [`CrossKernel`] the entries belong to (0: none).
+    owner: u64,
+    /// Training points per column.
+    n: usize,
+    /// Per memoized component, the coordinate each slot holds (NaN: empty, never equal).
+    keys: Vec<[f64; AXIS_MEMO_SLOTS]>,
+    /// Per memoized component, the slot the next miss overwrites (round robin).
+    next: Vec<usize>,
+    /// Columns, `((component · SLOTS) + slot) · n` onwards.
+    columns: Vec<f64>,
+}
+
+impl AxisMemo {
+    /// Empties the memo and gives it to kernel `owner` with `components` memoized
+    /// components over `n` training points.
+    fn reset(&mut self, owner: u64, components: usize, n: usize) {
+        self.owner = owner;
+        self.n = n;
+        self.keys.clear();
+        self.keys.resize(components, [f64::NAN; AXIS_MEMO_SLOTS]);
+        self.next.clear();
+        self.next.resize(components, 0);
+        self.columns.resize(components * AXIS_MEMO_SLOTS * n, 0.0);
+    }
+
+    /// The column of `component` at coordinate `key`, computed by `fill` (which gets a buffer
+    /// of n values) on a miss.
+    fn column(&mut self, component: usize, key: f64, fill: impl FnOnce(&mut [f64])) -> &[f64] {
+        let n = self.n;
+        let start = |slot: usize| (component * AXIS_MEMO_SLOTS + slot) * n;
+        if let Some(slot) = self.keys[component].iter().position(|&held| held == key) {
+            return &self.columns[start(slot)..start(slot) + n];
+        }
+        let slot = self.next[component];
+        self.next[component] = (slot + 1) % AXIS_MEMO_SLOTS;
+        self.keys[component][slot] = key;
+        let column = &mut self.columns[start(slot)..start(slot) + n];
+        fill(column);
+        column
+    }
 }
 
 impl CrossKernel {
@@ -41,7 +108,8 @@ impl CrossKernel {
                     spec.lengthscale_index(dim, component, i).map_or(0.0, |k| (-2.0 * theta[k]).exp());
             }
         }
-        let axes = (0..n_components).map(|component| spec.component_axes(dim, component)).collect();
+        let axes: Vec<std::ops::Range<usize>> =
+            (0..n_components).map(|component| spec.component_axes(dim, component)).collect();
         let mut train_lambda = Vec::new();
         if spec.has_weights() {
             train_lambda = vec![0.0; n_components * n];
@@ -55,7 +123,18 @@ impl CrossKernel {
                 }
             }
         }
-        Self { spec, points, theta: theta.to_vec(), inv_sq_len, axes, train_lambda }
+        let mut memoized = 0;
+        let memo_index = axes
+            .iter()
+            .map(|axes| {
+                (axes.len() == 1).then(|| {
+                    memoized += 1;
+                    memoized - 1
+                })
+            })
+            .collect();
+        let id = NEXT_CROSS_KERNEL_ID.fetch_add(1, Ordering::Relaxed);
+        Self { spec, points, theta: theta.to_vec(), inv_sq_len, axes, train_lambda, memo_index, id }
     }
 
     /// The same kernel (spec and θ) against another point set: e.g. a fixed set of query
@@ -69,6 +148,7 @@ impl CrossKernel {
         CrossScratch {
             distances: vec![0.0; self.points.len()],
             weights: vec![0.0; self.spec.n_components(self.points.dim())],
+            memo: AxisMemo::default(),
         }
     }
 
@@ -94,24 +174,44 @@ impl CrossKernel {
         if weighted {
             self.spec.weights(&self.theta, x, &mut scratch.weights);
         }
+        if scratch.memo.owner != self.id || scratch.memo.n != n {
+            let memoized = self.memo_index.iter().flatten().count();
+            scratch.memo.reset(self.id, memoized, n);
+        }
+        let base = self.spec.base();
         let mut self_covariance = 0.0;
         for (component, axes) in self.axes.iter().enumerate() {
-            let distances = &mut scratch.distances[..n];
-            if axes.is_empty() {
-                distances.fill(0.0);
-            }
-            for i in axes.clone() {
-                let inv = self.inv_sq_len[component * dim + i];
-                add_scaled_sq_diff(distances, self.points.dimension(i), x[i], inv, i == axes.start);
-            }
-            self.spec.base().batch_in_place(distances);
+            let inv_sq_len = &self.inv_sq_len[component * dim..(component + 1) * dim];
+            let fill = |distances: &mut [f64]| {
+                if axes.is_empty() {
+                    distances.fill(0.0);
+                }
+                for i in axes.clone() {
+                    add_scaled_sq_diff(
+                        distances,
+                        self.points.dimension(i),
+                        x[i],
+                        inv_sq_len[i],
+                        i == axes.start,
+                    );
+                }
+                base.batch_in_place(distances);
+            };
+            let values: &[f64] = match self.memo_index[component] {
+                Some(memoized) => scratch.memo.column(memoized, x[axes.start], fill),
+                None => {
+                    let distances = &mut scratch.distances[..n];
+                    fill(distances);
+                    distances
+                }
+            };
             if weighted {
                 let weight_x = scratch.weights[component];
                 self_covariance += weight_x * weight_x;
                 let train = &self.train_lambda[component * n..(component + 1) * n];
-                weigh_into(out, distances, train, weight_x, component > 0);
+                weigh_into(out, values, train, weight_x, component > 0);
             } else {
-                out.copy_from_slice(distances);
+                out.copy_from_slice(values);
                 self_covariance = 1.0;
             }
         }
@@ -321,6 +421,59 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn remembered_one_axis_columns_equal_recomputed_ones_across_kernels_sharing_a_scratch() {
+        // Sigma-point-like queries (a centre, then ±h along each axis) for two kernels of the
+        // same structure and training points but different θ, and the first kernel against
+        // other points, interleaved on one scratch: every column must equal the one from a
+        // fresh scratch bit for bit, and the definition. A memo read across kernels would
+        // return the other kernel's values at the same coordinate.
+        let rows = [[0.1, 0.9, 0.3], [0.5, 0.5, 0.5], [0.45, 0.55, 0.7], [0.95, 0.05, 0.2], [0.3, 0.2, 0.8]];
+        let points = PointSet::from_rows(3, rows.iter().map(|r| r.as_slice())).expect("3-D rows");
+        let other_rows = [[0.7, 0.1, 0.4], [0.2, 0.6, 0.9]];
+        let other_points = PointSet::from_rows(3, other_rows.iter().map(|r| r.as_slice())).expect("3-D rows");
+        let spec = KernelSpec::Additive(Box::new(KernelSpec::Spartan(SpartanSpec::default())));
+        let theta_a = [0.45, 0.5, 0.4, -2.0, -1.5, -1.8, 0.0, 0.3, -0.2, -1.2, -2.5, -1.1, 0.4];
+        let theta_b = [0.45, 0.5, 0.4, -1.0, -1.5, -0.8, 0.2, 0.3, -0.2, -0.4, -0.9, -2.1, -0.6];
+        let kernels = [
+            (CrossKernel::new(spec.clone(), points.clone(), &theta_a), &theta_a, &rows[..]),
+            (CrossKernel::new(spec.clone(), points.clone(), &theta_b), &theta_b, &rows[..]),
+            (CrossKernel::new(spec.clone(), other_points, &theta_a), &theta_a, &other_rows[..]),
+        ];
+        let mut shared = kernels[0].0.scratch();
+        let mut queries = Vec::new();
+        for centre in [[0.4, 0.5, 0.6], [0.41, 0.5, 0.6], [0.9, 0.05, 0.5]] {
+            queries.push(centre);
+            for axis in 0..3 {
+                for step in [0.03, -0.03] {
+                    let mut point = centre;
+                    point[axis] += step;
+                    queries.push(point);
+                }
+            }
+        }
+        let (mut remembered, mut fresh) = (vec![0.0; 5], vec![0.0; 5]);
+        for x in &queries {
+            for (kernel, theta, rows) in &kernels {
+                let n = rows.len();
+                let self_cov = kernel.column_into(x, &mut remembered, &mut shared);
+                let fresh_self_cov = kernel.column_into(x, &mut fresh, &mut kernel.scratch());
+                assert_eq!(self_cov.to_bits(), fresh_self_cov.to_bits());
+                assert_eq!(remembered[..n], fresh[..n]);
+                for (b, row) in rows.iter().enumerate() {
+                    assert_relative_eq!(remembered[b], spec.eval(&theta[..], x, row), max_relative = 1e-13);
+                }
+            }
+        }
+        // The same kernel over consecutive sigma points of one centre: 3 columns per axis,
+        // all served by the memo after the first centre's.
+        let mut own = kernels[0].0.scratch();
+        for x in &queries[..7] {
+            kernels[0].0.column_into(x, &mut remembered, &mut own);
+        }
+        assert!(own.memo.keys.iter().all(|keys| keys.iter().all(|key| !key.is_nan())));
     }
 
     /// ∫ h(ε) N(ε; 0, σ²) dε by the trapezoid rule on ±10σ (spectrally accurate for smooth h
