@@ -11,6 +11,7 @@
 //! ROBOPT_BENCH_EXACT=1 …                                        # UBO on SE + the EXACT integral
 //! ROBOPT_BENCH_ROBUST_DIMS=4,12,60 …                            # dimensions of the robust cases
 //! ROBOPT_BENCH_ADDITIVE=0 …                                     # robust cases without the additive mix
+//! ROBOPT_BENCH_ANSWER_CHECKS=1 …                                # robust cases keep their answer checks
 //! ```
 //!
 //! Each cell is "median wall time (median thread CPU time)" in ms; on a shared machine the CPU

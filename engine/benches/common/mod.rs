@@ -59,7 +59,14 @@ impl Case {
         };
         let exact = if exact_integral() && self.kind != StrategyKind::Bo { "-exact" } else { "" };
         let additive = if additive_off() && self.preset == Preset::Robust { "-noadditive" } else { "" };
-        format!("{}{sampler}{preset}{exact}{additive}/{}/n{}/d{}", self.kind.name(), method, self.n, self.dim)
+        let checks = if answer_checks() && self.preset == Preset::Robust { "-checks" } else { "" };
+        format!(
+            "{}{sampler}{preset}{exact}{additive}{checks}/{}/n{}/d{}",
+            self.kind.name(),
+            method,
+            self.n,
+            self.dim
+        )
     }
 
     /// The paper's settings for UBO strategies (Spartan, σ = 0.02); BO uses Matérn-5/2 ARD,
@@ -71,8 +78,11 @@ impl Case {
         settings.initial_trials = 5;
         // The Suggests timed here are acquisition proposals. An answer check (the robust
         // preset's every fifth trial, n = 100 among them) proposes the recommendation
-        // instead, whose cost is the "recommendation" column.
-        settings.answer_check_every = 0;
+        // instead, whose cost is the "recommendation" column; ROBOPT_BENCH_ANSWER_CHECKS=1
+        // keeps the preset's checks, to time those Suggests.
+        if !answer_checks() {
+            settings.answer_check_every = 0;
+        }
         if self.kind == StrategyKind::Bo {
             settings.kernel = KernelKind::Matern52Ard;
         } else {
@@ -100,6 +110,11 @@ pub fn exact_integral() -> bool {
 /// mix's share of the work.
 pub fn additive_off() -> bool {
     std::env::var("ROBOPT_BENCH_ADDITIVE").is_ok_and(|value| value == "0")
+}
+
+/// `ROBOPT_BENCH_ANSWER_CHECKS=1`: keep the robust preset's answer checks (off otherwise).
+pub fn answer_checks() -> bool {
+    std::env::var("ROBOPT_BENCH_ANSWER_CHECKS").is_ok_and(|value| value == "1")
 }
 
 /// A smooth multimodal test function on [0, 1]^d (minimized).
@@ -149,6 +164,9 @@ pub fn prepare(case: Case) -> Result<Prepared, EngineError> {
         &mut stage_rng(1, previous.observations.len() as u64, Stage::Fit, 0),
     )?;
     previous.prepare();
+    // The server records every fit's answer as it lands (its history), so a BACKGROUND
+    // Suggest's parent has computed it.
+    previous.recommend();
     let warm = previous.warm_start();
     let fitted = refit(&strategy, &data, warm.as_ref())?;
     Ok(Prepared { case, strategy, data, warm, fitted, previous })

@@ -253,6 +253,14 @@ struct ModelFit {
     answer: OnceLock<Option<Incumbent>>,
     /// The untried point the recommendation may answer with (computed once, on demand).
     model_optimum: OnceLock<Option<ModelOptimum>>,
+    /// [`FittedModel::recommend`]'s answer, computed once.
+    recommendation: OnceLock<Option<Recommendation>>,
+    /// The point of the recommendation of the fit this model was conditioned from (or of an
+    /// earlier one), when that one had computed it: what an answer check re-queries until
+    /// this model has its own. A BACKGROUND server conditions a fit on each new report right
+    /// before the Suggest that uses it, so computing this model's recommendation there would
+    /// put the untried-point search on one Suggest's path in every `answer_check_every`.
+    inherited_answer: Option<UnitPoint>,
     boltzmann: OnceLock<Result<BoltzmannState, String>>,
     /// The parent's candidate set and its moments, when this model is the parent conditioned
     /// on more data and the parent was prepared (see [`FittedModel::prepare`]).
@@ -342,6 +350,8 @@ impl ModelFit {
             incumbent: OnceLock::new(),
             answer: OnceLock::new(),
             model_optimum: OnceLock::new(),
+            recommendation: OnceLock::new(),
+            inherited_answer: None,
             boltzmann: OnceLock::new(),
             inherited: None,
             observed_moments: OnceLock::new(),
@@ -632,10 +642,9 @@ impl ModelFit {
             return None;
         }
         let slot = (0..count).find(|&i| (first + i as u64).is_multiple_of(every))?;
-        let recommendation = self.recommend().filter(|r| r.robust_value.is_some())?;
-        let point = match recommendation.point {
-            Some(point) => point,
-            None => self.data.observations.get(recommendation.index)?.x.clone(),
+        let point = match (self.recommendation.get(), &self.inherited_answer) {
+            (None, Some(inherited)) => inherited.clone(),
+            _ => self.answer_point()?,
         };
         // The same box test as the draws' exclusion of pending trials' noise balls.
         let sigma = &self.config.settings.input_noise;
@@ -644,6 +653,16 @@ impl ModelFit {
         let support = self.data.observations.iter().filter(|o| within(&o.x)).count()
             + pending.iter().filter(|p| within(p)).count();
         (support < ANSWER_CHECK_SUPPORT).then_some((slot, point))
+    }
+
+    /// The point of this model's recommendation (computing it if need be), when it has a
+    /// model value: an untried point, or the observed trial it names.
+    fn answer_point(&self) -> Option<UnitPoint> {
+        let recommendation = self.recommend().filter(|r| r.robust_value.is_some())?;
+        match recommendation.point {
+            Some(point) => Some(point),
+            None => self.data.observations.get(recommendation.index).map(|o| o.x.clone()),
+        }
     }
 
     /// Whether `point` repeats each of the last `force_jump` observations (within
@@ -877,38 +896,7 @@ impl FittedModel for ModelFit {
     }
 
     fn recommend(&self) -> Option<Recommendation> {
-        let method = match self.config.kind {
-            StrategyKind::Bo => RecommendationMethod::BestObserved,
-            _ if self.config.settings.recommendation_kappa > 0.0 => RecommendationMethod::RobustIncumbent,
-            _ => RecommendationMethod::UnscentedIncumbent,
-        };
-        let incumbent = self.answer();
-        if let Some(optimum) = incumbent.as_ref().and_then(|incumbent| self.model_optimum(incumbent)) {
-            return Some(Recommendation {
-                index: incumbent.map_or(0, |incumbent| incumbent.index),
-                point: Some(UnitPoint(optimum.point)),
-                robust_value: Some(optimum.value),
-                robust_std_dev: Some(optimum.std_dev).filter(|s| s.is_finite()),
-                method: RecommendationMethod::RobustModelOptimum,
-            });
-        }
-        match incumbent {
-            Some(incumbent) => Some(Recommendation {
-                index: incumbent.index,
-                point: None,
-                robust_value: Some(incumbent.robust_value),
-                robust_std_dev: Some(incumbent.robust_std_dev).filter(|s| s.is_finite()),
-                method,
-            }),
-            // No model (or ĝ nowhere finite): the best observation, without a model value.
-            None => self.data.best_index().map(|index| Recommendation {
-                index,
-                point: None,
-                robust_value: None,
-                robust_std_dev: None,
-                method: RecommendationMethod::BestObserved,
-            }),
-        }
+        self.recommendation.get_or_init(|| self.compute_recommendation()).clone()
     }
 
     fn warm_start(&self) -> Option<WarmStart> {
@@ -974,6 +962,43 @@ impl FittedModel for ModelFit {
 }
 
 impl ModelFit {
+    /// The answer [`FittedModel::recommend`] gives: the untried model optimum when the
+    /// settings search for one and it beats the trials, else the trial the rule names.
+    fn compute_recommendation(&self) -> Option<Recommendation> {
+        let method = match self.config.kind {
+            StrategyKind::Bo => RecommendationMethod::BestObserved,
+            _ if self.config.settings.recommendation_kappa > 0.0 => RecommendationMethod::RobustIncumbent,
+            _ => RecommendationMethod::UnscentedIncumbent,
+        };
+        let incumbent = self.answer();
+        if let Some(optimum) = incumbent.as_ref().and_then(|incumbent| self.model_optimum(incumbent)) {
+            return Some(Recommendation {
+                index: incumbent.map_or(0, |incumbent| incumbent.index),
+                point: Some(UnitPoint(optimum.point)),
+                robust_value: Some(optimum.value),
+                robust_std_dev: Some(optimum.std_dev).filter(|s| s.is_finite()),
+                method: RecommendationMethod::RobustModelOptimum,
+            });
+        }
+        match incumbent {
+            Some(incumbent) => Some(Recommendation {
+                index: incumbent.index,
+                point: None,
+                robust_value: Some(incumbent.robust_value),
+                robust_std_dev: Some(incumbent.robust_std_dev).filter(|s| s.is_finite()),
+                method,
+            }),
+            // No model (or ĝ nowhere finite): the best observation, without a model value.
+            None => self.data.best_index().map(|index| Recommendation {
+                index,
+                point: None,
+                robust_value: None,
+                robust_std_dev: None,
+                method: RecommendationMethod::BestObserved,
+            }),
+        }
+    }
+
     /// [`FittedModel::condition_on`], concretely typed.
     fn conditioned(&self, data: &Dataset) -> Result<ModelFit, EngineError> {
         let dim = self.dim();
@@ -1015,6 +1040,10 @@ impl ModelFit {
         if candidates.is_some() || observed.is_some() {
             child.inherited = Some(Arc::new(Inheritance { candidates, observed }));
         }
+        child.inherited_answer = match self.recommendation.get() {
+            Some(_) => self.answer_point(),
+            None => self.inherited_answer.clone(),
+        };
         Ok(child)
     }
 }
@@ -1341,6 +1370,33 @@ mod tests {
         let bo =
             ModelStrategy::new(&AlgorithmSettings { strategy: StrategyKind::Bo, ..settings }, 1).unwrap();
         assert_eq!(bo.config.answer_check_every, 0);
+    }
+
+    #[test]
+    fn a_conditioned_model_checks_the_answer_its_parent_computed_without_computing_its_own() {
+        let mut settings = settings(StrategyKind::UboBoltz, 0.02);
+        settings.recommendation_kappa = 1.0;
+        settings.answer_check_every = 5;
+        let strategy = ModelStrategy::new(&settings, 1).unwrap();
+        let (data, more) = (dataset(10), dataset(11));
+        let parent = fit_concrete(&strategy, &data, 3);
+        // The parent has not computed its answer: a child computes its own when it checks.
+        let unaware = parent.conditioned(&more).unwrap();
+        assert_eq!(unaware.inherited_answer, None);
+        let own = unaware.answer_point().unwrap();
+        assert_eq!(propose(&unaware, 15, &[], 1, 1), vec![own]);
+
+        let answer = parent.answer_point().unwrap();
+        let child = parent.conditioned(&more).unwrap();
+        assert_eq!(child.inherited_answer, Some(answer.clone()));
+        assert_eq!(propose(&child, 15, &[], 1, 1), vec![answer.clone()], "trial 15 re-queries it");
+        assert!(child.recommendation.get().is_none(), "the check did not search for the child's own");
+        // Handed on while no descendant computes its own; replaced once one does.
+        let grandchild = child.conditioned(&dataset(12)).unwrap();
+        assert_eq!(grandchild.inherited_answer, Some(answer));
+        let childs_own = child.answer_point().unwrap();
+        assert_eq!(child.conditioned(&dataset(12)).unwrap().inherited_answer, Some(childs_own.clone()));
+        assert_eq!(propose(&child, 20, &[], 1, 1), vec![childs_own], "its own, once computed");
     }
 
     #[test]
