@@ -7,6 +7,7 @@
 //! ```text
 //! cargo bench -p robopt-engine --bench breakdown
 //! ROBOPT_BREAKDOWN_ONLY=cholesky cargo bench -p robopt-engine --bench breakdown
+//! ROBOPT_BREAKDOWN_ONLY=fits ROBOPT_BREAKDOWN_FITS="additive mix" …   # the GP fits alone, those named so
 //! ```
 
 // A harness-free bench is a binary with an undocumented `main`.
@@ -17,7 +18,7 @@ mod common;
 use faer::linalg::cholesky::llt;
 use faer::{Mat, Par};
 use rand::{Rng, SeedableRng};
-use robopt_engine::config::{AlgorithmSettings, HyperparameterMethod, KernelKind, StrategyKind};
+use robopt_engine::config::{AlgorithmSettings, HyperparameterMethod, KernelKind, Preset, StrategyKind};
 use robopt_engine::gp::cholesky::cholesky_lower_in_place;
 use robopt_engine::gp::{fit_ensemble, Factorization, ModelSettings};
 use robopt_engine::hyper::{HyperLayout, HyperTarget, NoiseModel};
@@ -146,11 +147,25 @@ fn evaluation_breakdown() {
 }
 
 fn gp_fits() {
-    println!("\n## GP fits at n = 100, d = 4 (paper settings)\n");
+    println!("\n## GP fits at n = 100, d = 4 (paper settings, and the robust preset)\n");
     let data = common::dataset(100, 4);
+    let mut variants = Vec::new();
     for kernel in [KernelKind::Spartan, KernelKind::Matern52Ard] {
         let mut algorithm = AlgorithmSettings::paper_defaults(StrategyKind::UboBoltz, 4);
         algorithm.kernel = kernel;
+        variants.push((format!("{kernel:?}"), algorithm));
+    }
+    // The robust preset (learned noise, the additive mix) with and without the mix.
+    for additive in [true, false] {
+        let mut algorithm = AlgorithmSettings::defaults(Preset::Robust, StrategyKind::UboBoltz, 4);
+        algorithm.input_noise = vec![0.02; 4];
+        algorithm.additive_kernel = additive;
+        let label = if additive { "robust (additive mix)" } else { "robust without the mix" };
+        variants.push((label.to_string(), algorithm));
+    }
+    // ROBOPT_BREAKDOWN_FITS=text keeps the variants whose label contains it (for profiling one).
+    let wanted = std::env::var("ROBOPT_BREAKDOWN_FITS").unwrap_or_default();
+    for (kernel, algorithm) in variants.into_iter().filter(|(label, _)| label.contains(&wanted)) {
         let mcmc = ModelSettings::from_algorithm(&algorithm);
         let map = ModelSettings { hyperparameters: HyperparameterMethod::Map, ..mcmc.clone() };
         let first = fit_ensemble(&data, 4, &mcmc, None, &mut rng(1)).expect("fit");
@@ -159,7 +174,7 @@ fn gp_fits() {
             fit_ensemble(&data, 4, &mcmc, Some(&first.warm_start()), &mut rng(2)).expect("fit")
         });
         println!(
-            "- {kernel:?} MCMC refit: cold {:.1} ms, warm {:.1} ms, {} log-posterior evaluations \
+            "- {kernel} MCMC refit: cold {:.1} ms, warm {:.1} ms, {} log-posterior evaluations \
              ({} from the global-only cache; {:.1} µs each)",
             cold * 1e3,
             warm_time * 1e3,
@@ -173,7 +188,7 @@ fn gp_fits() {
             fit_ensemble(&data, 4, &map, Some(&map_cold.warm_start()), &mut rng(4)).expect("map")
         });
         println!(
-            "- {kernel:?} MAP fit: cold {:.1} ms ({} evaluations), warm {:.1} ms ({} evaluations)",
+            "- {kernel} MAP fit: cold {:.1} ms ({} evaluations), warm {:.1} ms ({} evaluations)",
             map_cold_time * 1e3,
             map_cold.evaluations(),
             map_warm_time * 1e3,
@@ -190,12 +205,12 @@ fn gp_fits() {
             }
         });
         println!(
-            "- {kernel:?} predict mean + variance: {:.2} µs per point per sample ({m} points × {} samples)",
+            "- {kernel} predict mean + variance: {:.2} µs per point per sample ({m} points × {} samples)",
             predict_time * 1e6 / (m * warm.n_samples()) as f64,
             warm.n_samples()
         );
         let (condition_time, _) = best_of(5, || warm.condition_on(&data).expect("condition"));
-        println!("- {kernel:?} condition_on ({} samples): {:.2} ms", warm.n_samples(), condition_time * 1e3);
+        println!("- {kernel} condition_on ({} samples): {:.2} ms", warm.n_samples(), condition_time * 1e3);
     }
 }
 
@@ -205,8 +220,12 @@ fn main() {
     if !std::env::args().any(|a| a == "--bench") {
         return;
     }
-    // ROBOPT_BREAKDOWN_ONLY=cholesky runs the first table alone.
+    // ROBOPT_BREAKDOWN_ONLY=cholesky runs the first table alone, =fits the GP fits alone.
     let only = std::env::var("ROBOPT_BREAKDOWN_ONLY").unwrap_or_default();
+    if only == "fits" {
+        gp_fits();
+        return;
+    }
     cholesky();
     if only != "cholesky" {
         evaluation_breakdown();
