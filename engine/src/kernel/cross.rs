@@ -467,8 +467,8 @@ mod tests {
                 }
             }
         }
-        // The same kernel over consecutive sigma points of one centre: 3 columns per axis,
-        // all served by the memo after the first centre's.
+        // The same kernel over the 7 sigma points of one centre: every axis's term takes
+        // its three values there (centre, +h, −h), and each fills one of its three slots.
         let mut own = kernels[0].0.scratch();
         for x in &queries[..7] {
             kernels[0].0.column_into(x, &mut remembered, &mut own);
