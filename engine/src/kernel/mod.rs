@@ -386,7 +386,10 @@ impl KernelSpec {
         self.weights(theta, x_prime, &mut lambda_prime);
         (0..n_components)
             .map(|component| {
-                let r_sq: f64 = (0..dim)
+                // Only the component's own axes have a lengthscale (an additive component
+                // has one): the same terms in the same order as over every axis.
+                let r_sq: f64 = self
+                    .component_axes(dim, component)
                     .filter_map(|i| {
                         let index = self.lengthscale_index(dim, component, i)?;
                         let scaled = (x[i] - x_prime[i]) / theta[index].exp();
