@@ -99,6 +99,13 @@ pub enum StoreError {
         /// The version on disk.
         found: u32,
     },
+    /// Another process holds the data directory's lock (sled allows one process per
+    /// directory), and kept it past [`SledStore::open`]'s wait.
+    #[error("the data directory {} is in use by another process (another robopt-server?); stop it or use another --data-dir", dir.display())]
+    Locked {
+        /// The directory.
+        dir: std::path::PathBuf,
+    },
     /// Writes could not be made durable.
     #[error("storage error: flush failed: {0}")]
     Flush(String),

@@ -108,8 +108,42 @@ fn encode_trial(trial: &pb::Trial) -> Vec<u8> {
     prost::Message::encode_to_vec(&TrialRecord { version: 1, trial: Some(trial.clone()) })
 }
 
+/// How long [`SledStore::open`] waits for the directory's lock before it says who holds it.
+///
+/// sled 0.34 releases its file lock from a background thread that `Db::drop` signals but does
+/// not join (spacejam/sled#1234), so a store reopened right after it was dropped — a server
+/// restarted in place, a test reopening its directory — can find the lock still held for a
+/// few milliseconds. A held lock that outlasts this wait belongs to another live process.
+const LOCK_WAIT: std::time::Duration = std::time::Duration::from_secs(5);
+
+/// Opens sled in `dir`, retrying while its lock is held, for at most `wait`.
+fn open_waiting_for_lock(dir: &Path, wait: std::time::Duration) -> Result<sled::Db, StoreError> {
+    let deadline = std::time::Instant::now() + wait;
+    let mut pause = std::time::Duration::from_millis(5);
+    loop {
+        match sled::Config::new().path(dir).flush_every_ms(Some(500)).open() {
+            Err(err) if is_lock_held(&err) => {
+                let now = std::time::Instant::now();
+                if now >= deadline {
+                    return Err(StoreError::Locked { dir: dir.to_path_buf() });
+                }
+                std::thread::sleep(pause.min(deadline - now));
+                pause = (pause * 2).min(std::time::Duration::from_millis(100));
+            }
+            opened => return Ok(opened?),
+        }
+    }
+}
+
+/// Whether sled refused to open because another handle holds the directory's lock. sled 0.34
+/// reports this only in the message of an `io::ErrorKind::Other` error.
+fn is_lock_held(err: &sled::Error) -> bool {
+    matches!(err, sled::Error::Io(io) if io.to_string().contains("could not acquire lock"))
+}
+
 impl SledStore {
-    /// Opens (or creates) the store in `dir`, refusing a newer schema.
+    /// Opens (or creates) the store in `dir`, refusing a newer schema, and waiting briefly
+    /// for a lock that a store just dropped may still hold ([`LOCK_WAIT`]).
     pub fn open(dir: &Path) -> Result<Self, StoreError> {
         Self::open_with(dir, GroupCommit::start)
     }
@@ -127,7 +161,7 @@ impl SledStore {
         dir: &Path,
         start_commits: impl FnOnce(sled::Db) -> std::io::Result<GroupCommit>,
     ) -> Result<Self, StoreError> {
-        let db = sled::Config::new().path(dir).flush_every_ms(Some(500)).open()?;
+        let db = open_waiting_for_lock(dir, LOCK_WAIT)?;
         let commits = start_commits(db.clone()).map_err(|err| StoreError::Sled(sled::Error::Io(err)))?;
         let store = Self {
             commits,
@@ -691,6 +725,24 @@ mod tests {
         assert!(store.recommendations_from(old.id, 0, 10).expect("history").is_empty());
         assert_eq!(store.study("a").expect("read").expect("namesake kept").id, new.id);
         assert!(store.in_flight.is_empty());
+    }
+
+    /// A lock held by a live store is waited for, then refused with a message naming the
+    /// directory; a lock released during the wait is taken (as after sled's late release).
+    #[test]
+    fn a_held_directory_is_waited_for_and_then_refused_by_name() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let holder = SledStore::open(dir.path()).expect("open");
+        let err =
+            open_waiting_for_lock(dir.path(), std::time::Duration::from_millis(50)).expect_err("refused");
+        assert!(matches!(err, StoreError::Locked { .. }), "{err}");
+        assert!(err.to_string().contains(&dir.path().display().to_string()), "{err}");
+        let release = std::thread::spawn(move || {
+            std::thread::sleep(std::time::Duration::from_millis(200));
+            drop(holder);
+        });
+        open_waiting_for_lock(dir.path(), LOCK_WAIT).expect("taken once released");
+        release.join().expect("holder thread");
     }
 
     #[test]
