@@ -183,7 +183,7 @@ impl HyperTarget {
                 return log_likelihood + log_prior;
             }
         }
-        let kernel = &self.kernel;
+        let kernel = &mut self.kernel;
         let factored = self.factorization.factor(noise, &self.residual, |matrix, diag_add| {
             if staged_kernel {
                 kernel.assemble_staged(diag_add, matrix);

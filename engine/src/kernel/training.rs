@@ -52,6 +52,9 @@ pub struct TrainingKernel {
     row_sums: Vec<f64>,
     /// n ones: the weights of the single Matérn component, for the gradient.
     unit_weights: Vec<f64>,
+    /// The packed lower triangle of K under construction, for the additive mix (empty
+    /// otherwise): see [`TrainingKernel::assemble_with`].
+    assembly_buf: Vec<f64>,
 }
 
 /// The cached state of base kernel j at the committed θ.
@@ -130,6 +133,7 @@ impl TrainingKernel {
             pair_buf_u: vec![0.0; n_pairs],
             row_sums: vec![0.0; n],
             unit_weights: vec![1.0; n],
+            assembly_buf: Vec::new(),
         };
         kernel.set_theta(theta);
         kernel
@@ -260,36 +264,123 @@ impl TrainingKernel {
 
     /// Writes the lower triangle and diagonal of k(X, X) + `diag_add`·I at the committed θ
     /// into `out` (n × n). The strict upper triangle is left untouched.
-    pub fn assemble(&self, diag_add: f64, out: MatMut<'_, f64>) {
-        self.assemble_with(&self.lambda, None, diag_add, out);
+    pub fn assemble(&mut self, diag_add: f64, out: MatMut<'_, f64>) {
+        let mut buf = std::mem::take(&mut self.assembly_buf);
+        self.assemble_with(&self.lambda, None, diag_add, out, &mut buf);
+        self.assembly_buf = buf;
     }
 
     /// As [`assemble`](Self::assemble), at the staged candidate (the committed θ if nothing
     /// is staged).
-    pub fn assemble_staged(&self, diag_add: f64, out: MatMut<'_, f64>) {
+    pub fn assemble_staged(&mut self, diag_add: f64, out: MatMut<'_, f64>) {
+        let mut buf = std::mem::take(&mut self.assembly_buf);
         match self.staged {
-            Staged::Nothing => self.assemble(diag_add, out),
-            Staged::Weights { .. } => self.assemble_with(&self.staged_lambda, None, diag_add, out),
-            Staged::Lengthscale { component, .. } => {
-                self.assemble_with(&self.lambda, Some((component, &self.staged_base)), diag_add, out)
-            }
+            Staged::Nothing => self.assemble_with(&self.lambda, None, diag_add, out, &mut buf),
+            Staged::Weights { .. } => self.assemble_with(&self.staged_lambda, None, diag_add, out, &mut buf),
+            Staged::Lengthscale { component, .. } => self.assemble_with(
+                &self.lambda,
+                Some((component, &self.staged_base)),
+                diag_add,
+                out,
+                &mut buf,
+            ),
         }
+        self.assembly_buf = buf;
     }
 
     /// K = Σ_j λ_j λ_jᵀ ⊙ K_j + diag_add·I, with base kernel `replaced.0` taken from
-    /// `replaced.1` instead of its cache.
+    /// `replaced.1` instead of its cache. Every off-diagonal entry is the sum over the
+    /// components in their order, flushed once ([`weighted_product`]).
     fn assemble_with(
         &self,
         lambda: &[f64],
         replaced: Option<(usize, &[f64])>,
         diag_add: f64,
-        mut out: MatMut<'_, f64>,
+        out: MatMut<'_, f64>,
+        buf: &mut Vec<f64>,
     ) {
-        let n = self.n();
         let base_of = |component: usize| match replaced {
             Some((replaced_component, base)) if replaced_component == component => base,
             _ => self.components[component].base.as_slice(),
         };
+        match &self.spec {
+            KernelSpec::Additive(inner) => {
+                self.assemble_additive(inner.n_components(self.dim()), lambda, base_of, diag_add, out, buf)
+            }
+            _ => self.assemble_per_column(lambda, base_of, diag_add, out),
+        }
+    }
+
+    /// [`assemble_with`](Self::assemble_with) for the additive mix. Its one-axis components
+    /// (from `n_inner` on) have the same weight λ at every point, so λ_b·λ_a·k is (λ·λ)·k and
+    /// each adds its terms in one long pass over the whole packed triangle in `buf`, not one
+    /// short pass per column: at n = 100, d = 4, 4 calls instead of 400. The operations on
+    /// every entry and their order are those of [`assemble_per_column`](Self::assemble_per_column),
+    /// so the bits are too.
+    fn assemble_additive<'a>(
+        &self,
+        n_inner: usize,
+        lambda: &[f64],
+        base_of: impl Fn(usize) -> &'a [f64],
+        diag_add: f64,
+        mut out: MatMut<'_, f64>,
+        buf: &mut Vec<f64>,
+    ) {
+        let n = self.n();
+        let n_components = self.components.len();
+        buf.resize(self.n_pairs + n, 0.0);
+        let (packed, diag) = buf.split_at_mut(self.n_pairs);
+        diag.fill(0.0);
+        for (b, diag_b) in diag.iter_mut().enumerate() {
+            let offset = column_offset(n, b);
+            let pairs = offset..offset + (n - 1 - b);
+            let column = &mut packed[pairs.clone()];
+            let weights_of = |component: usize| &lambda[component * n..(component + 1) * n];
+            for component in 0..n_inner {
+                *diag_b += weights_of(component)[b] * weights_of(component)[b];
+            }
+            if n_inner == 2 {
+                let (first, second) = (weights_of(0), weights_of(1));
+                weighted_pair(
+                    column,
+                    [&first[b + 1..], &second[b + 1..]],
+                    [&base_of(0)[pairs.clone()], &base_of(1)[pairs]],
+                    [first[b], second[b]],
+                    false,
+                );
+            } else {
+                for component in 0..n_inner {
+                    let weights = weights_of(component);
+                    let base = &base_of(component)[pairs.clone()];
+                    weighted_product(column, &weights[b + 1..], base, weights[b], component > 0, false);
+                }
+            }
+        }
+        for component in n_inner..n_components {
+            let weight = lambda[component * n];
+            diag.iter_mut().for_each(|value| *value += weight * weight);
+            uniform_weighted_sum(packed, base_of(component), weight * weight, component + 1 == n_components);
+        }
+        for (b, &diag_b) in diag.iter().enumerate() {
+            let column =
+                &mut out.as_mut().col_mut(b).try_as_col_major_mut().expect("column-major").as_slice_mut()
+                    [b..n];
+            let offset = column_offset(n, b);
+            column[0] = diag_b + diag_add;
+            column[1..].copy_from_slice(&packed[offset..offset + (n - 1 - b)]);
+        }
+    }
+
+    /// [`assemble_with`](Self::assemble_with) one column at a time, every component a pass
+    /// over the column (both at once for two).
+    fn assemble_per_column<'a>(
+        &self,
+        lambda: &[f64],
+        base_of: impl Fn(usize) -> &'a [f64],
+        diag_add: f64,
+        mut out: MatMut<'_, f64>,
+    ) {
+        let n = self.n();
         for b in 0..n {
             let column =
                 &mut out.as_mut().col_mut(b).try_as_col_major_mut().expect("column-major").as_slice_mut()
@@ -311,6 +402,7 @@ impl TrainingKernel {
                     [&local[b + 1..], &global[b + 1..]],
                     [&base_of(0)[pairs.clone()], &base_of(1)[pairs]],
                     [local[b], global[b]],
+                    true,
                 );
                 column[0] = (0.0 + local[b] * local[b]) + global[b] * global[b] + diag_add;
                 continue;
@@ -561,13 +653,26 @@ multiversion! {
 
 multiversion! {
     /// [`weighted_product`] of two components at once: `out[p] = flush(f₀·w₀[p]·k₀[p] +
-    /// f₁·w₁[p]·k₁[p])`, evaluated exactly as the write-then-accumulate pair of calls would.
-    fn weighted_pair / weighted_pair_portable(out: &mut [f64], weights: [&[f64]; 2], base: [&[f64]; 2], factor: [f64; 2]) {
+    /// f₁·w₁[p]·k₁[p])` (flushed when `flush`), evaluated exactly as the write-then-accumulate
+    /// pair of calls would.
+    fn weighted_pair / weighted_pair_portable(out: &mut [f64], weights: [&[f64]; 2], base: [&[f64]; 2], factor: [f64; 2], flush: bool) {
         let inputs = weights[0].iter().zip(base[0]).zip(weights[1]).zip(base[1]);
         for (slot, (((&w0, &k0), &w1), &k1)) in out.iter_mut().zip(inputs) {
             let first = factor[0] * w0 * k0;
             let value = first + factor[1] * w1 * k1;
-            *slot = if value < NEGLIGIBLE_ENTRY { 0.0 } else { value };
+            *slot = if flush && value < NEGLIGIBLE_ENTRY { 0.0 } else { value };
+        }
+    }
+}
+
+multiversion! {
+    /// `out[p] += squared_weight·base[p]`, then flushed as in [`weighted_product`] when
+    /// `flush`: a component whose weight is the same at every point, where λ_b·λ_a·k is
+    /// (λ·λ)·k, so the same bits as [`weighted_product`] with constant weights.
+    fn uniform_weighted_sum / uniform_weighted_sum_portable(out: &mut [f64], base: &[f64], squared_weight: f64, flush: bool) {
+        for (slot, &k) in out.iter_mut().zip(base) {
+            let value = *slot + squared_weight * k;
+            *slot = if flush && value < NEGLIGIBLE_ENTRY { 0.0 } else { value };
         }
     }
 }
@@ -631,7 +736,7 @@ mod tests {
         ] {
             let points = random_points(9, 3, 1);
             let theta = theta_for(&spec, 3);
-            let kernel = TrainingKernel::new(spec, points, &theta);
+            let mut kernel = TrainingKernel::new(spec, points, &theta);
             let mut out = Mat::zeros(9, 9);
             kernel.assemble(0.25, out.as_mut());
             assert_matches_definition(&kernel, &out, 0.25);
@@ -756,7 +861,7 @@ mod tests {
             }
             let theta = theta_for(&spec, dim);
             let contraction = |theta: &[f64]| {
-                let kernel = TrainingKernel::new(spec.clone(), points.clone(), theta);
+                let mut kernel = TrainingKernel::new(spec.clone(), points.clone(), theta);
                 let mut k = Mat::zeros(n, n);
                 kernel.assemble(0.0, k.as_mut());
                 let mut total = 0.0;
@@ -783,6 +888,103 @@ mod tests {
         }
     }
 
+    /// The additive mix's long passes give the bits of the column-by-column assembly, at the
+    /// committed θ and at staged candidates of each kind, with entries small enough to flush.
+    #[test]
+    fn the_additive_assembly_equals_the_column_by_column_one_bit_for_bit() {
+        let bits = |m: &Mat<f64>| {
+            let n = m.nrows();
+            (0..n)
+                .flat_map(|b| (b..n).map(move |a| (a, b)))
+                .map(|(a, b)| m[(a, b)].to_bits())
+                .collect::<Vec<_>>()
+        };
+        for (spec, dim) in [
+            (additive(KernelSpec::Spartan(SpartanSpec::default())), 4),
+            (additive(funnel()), 3),
+            (additive(KernelSpec::Matern52Ard), 3),
+            (additive(KernelSpec::Matern52Ard), 1),
+            (additive(KernelSpec::SquaredExponentialArd), 2),
+        ] {
+            // Short lengthscales, so that far pairs' entries fall below NEGLIGIBLE_ENTRY, and
+            // five near-copies, so that some do not.
+            let random = random_points(18, dim, 5);
+            let rows: Vec<Vec<f64>> = (0..18)
+                .map(|a| random.point(a))
+                .chain((0..5).map(|a| random.point(a).iter().map(|x| x + 1e-5).collect()))
+                .collect();
+            let n = rows.len();
+            let points =
+                PointSet::from_rows(dim, rows.iter().map(Vec::as_slice)).expect("rows have length dim");
+            let theta: Vec<f64> = theta_for(&spec, dim)
+                .iter()
+                .enumerate()
+                .map(|(k, &v)| {
+                    if matches!(spec.role(dim, k), CoordinateRole::LogLengthscale { .. }) {
+                        v - 7.0
+                    } else {
+                        v
+                    }
+                })
+                .collect();
+            let mut kernel = TrainingKernel::new(spec.clone(), points, &theta);
+            let last_additive_lengthscale = spec.lengthscale_index(dim, spec.n_components(dim) - 1, dim - 1);
+            let stages = [
+                None,
+                Some((0, theta[0] - 0.5)),
+                Some((theta.len() - 1, 0.7)),
+                last_additive_lengthscale.map(|k| (k, -9.0)),
+            ];
+            for stage in stages {
+                if let Some((coord, value)) = stage {
+                    kernel.stage(coord, value);
+                }
+                let (mut fast, mut reference) = (Mat::zeros(n, n), Mat::zeros(n, n));
+                kernel.assemble_staged(0.125, fast.as_mut());
+                let (lambda, replaced) = match kernel.staged {
+                    Staged::Nothing => (&kernel.lambda, None),
+                    Staged::Weights { .. } => (&kernel.staged_lambda, None),
+                    Staged::Lengthscale { component, .. } => {
+                        (&kernel.lambda, Some((component, &kernel.staged_base)))
+                    }
+                };
+                let base_of = |component: usize| match replaced {
+                    Some((replaced_component, base)) if replaced_component == component => base.as_slice(),
+                    _ => kernel.components[component].base.as_slice(),
+                };
+                kernel.assemble_per_column(lambda, base_of, 0.125, reference.as_mut());
+                assert_eq!(bits(&fast), bits(&reference), "{spec:?} at d = {dim}, staged {stage:?}");
+                let off_diagonal = || (0..n).flat_map(|b| (b + 1..n).map(move |a| (a, b)));
+                assert!(
+                    off_diagonal().any(|(a, b)| fast[(a, b)] == 0.0),
+                    "some entries are flushed: min {:e}",
+                    off_diagonal().map(|(a, b)| fast[(a, b)]).fold(f64::INFINITY, f64::min)
+                );
+                assert!(off_diagonal().any(|(a, b)| fast[(a, b)] > 1e-3), "some entries are not");
+            }
+        }
+    }
+
+    #[test]
+    fn uniform_weights_in_one_long_pass_equal_the_weighted_product_bit_for_bit() {
+        let len = 37;
+        let weight = 0.3_f64.sqrt();
+        let weights = vec![weight; len];
+        let base: Vec<f64> =
+            (0..len).map(|i| if i % 5 == 0 { 1e-101 } else { (-0.4 * i as f64).exp() }).collect();
+        let start: Vec<f64> = (0..len).map(|i| 1e-3 * i as f64).collect();
+        for flush in [false, true] {
+            let mut expected = start.clone();
+            weighted_product(&mut expected, &weights, &base, weight, true, flush);
+            let (mut fast, mut portable) = (start.clone(), start.clone());
+            uniform_weighted_sum(&mut fast, &base, weight * weight, flush);
+            uniform_weighted_sum_portable(&mut portable, &base, weight * weight, flush);
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&fast), bits(&expected), "flush {flush}");
+            assert_eq!(bits(&portable), bits(&expected), "flush {flush}");
+        }
+    }
+
     #[test]
     fn the_fused_two_component_assembly_equals_the_two_passes_bit_for_bit() {
         let len = 45;
@@ -795,8 +997,8 @@ mod tests {
         weighted_product(&mut two_passes, &w0, &k0, 0.7, false, false);
         weighted_product(&mut two_passes, &w1, &k1, 0.9, true, true);
         let (mut fused, mut portable) = (vec![0.0; len], vec![0.0; len]);
-        weighted_pair(&mut fused, [&w0, &w1], [&k0, &k1], [0.7, 0.9]);
-        weighted_pair_portable(&mut portable, [&w0, &w1], [&k0, &k1], [0.7, 0.9]);
+        weighted_pair(&mut fused, [&w0, &w1], [&k0, &k1], [0.7, 0.9], true);
+        weighted_pair_portable(&mut portable, [&w0, &w1], [&k0, &k1], [0.7, 0.9], true);
         let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&fused), bits(&two_passes));
         assert_eq!(bits(&portable), bits(&two_passes));
