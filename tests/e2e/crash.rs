@@ -55,6 +55,28 @@ async fn sigterm_finishes_cleanly_with_exit_code_zero() {
     assert_eq!(all_trials(&mut client, "term", &[pb::TrialState::Completed]).await.len(), 1);
 }
 
+/// sled lets one process own a data directory: a second server on it waits for the lock (a
+/// restarted server's predecessor may still be releasing it), then exits naming the directory.
+#[tokio::test]
+async fn a_second_server_on_a_held_data_directory_exits_saying_so() {
+    if on_postgres() {
+        return; // PostgreSQL replicas share one database by design (tests/e2e/replicas.rs).
+    }
+    let dir = tempfile::tempdir().expect("tempdir");
+    let _holder = ServerProcess::start_in(dir.path(), &[]);
+    let second = std::process::Command::new(bin("robopt-server"))
+        .args(["--listen", "127.0.0.1:0"])
+        .args(store_flags(dir.path()))
+        .env("RUST_LOG", "warn")
+        .output()
+        .expect("run a second robopt-server");
+    assert!(!second.status.success(), "the second server exited with {:?}", second.status);
+    let stderr = String::from_utf8_lossy(&second.stderr);
+    assert!(stderr.contains("is in use by another process"), "{stderr}");
+    assert!(stderr.contains(&dir.path().display().to_string()), "{stderr}");
+    assert!(!String::from_utf8_lossy(&second.stdout).contains("listening on"));
+}
+
 /// A free loopback port (bound, read, released), so a restarted server can take the same
 /// address its workers keep calling.
 fn free_port() -> u16 {
