@@ -114,17 +114,23 @@ async fn sixteen_workers_lose_no_evaluation_when_the_server_is_killed_mid_study(
         .spawn()
         .expect("spawn robopt-worker");
 
-    // Kill -9 once the study is well under way, with reports in flight.
+    // Kill -9 once the study is under way, with reports in flight. Early (a tenth of the
+    // budget): a test process starved of CPU between this poll and the kill must not let
+    // the workers finish the whole budget first (seen once on a loaded 2-core machine).
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
     loop {
         let study =
             client.get_study(pb::GetStudyRequest { name: "k9".into() }).await.expect("get").into_inner();
-        if study.completed_count >= BUDGET / 3 {
+        if study.completed_count >= BUDGET / 10 {
             break;
         }
         assert!(std::time::Instant::now() < deadline, "the study never got going");
         tokio::time::sleep(std::time::Duration::from_millis(20)).await;
     }
+    assert!(
+        worker.try_wait().expect("poll the worker").is_none(),
+        "the workers finished the budget before the kill: nothing would be tested"
+    );
     server.kill().expect("kill -9");
     server.wait().expect("reap");
     // Workers see the address refuse connections for a while, then the same store back.
