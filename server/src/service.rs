@@ -19,10 +19,11 @@
 //!   every pending point; SYNCHRONOUS studies stay bit-reproducible).
 //! - A call that waited for the lock re-reads the study and checks its id: a study deleted
 //!   and re-created under the same name while the call waited is a different study.
-//! - The lock covers one process. Every commit is also a compare-and-set on the study's
-//!   revision, so a writer the lock does not see (another replica on the same PostgreSQL
-//!   database, a deletion) makes it fail with nothing written; the mutating RPCs then run
-//!   again on the new state ([`retry_conflicts`]) before a conflict reaches the client.
+//! - The lock covers one process; on a shared database the store's study lock
+//!   ([`Store::lock_study`]), taken after it, makes replicas take turns. Every commit is
+//!   also a compare-and-set on the study's revision, so a writer neither lock saw (a lock
+//!   lost with its connection) makes it fail with nothing written; the mutating RPCs then
+//!   run again on the new state ([`retry_conflicts`]) before a conflict reaches the client.
 //!
 //! # Leases
 //! A PENDING trial whose lease has passed is STALE. Reads apply expiry on the fly; writes of
@@ -87,6 +88,23 @@ struct StudyState {
     mutation: tokio::sync::Mutex<()>,
     /// Salts the streams of proposals made outside the lock, so concurrent ones differ.
     proposals: AtomicU64,
+}
+
+/// A study's writes held for one call: the process's lock, then the store's lock across
+/// replicas (where the store has one). Taking them in this order means at most one call
+/// per study and process waits on the database.
+struct MutationGuard<'a> {
+    _local: tokio::sync::MutexGuard<'a, ()>,
+    shared: Option<crate::store::StudyWriteLock>,
+}
+
+impl MutationGuard<'_> {
+    /// Lets the next writer in, on this replica and the others.
+    async fn release(mut self) {
+        if let Some(shared) = self.shared.take() {
+            shared.release().await;
+        }
+    }
 }
 
 /// The Optimizer service.
@@ -203,6 +221,18 @@ impl OptimizerService {
         studies.entry(study_id).or_default().clone()
     }
 
+    /// Holds study `study_id`'s writes (see [`MutationGuard`]) until the guard is released
+    /// or dropped.
+    async fn lock_mutation<'a>(
+        &self,
+        state: &'a StudyState,
+        study_id: u64,
+    ) -> Result<MutationGuard<'a>, ServiceError> {
+        let local = state.mutation.lock().await;
+        let shared = self.store.lock_study(study_id).await?;
+        Ok(MutationGuard { _local: local, shared })
+    }
+
     async fn load(&self, name: &str) -> Result<StudyRecord, ServiceError> {
         self.store.study(name).await?.ok_or_else(|| ServiceError::StudyNotFound(name.to_string()))
     }
@@ -266,10 +296,10 @@ impl OptimizerService {
         &self,
         record: &StudyRecord,
         trials: &[pb::Trial],
-        guard: tokio::sync::MutexGuard<'_, ()>,
+        guard: MutationGuard<'_>,
     ) -> Result<(), ServiceError> {
         self.store.commit(record, trials).await?;
-        drop(guard);
+        guard.release().await;
         self.store.flush().await?;
         Ok(())
     }
@@ -342,7 +372,7 @@ impl OptimizerService {
     async fn delete_study(&self, name: &str) -> Result<pb::DeleteStudyResponse, ServiceError> {
         let record = self.load(name).await?;
         let state = self.state(record.id);
-        let _guard = state.mutation.lock().await;
+        let _guard = self.lock_mutation(&state, record.id).await?;
         let record = self.reload(name, record.id).await?;
         let deleted_trials = self.store.delete_study(&record).await?;
         self.store.flush().await?;
@@ -386,7 +416,7 @@ impl OptimizerService {
             None => None,
         };
 
-        let guard = state.mutation.lock().await;
+        let guard = self.lock_mutation(&state, record.id).await?;
         let mut record = self.reload(&request.study, record.id).await?;
         // Only PENDING trials can expire, be leased again or repel a proposal: the pending
         // index holds them, so this reads a handful of trials, not the whole study.
@@ -528,7 +558,7 @@ impl OptimizerService {
     async fn heartbeat(&self, request: pb::HeartbeatRequest) -> Result<pb::Trial, ServiceError> {
         let record = self.load(&request.study).await?;
         let state = self.state(record.id);
-        let guard = state.mutation.lock().await;
+        let guard = self.lock_mutation(&state, record.id).await?;
         let record = self.reload(&request.study, record.id).await?;
         let trial = self.store.trial(record.id, request.trial_id).await?.ok_or_else(|| {
             ServiceError::TrialNotFound { study: record.name.clone(), trial_id: request.trial_id }
@@ -570,7 +600,7 @@ impl OptimizerService {
         let space = EngineParts::of(&record)?.space;
         check_executed(&space, &request.executed_parameters, "executed_parameters")?;
         let state = self.state(record.id);
-        let guard = state.mutation.lock().await;
+        let guard = self.lock_mutation(&state, record.id).await?;
         let mut record = self.reload(&request.study, record.id).await?;
         let trial = self.store.trial(record.id, request.trial_id).await?.ok_or_else(|| {
             ServiceError::TrialNotFound { study: record.name.clone(), trial_id: request.trial_id }
@@ -592,7 +622,7 @@ impl OptimizerService {
                 Ok(trial)
             }
             Ok(ReportEffect::Retry(trial)) => {
-                drop(guard);
+                guard.release().await;
                 // The first call's write may still be on its way to disk: this reply, too,
                 // promises durability.
                 self.store.flush().await?;
@@ -626,7 +656,7 @@ impl OptimizerService {
             points.push(point);
         }
         let state = self.state(record.id);
-        let guard = state.mutation.lock().await;
+        let guard = self.lock_mutation(&state, record.id).await?;
         let mut record = self.reload(&request.study, record.id).await?;
         if record.trial_count() + request.trials.len() as u64 > self.limits.max_trials_per_study {
             return Err(ServiceError::ResourceExhausted(format!(

@@ -15,12 +15,15 @@
 //!   only thing that makes a read-modify-write of a study safe when the service's per-study
 //!   lock is not the only writer (another process, a deletion);
 //! - trial ids are dense per study because only a commit that read the latest revision can
-//!   hand out `next_trial_id`.
+//!   hand out `next_trial_id`;
+//! - [`Store::lock_study`] serializes one study's mutations across processes where several
+//!   share the backend, in arrival order, so the compare-and-set rarely fails and no writer
+//!   starves (sled has one process, whose per-study lock already does this).
 
 mod pg_store;
 mod sled_store;
 
-pub use pg_store::PgStore;
+pub use pg_store::{PgStore, StudyWriteLock};
 pub use sled_store::SledStore;
 
 use robopt_proto::v1 as pb;
@@ -245,6 +248,15 @@ impl Store {
         match self {
             Self::Sled(store) => store.insert_study(record),
             Self::Postgres(store) => store.insert_study(record).await,
+        }
+    }
+
+    /// Takes study `study_id`'s cross-process write lock: `None` where this process is the
+    /// only writer (sled). Hold it from the read to the commit of a mutation.
+    pub async fn lock_study(&self, study_id: u64) -> Result<Option<StudyWriteLock>, StoreError> {
+        match self {
+            Self::Sled(_) => Ok(None),
+            Self::Postgres(store) => store.lock_study(study_id).await.map(Some),
         }
     }
 

@@ -98,6 +98,8 @@ async fn two_replicas_with_sixteen_workers_between_them_give_each_trial_id_once(
     assert_eq!(all_trials(&mut other, "shared", &[]).await, trials, "both replicas read the same study");
     let logs: Vec<String> = logs.iter().map(|path| std::fs::read_to_string(path).expect("log")).collect();
     check_study(&trials, &logs);
+    let shares: Vec<usize> = logs.iter().map(|log| acknowledged_ids(log).len()).collect();
+    eprintln!("acknowledged reports per replica: {shares:?}");
     for (log, replica) in logs.iter().zip(["a", "b"]) {
         assert!(acknowledged_ids(log).len() >= 100, "replica {replica}'s workers did their share:\n{log}");
     }

@@ -14,6 +14,16 @@
 //! study and then re-checks the revision, so of two writers that read the same revision,
 //! exactly one commits; the other gets [`StoreError::Conflict`], writes nothing, and the
 //! service runs the call again on the new state.
+//!
+//! Why one replica cannot starve another: the compare-and-set alone is safe but not fair. A
+//! replica with calls queued commits them back to back, each reading the revision its last
+//! commit wrote, and a call from another replica that reads in between loses every race
+//! (measured, two replicas with eight workers each and instant evaluations: one got fewer
+//! than 100 of 400 trials on CI, its calls ABORTED after twelve conflicts; 145–262 of 408
+//! here, against 202–206 with the lock). So a mutation first takes [`PgStore::lock_study`], a session advisory
+//! lock per study that PostgreSQL grants in arrival order: replicas take turns, and the
+//! compare-and-set is left to catch only what the lock cannot (a lock lost with its
+//! connection).
 
 use super::{StoreError, StudyRecord, TrialRecord};
 use deadpool_postgres::{Manager, ManagerConfig, Pool, RecyclingMethod, Runtime};
@@ -32,6 +42,10 @@ pub const PG_SCHEMA_VERSION: u32 = MIGRATIONS.len() as u32;
 /// Key of the advisory lock that serializes migrations of replicas starting together.
 const MIGRATION_LOCK: i64 = 0x726f_626f_7074; // "robopt"
 
+/// Class (first key) of the per-study write locks, in the two-integer advisory key space,
+/// which is apart from [`MIGRATION_LOCK`]'s single-key one.
+const STUDY_LOCK_CLASS: i32 = 0x726f_626f; // "robo"
+
 /// How long a call waits for a pooled connection, or for a new one, before it fails.
 const CONNECT_TIMEOUT: Duration = Duration::from_secs(10);
 
@@ -39,6 +53,10 @@ const CONNECT_TIMEOUT: Duration = Duration::from_secs(10);
 #[derive(Clone)]
 pub struct PgStore {
     pool: Pool,
+    /// Connections that hold study write locks, apart from `pool`: a mutation holds one for
+    /// its whole length and queries through `pool` meanwhile, so locks can never take every
+    /// connection the queries need (a deadlock), only make the next locker wait.
+    lock_pool: Pool,
     failing: Arc<tokio::sync::watch::Sender<Option<String>>>,
 }
 
@@ -86,22 +104,34 @@ fn trial_rows(rows: &[tokio_postgres::Row]) -> Result<Vec<pb::Trial>, StoreError
 
 impl PgStore {
     /// Connects to the database at `url` (`postgres://user:password@host:port/db`, or
-    /// libpq's `key=value` form), with at most `connections` open at once, and brings its
-    /// schema up to date; a schema newer than this build's is refused.
+    /// libpq's `key=value` form), with at most `connections` open at once (two at least),
+    /// and brings its schema up to date; a schema newer than this build's is refused.
     pub async fn open(url: &str, connections: usize) -> Result<Self, StoreError> {
         let config: tokio_postgres::Config = url
             .parse()
             .map_err(|err| StoreError::Database(format!("--database is not a PostgreSQL URL: {err}")))?;
-        let manager =
-            Manager::from_config(config, NoTls, ManagerConfig { recycling_method: RecyclingMethod::Fast });
-        let pool = Pool::builder(manager)
-            .max_size(connections.max(1))
-            .runtime(Runtime::Tokio1)
-            .wait_timeout(Some(CONNECT_TIMEOUT))
-            .create_timeout(Some(CONNECT_TIMEOUT))
-            .build()
-            .map_err(|err| StoreError::Database(format!("database pool: {err}")))?;
-        let store = Self { pool, failing: Arc::new(tokio::sync::watch::channel(None).0) };
+        let pool = |size: usize| {
+            let manager = Manager::from_config(
+                config.clone(),
+                NoTls,
+                ManagerConfig { recycling_method: RecyclingMethod::Fast },
+            );
+            Pool::builder(manager)
+                .max_size(size.max(1))
+                .runtime(Runtime::Tokio1)
+                .wait_timeout(Some(CONNECT_TIMEOUT))
+                .create_timeout(Some(CONNECT_TIMEOUT))
+                .build()
+                .map_err(|err| StoreError::Database(format!("database pool: {err}")))
+        };
+        // A third of the connections hold locks (one per study being written at once), the
+        // rest query; at least one each.
+        let locks = (connections / 3).max(1);
+        let store = Self {
+            pool: pool(connections.saturating_sub(locks).max(1))?,
+            lock_pool: pool(locks)?,
+            failing: Arc::new(tokio::sync::watch::channel(None).0),
+        };
         store.migrate().await?;
         Ok(store)
     }
@@ -269,6 +299,23 @@ impl PgStore {
         }
         .await;
         self.track(result)
+    }
+
+    /// Waits for the write lock of study `study_id` across every replica on this database,
+    /// and holds it until the returned lock is released or dropped. Waiters are served in
+    /// arrival order; a replica that dies frees its locks with its connections.
+    pub async fn lock_study(&self, study_id: u64) -> Result<StudyWriteLock, StoreError> {
+        // Ids beyond 32 bits wrap: two studies sharing a key only take turns needlessly.
+        let key = study_id as i32;
+        let lock = StudyWriteLock { client: Some(self.lock_pool.get().await?), key };
+        // The guard owns the connection before the request goes out: a call cancelled while
+        // it waits here drops the guard, whose unlock queues behind the lock request, so the
+        // connection never goes back to the pool holding the lock.
+        if let Some(client) = &lock.client {
+            let stmt = client.prepare_cached("SELECT pg_advisory_lock($1, $2)").await?;
+            client.execute(&stmt, &[&STUDY_LOCK_CLASS, &key]).await?;
+        }
+        Ok(lock)
     }
 
     /// Writes a study record (as read, changed) and some of its trials in one transaction, if
@@ -449,5 +496,111 @@ impl PgStore {
                 Ok((unsigned(version), snapshot))
             })
             .collect()
+    }
+}
+
+/// A study's write lock held on a connection of its own ([`PgStore::lock_study`]).
+pub struct StudyWriteLock {
+    client: Option<deadpool_postgres::Object>,
+    key: i32,
+}
+
+impl StudyWriteLock {
+    /// Frees the lock now, so the next writer (on any replica) goes on at once.
+    pub async fn release(mut self) {
+        if let Some(client) = self.client.take() {
+            unlock(client, self.key).await;
+        }
+    }
+}
+
+impl Drop for StudyWriteLock {
+    /// A lock not released (an error or a cancelled call left the mutation early) is freed
+    /// by a task of its own; without a runtime, closing the connection frees it.
+    fn drop(&mut self) {
+        let Some(client) = self.client.take() else { return };
+        match tokio::runtime::Handle::try_current() {
+            Ok(runtime) => {
+                runtime.spawn(unlock(client, self.key));
+            }
+            Err(_) => drop(deadpool_postgres::Object::take(client)),
+        }
+    }
+}
+
+/// Frees a study lock; if that fails, closes the connection (which frees it too) rather
+/// than pool a connection that may still hold it.
+async fn unlock(client: deadpool_postgres::Object, key: i32) {
+    let freed = async {
+        let stmt = client.prepare_cached("SELECT pg_advisory_unlock($1, $2)").await?;
+        client.execute(&stmt, &[&STUDY_LOCK_CLASS, &key]).await
+    };
+    if let Err(err) = freed.await {
+        tracing::warn!(%err, "could not free a study lock; closing its connection instead");
+        drop(deadpool_postgres::Object::take(client));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::PgStore;
+    use std::time::Duration;
+
+    /// Two stores on one fresh database, as two replicas would have; `None` without a server.
+    async fn two_replicas(test: &str) -> Option<(PgStore, PgStore)> {
+        let admin = crate::testing::test_postgres(test)?;
+        let url = crate::testing::fresh_database(&admin).await.expect("create a test database");
+        // One lock connection each, so a lock left behind on a pooled connection would be
+        // met again by the next locker of the same store.
+        Some((PgStore::open(&url, 2).await.expect("open"), PgStore::open(&url, 2).await.expect("open")))
+    }
+
+    /// Whether `lock` is still waiting after a while (it cannot finish while another holds
+    /// the lock; a pass here proves the wait, never a speed).
+    async fn still_waiting<T>(lock: &tokio::task::JoinHandle<T>) -> bool {
+        tokio::time::sleep(Duration::from_millis(200)).await;
+        !lock.is_finished()
+    }
+
+    /// Fails instead of hanging when a lock that should be free is not.
+    async fn promptly<T>(what: &str, future: impl std::future::Future<Output = T>) -> T {
+        tokio::time::timeout(Duration::from_secs(20), future)
+            .await
+            .unwrap_or_else(|_| panic!("{what}: still waiting"))
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_study_lock_makes_the_other_replica_wait_for_that_study_only() {
+        let Some((a, b)) = two_replicas("study lock: waits").await else { return };
+        let held = a.lock_study(7).await.expect("lock");
+        promptly("another study's lock", async { b.lock_study(8).await.expect("lock").release().await })
+            .await;
+        let waiter = tokio::spawn({
+            let b = b.clone();
+            async move { b.lock_study(7).await.expect("lock").release().await }
+        });
+        assert!(still_waiting(&waiter).await, "replica b took study 7's lock while a held it");
+        held.release().await;
+        promptly("the lock after its release", waiter).await.expect("join");
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_lock_dropped_or_abandoned_while_waiting_is_freed() {
+        let Some((a, b)) = two_replicas("study lock: dropped").await else { return };
+        // Dropped without a release, as an error leaving a mutation early does.
+        drop(a.lock_study(1).await.expect("lock"));
+        promptly("a dropped lock", async { b.lock_study(1).await.expect("lock").release().await }).await;
+        // A call cancelled while it waits for the lock: its request was sent, and is granted
+        // once the holder lets go; the lock must not stay with the connection it used.
+        let held = a.lock_study(1).await.expect("lock");
+        let cancelled = tokio::time::timeout(Duration::from_millis(200), b.lock_study(1)).await;
+        assert!(cancelled.is_err(), "b got the lock a holds");
+        held.release().await;
+        promptly("b's next lock", async { b.lock_study(1).await.expect("lock").release().await }).await;
+        // a, on other connections, would wait forever for a lock b's connection kept.
+        promptly("a's lock after b's cancelled wait", async {
+            a.lock_study(1).await.expect("lock").release().await
+        })
+        .await;
     }
 }
