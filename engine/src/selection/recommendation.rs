@@ -37,6 +37,18 @@ pub const MODEL_OPTIMUM_STEP: f64 = 0.25;
 /// docs/performance.md), against 1.2–1.4× with 25·d.
 pub const MODEL_OPTIMUM_EVALUATIONS_PER_DIM: usize = 15;
 
+/// The most rule evaluations the search spends at any d: 15·d up to d = 16, so every
+/// problem of the quality suite (d ≤ 4) searches as before. Each evaluation scores 2d + 1
+/// sigma points and their joint covariance, so 15·d of them grow about as d⁴: at d = 60 the
+/// uncapped search cost 127 s of CPU per fit, the capped one 32 s, and on the bench's data
+/// neither found a point that beat the incumbent (docs/performance.md).
+pub const MODEL_OPTIMUM_MAX_EVALUATIONS: usize = 240;
+
+/// The search's budget of rule evaluations at dimension `dim`.
+pub fn model_optimum_budget(dim: usize) -> usize {
+    (MODEL_OPTIMUM_EVALUATIONS_PER_DIM * dim).min(MODEL_OPTIMUM_MAX_EVALUATIONS)
+}
+
 /// The recommendation's rule ĝ + κ·s, s = s_g, with the quadrature error e_q
 /// ([`quadrature_gap`]) and the support error e_s ([`support_gap`]) in quadrature when on.
 #[derive(Debug, Clone, Copy)]
@@ -159,11 +171,12 @@ pub fn robust_model_optimum(
         &start_u,
         -start_score,
         MODEL_OPTIMUM_STEP,
-        MODEL_OPTIMUM_EVALUATIONS_PER_DIM * dim,
+        model_optimum_budget(dim),
     );
     if let Some(error) = target.error {
         return Err(error);
     }
+
     let point: Vec<f64> = polished.point.iter().enumerate().map(|(i, u)| box_.point_at(i, *u)).collect();
     let (mut value, mut std_dev) = ([0.0], [0.0]);
     rule.terms(posterior, &point, &mut value, &mut std_dev, &mut AcquisitionWorkspace::default())?;
@@ -317,6 +330,13 @@ mod tests {
         assert_eq!(without, None, "κ = 0 must not search");
         let noiseless = search(&posterior, 1.0, &[0.0, 0.0], &start).expect("searched");
         assert_eq!(noiseless, None, "no input noise, no ball to search");
+    }
+
+    #[test]
+    fn the_budget_is_fifteen_per_dimension_up_to_its_cap() {
+        assert_eq!(model_optimum_budget(4), 60, "the quality suite's problems search as before");
+        assert_eq!(model_optimum_budget(16), MODEL_OPTIMUM_MAX_EVALUATIONS);
+        assert_eq!(model_optimum_budget(60), MODEL_OPTIMUM_MAX_EVALUATIONS, "capped at high d");
     }
 
     #[test]
