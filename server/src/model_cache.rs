@@ -13,6 +13,11 @@
 //!   Concurrent callers share one conditioning per data version.
 //! - **SYNCHRONOUS studies**: a Suggest waits for a fit on the data version it saw, as the
 //!   paper ran it, so a seed and a history give the same trials.
+//! - **The answer after the fit.** Each fit's recommendation is computed and appended to
+//!   the study's history after the fit is in the cache and its waiters have it: a
+//!   SYNCHRONOUS Suggest waits for the fit, not for the answer search (0.7–0.9× a refit at
+//!   n = 100, d = 4). The loop holds the study's single flight until the answer is
+//!   recorded, so answers never pile up behind fits.
 //! - **Memory.** Models are evicted least recently used when their total size passes a
 //!   budget. The warm start (the hyperparameter samples, a few hundred bytes) stays, so a
 //!   study that comes back refits from where its chain was.
@@ -30,6 +35,13 @@ use std::collections::HashMap;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use tokio::sync::{Notify, Semaphore};
+
+/// A fit that landed, with the study as it read it (for the answer's history entry).
+struct LandedFit {
+    fitted: CachedModel,
+    record: StudyRecord,
+    parts: EngineParts,
+}
 
 /// A model and the data it stands for.
 #[derive(Clone)]
@@ -157,6 +169,8 @@ pub struct CacheStats {
     pub conditionings: AtomicU64,
     /// Models evicted to stay within the memory budget.
     pub evictions: AtomicU64,
+    /// Fits whose answer was computed and appended to the study's history.
+    pub answers_recorded: AtomicU64,
 }
 
 #[derive(Default)]
@@ -229,6 +243,9 @@ pub struct ModelCache {
     budget_bytes: usize,
     clock: AtomicU64,
     stats: CacheStats,
+    /// Tests hold answers here (no permits) to see who waits for them.
+    #[cfg(test)]
+    answer_gate: Mutex<Option<Arc<Semaphore>>>,
 }
 
 impl ModelCache {
@@ -242,6 +259,8 @@ impl ModelCache {
             budget_bytes,
             clock: AtomicU64::new(0),
             stats: CacheStats::default(),
+            #[cfg(test)]
+            answer_gate: Mutex::default(),
         })
     }
 
@@ -249,6 +268,12 @@ impl ModelCache {
     #[cfg(test)]
     pub fn stats(&self) -> &CacheStats {
         &self.stats
+    }
+
+    /// Makes every fit's answer wait for a permit of `gate` before it is computed.
+    #[cfg(test)]
+    pub fn hold_answers(&self, gate: Arc<Semaphore>) {
+        *self.answer_gate.lock().unwrap_or_else(|p| p.into_inner()) = Some(gate);
     }
 
     fn slots(&self) -> MutexGuard<'_, HashMap<u64, Arc<Slot>>> {
@@ -388,23 +413,25 @@ impl ModelCache {
     /// Detached from any request (see the module docs).
     async fn fit_loop(self: Arc<Self>, slot: Arc<Slot>, study_id: u64, name: String) {
         loop {
-            let outcome = self.fit_once(&slot, study_id, &name).await;
+            match self.fit_once(&slot, study_id, &name).await {
+                Ok(Some(landed)) => {
+                    self.stats.fits_completed.fetch_add(1, Ordering::Relaxed);
+                    slot.lock().install(landed.fitted.clone(), true);
+                    // Its waiters (a SYNCHRONOUS Suggest) go on now; the answer follows.
+                    slot.changed.notify_waiters();
+                    self.record_answer(landed).await;
+                }
+                Ok(None) => {}
+                Err((version, err)) => {
+                    tracing::warn!(study = %name, data_version = version, error = %err, "refit failed");
+                    slot.lock().failure = Some((version, err.to_string()));
+                }
+            }
             // Read before the slot lock (a store read may wait on I/O); a caller that
             // committed newer data since has raised `wanted` by then, or will find this loop
             // stopped and start its own.
             let current = self.store.study(&name).await.ok().flatten().filter(|r| r.id == study_id);
             let mut state = slot.lock();
-            match outcome {
-                Ok(Some(fitted)) => {
-                    self.stats.fits_completed.fetch_add(1, Ordering::Relaxed);
-                    state.install(fitted, true);
-                }
-                Ok(None) => {}
-                Err((version, err)) => {
-                    tracing::warn!(study = %name, data_version = version, error = %err, "refit failed");
-                    state.failure = Some((version, err.to_string()));
-                }
-            }
             // Decided under the slot lock, so a caller that saw newer data either finds
             // this loop still running or starts its own.
             let behind = match (&current, &state.fitted, &state.failure) {
@@ -428,13 +455,37 @@ impl ModelCache {
         }
     }
 
+    /// Appends a fit's answer to the study's history (a few store reads and a write; the
+    /// incumbent is the fit's own, already computed or cached), kept whether or not anyone
+    /// asks. The answer is computed once per model and kept, on the CPU pool, not the
+    /// reactor (a SYNCHRONOUS fit has not prepared it).
+    async fn record_answer(&self, landed: LandedFit) {
+        #[cfg(test)]
+        let gate = self.answer_gate.lock().unwrap_or_else(|p| p.into_inner()).clone();
+        #[cfg(test)]
+        if let Some(gate) = gate {
+            let _permit = gate.acquire().await;
+        }
+        let LandedFit { fitted, record, parts } = landed;
+        let model = fitted.model.clone();
+        match self.cpu.run(move || model.recommend().map(drop)).await {
+            Ok(_) => {
+                crate::recommendation::record_fit(&self.store, &record, &parts, &fitted).await;
+                self.stats.answers_recorded.fetch_add(1, Ordering::Relaxed);
+            }
+            Err(error) => {
+                tracing::warn!(study = %record.name, %error, "the fit's recommendation was not recorded")
+            }
+        }
+    }
+
     /// One fit on the study's current data. `Ok(None)`: the study is gone.
     async fn fit_once(
         &self,
         slot: &Slot,
         study_id: u64,
         name: &str,
-    ) -> Result<Option<CachedModel>, (u64, ServiceError)> {
+    ) -> Result<Option<LandedFit>, (u64, ServiceError)> {
         let record = match self.store.study(name).await {
             Ok(Some(record)) if record.id == study_id => record,
             Ok(_) => return Ok(None),
@@ -475,16 +526,7 @@ impl ModelCache {
             .map_err(fail)?
             .map_err(|err| fail(err.into()))?;
         let fitted = CachedModel { data_version: version, model, trial_ids, fit_generation: 0 };
-        // The history of answers, one per fit, kept whether or not anyone asks (a few store
-        // reads and a write; the incumbent is the fit's own, already computed or cached).
-        // The incumbent is computed once per model and kept: on the CPU pool, not the reactor
-        // (a SYNCHRONOUS fit has not prepared it).
-        let model = fitted.model.clone();
-        match self.cpu.run(move || model.recommend().map(drop)).await {
-            Ok(_) => crate::recommendation::record_fit(&self.store, &record, &parts, &fitted).await,
-            Err(error) => tracing::warn!(study = %name, %error, "the fit's recommendation was not recorded"),
-        }
-        Ok(Some(fitted))
+        Ok(Some(LandedFit { fitted, record, parts }))
     }
 
     /// Evicts least recently used models (never `keep`'s) until the cache fits its budget.

@@ -136,6 +136,43 @@ async fn a_background_suggest_on_new_data_is_conditioned_and_a_synchronous_one_w
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_synchronous_suggest_waits_for_its_fit_but_not_for_the_fits_answer() {
+    let (_dir, service) = service();
+    let gate = std::sync::Arc::new(tokio::sync::Semaphore::new(0));
+    service.hold_answers(gate.clone());
+    let name = "answer-after-the-fit";
+    seeded_study(&service, name, 40, pb::RefitMode::Synchronous).await;
+    let stats = service.cache_stats();
+    // Were the answer on the Suggest's path, this would wait for the gate forever.
+    tokio::time::timeout(Duration::from_secs(120), suggest(&service, name, "w/0"))
+        .await
+        .expect("the Suggest waited for the fit's answer")
+        .expect("suggest");
+    assert_eq!(stats.fits_completed.load(Ordering::Relaxed), 1, "the Suggest waited for its fit");
+    assert_eq!(stats.answers_recorded.load(Ordering::Relaxed), 0, "the answer is held");
+    // GetRecommendation needs no gate: it computes the answer itself, off the reactor.
+    let asked = service
+        .get_recommendation(Request::new(pb::GetRecommendationRequest { study: name.into() }))
+        .await
+        .expect("recommendation while the fit's answer is held")
+        .into_inner();
+    gate.add_permits(1);
+    eventually("the fit's answer in the history", || stats.answers_recorded.load(Ordering::Relaxed) == 1)
+        .await;
+    let history = service
+        .list_recommendations(Request::new(pb::ListRecommendationsRequest {
+            study: name.into(),
+            ..Default::default()
+        }))
+        .await
+        .expect("history")
+        .into_inner();
+    assert_eq!(history.snapshots.len(), 1, "one entry for the one fit");
+    assert_eq!(history.snapshots[0].recommendation.as_ref(), Some(&asked), "the same answer, computed once");
+    assert_eq!(stats.fits_started.load(Ordering::Relaxed), 1);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn models_beyond_the_memory_budget_are_evicted_and_refit_when_used_again() {
     let dir = tempfile::tempdir().expect("tempdir");
     let store = Store::open(dir.path()).expect("store");

@@ -216,6 +216,12 @@ impl OptimizerService {
         self.models.stats()
     }
 
+    /// Holds every fit's answer until `gate` gives a permit (see the model cache's tests).
+    #[cfg(test)]
+    pub fn hold_answers(&self, gate: Arc<tokio::sync::Semaphore>) {
+        self.models.hold_answers(gate);
+    }
+
     fn state(&self, study_id: u64) -> Arc<StudyState> {
         let mut studies = self.studies.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
         studies.entry(study_id).or_default().clone()
@@ -746,6 +752,11 @@ impl OptimizerService {
         }
         let parts = EngineParts::of(&record)?;
         let cached = self.models.fitted_model(&record, &parts).await?;
+        // The answer search is CPU work (seconds at high d): on the CPU pool, never on the
+        // reactor. A model computes it once and keeps it, so this is free when the fit's
+        // history entry (or another caller) got there first.
+        let model = cached.model.clone();
+        self.cpu.run(move || model.recommend().map(drop)).await?;
         crate::recommendation::answer(&self.store, &record, &parts, &cached).await
     }
 
