@@ -26,7 +26,8 @@ pub struct ServerFlags {
     /// schema is created or migrated on start. See docs/deployment.md.
     #[arg(long, env = "ROBOPT_DATABASE")]
     pub database: Option<String>,
-    /// Most connections to --database this server opens at once.
+    /// Most connections to --database this server opens at once (at least 2): a third of them
+    /// hold study write locks, one per study being written, the rest run queries.
     #[arg(long, env = "ROBOPT_DATABASE_CONNECTIONS", default_value_t = 16)]
     pub database_connections: usize,
     /// File holding the bearer token clients must send; no auth if omitted.
