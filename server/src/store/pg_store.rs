@@ -23,7 +23,7 @@
 //! here, against 202–206 with the lock). So a mutation first takes [`PgStore::lock_study`], a session advisory
 //! lock per study that PostgreSQL grants in arrival order: replicas take turns, and the
 //! compare-and-set is left to catch only what the lock cannot (a lock lost with its
-//! connection).
+//! connection, or passed over after [`STUDY_LOCK_WAIT`] because its holder hangs).
 
 use super::{StoreError, StudyRecord, TrialRecord};
 use deadpool_postgres::{Manager, ManagerConfig, Pool, RecyclingMethod, Runtime};
@@ -45,6 +45,13 @@ const MIGRATION_LOCK: i64 = 0x726f_626f_7074; // "robopt"
 /// Class (first key) of the per-study write locks, in the two-integer advisory key space,
 /// which is apart from [`MIGRATION_LOCK`]'s single-key one.
 const STUDY_LOCK_CLASS: i32 = 0x726f_626f; // "robo"
+
+/// How long a mutation waits for its study's lock before it goes on without it, guarded by
+/// the compare-and-set alone: the lock is for fairness, not correctness, so a holder that
+/// hangs (a frozen replica whose connection stays open) slows the others' writes to the
+/// study, never stops them. Holders normally keep it for milliseconds; a proposal made
+/// under the lock (a SYNCHRONOUS study's) for up to seconds at high d.
+const STUDY_LOCK_WAIT: Duration = Duration::from_secs(5);
 
 /// How long a call waits for a pooled connection, or for a new one, before it fails.
 const CONNECT_TIMEOUT: Duration = Duration::from_secs(10);
@@ -110,9 +117,9 @@ impl PgStore {
         let config: tokio_postgres::Config = url
             .parse()
             .map_err(|err| StoreError::Database(format!("--database is not a PostgreSQL URL: {err}")))?;
-        let pool = |size: usize| {
+        let pool = |size: usize, config: tokio_postgres::Config| {
             let manager = Manager::from_config(
-                config.clone(),
+                config,
                 NoTls,
                 ManagerConfig { recycling_method: RecyclingMethod::Fast },
             );
@@ -127,9 +134,16 @@ impl PgStore {
         // A third of the connections hold locks (one per study being written at once), the
         // rest query; at least one each.
         let locks = (connections / 3).max(1);
+        let mut lock_config = config.clone();
+        let options = format!(
+            "{} -c lock_timeout={}",
+            config.get_options().unwrap_or_default(),
+            STUDY_LOCK_WAIT.as_millis()
+        );
+        lock_config.options(options.trim_start());
         let store = Self {
-            pool: pool(connections.saturating_sub(locks).max(1))?,
-            lock_pool: pool(locks)?,
+            pool: pool(connections.saturating_sub(locks).max(1), config)?,
+            lock_pool: pool(locks, lock_config)?,
             failing: Arc::new(tokio::sync::watch::channel(None).0),
         };
         store.migrate().await?;
@@ -303,19 +317,40 @@ impl PgStore {
 
     /// Waits for the write lock of study `study_id` across every replica on this database,
     /// and holds it until the returned lock is released or dropped. Waiters are served in
-    /// arrival order; a replica that dies frees its locks with its connections.
+    /// arrival order; a replica that dies frees its locks with its connections. After
+    /// [`STUDY_LOCK_WAIT`] the answer is a lock that holds nothing (a warning is logged).
     pub async fn lock_study(&self, study_id: u64) -> Result<StudyWriteLock, StoreError> {
         // Ids beyond 32 bits wrap: two studies sharing a key only take turns needlessly.
         let key = study_id as i32;
-        let lock = StudyWriteLock { client: Some(self.lock_pool.get().await?), key };
         // The guard owns the connection before the request goes out: a call cancelled while
         // it waits here drops the guard, whose unlock queues behind the lock request, so the
         // connection never goes back to the pool holding the lock.
-        if let Some(client) = &lock.client {
-            let stmt = client.prepare_cached("SELECT pg_advisory_lock($1, $2)").await?;
-            client.execute(&stmt, &[&STUDY_LOCK_CLASS, &key]).await?;
+        let mut lock = StudyWriteLock { client: Some(self.lock_pool.get().await?), key };
+        let granted = match &lock.client {
+            Some(client) => {
+                async {
+                    let stmt = client.prepare_cached("SELECT pg_advisory_lock($1, $2)").await?;
+                    client.execute(&stmt, &[&STUDY_LOCK_CLASS, &key]).await
+                }
+                .await
+            }
+            None => Ok(0),
+        };
+        match granted {
+            Ok(_) => Ok(lock),
+            Err(err) if err.code() == Some(&SqlState::LOCK_NOT_AVAILABLE) => {
+                tracing::warn!(
+                    study_id,
+                    wait_s = STUDY_LOCK_WAIT.as_secs_f64(),
+                    "another replica has held this study's write lock too long; writing without \
+                     it (the compare-and-set still guards the write)"
+                );
+                // The wait was cancelled and nothing is held: the connection goes back as is.
+                lock.client = None;
+                Ok(lock)
+            }
+            Err(err) => Err(err.into()),
         }
-        Ok(lock)
     }
 
     /// Writes a study record (as read, changed) and some of its trials in one transaction, if
@@ -506,6 +541,11 @@ pub struct StudyWriteLock {
 }
 
 impl StudyWriteLock {
+    /// Whether the lock is held (false after a wait past [`STUDY_LOCK_WAIT`]).
+    pub fn is_held(&self) -> bool {
+        self.client.is_some()
+    }
+
     /// Frees the lock now, so the next writer (on any replica) goes on at once.
     pub async fn release(mut self) {
         if let Some(client) = self.client.take() {
@@ -582,6 +622,20 @@ mod tests {
         assert!(still_waiting(&waiter).await, "replica b took study 7's lock while a held it");
         held.release().await;
         promptly("the lock after its release", waiter).await.expect("join");
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_lock_held_too_long_is_passed_over_and_stays_with_its_holder() {
+        let Some((a, b)) = two_replicas("study lock: held too long").await else { return };
+        let held = a.lock_study(3).await.expect("lock");
+        let passed_over = promptly("the wait's end", b.lock_study(3)).await.expect("not an error");
+        assert!(!passed_over.is_held(), "b went on without the lock a holds");
+        assert!(held.is_held());
+        passed_over.release().await;
+        held.release().await;
+        let next = promptly("the lock once freed", b.lock_study(3)).await.expect("lock");
+        assert!(next.is_held(), "a lock free again is taken, not passed over");
+        next.release().await;
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
