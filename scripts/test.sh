@@ -54,5 +54,7 @@ cargo test -p robopt-cli --release --locked
 cargo build --workspace --release --bins --all-features --locked
 cargo test --workspace --release --all-features --locked
 echo "== the end-to-end suite again, every server on PostgreSQL (the replica tests ran above)"
-ROBOPT_E2E_BACKEND=postgres cargo test -p robopt-tests --release --all-features --locked --test e2e -- --skip replicas::
+# --workspace, not -p robopt-tests: the same feature set as the run above, so the suite's
+# binary is reused instead of rebuilding 21 crates with the package's own features.
+ROBOPT_E2E_BACKEND=postgres cargo test --workspace --release --all-features --locked --test e2e -- --skip replicas::
 python3 -m pytest evaluators/mujoco client/python -q
