@@ -176,7 +176,6 @@ pub fn robust_model_optimum(
     if let Some(error) = target.error {
         return Err(error);
     }
-
     let point: Vec<f64> = polished.point.iter().enumerate().map(|(i, u)| box_.point_at(i, *u)).collect();
     let (mut value, mut std_dev) = ([0.0], [0.0]);
     rule.terms(posterior, &point, &mut value, &mut std_dev, &mut AcquisitionWorkspace::default())?;

@@ -327,14 +327,8 @@ impl PgStore {
         // connection never goes back to the pool holding the lock.
         let mut lock = StudyWriteLock { client: Some(self.lock_pool.get().await?), key };
         let granted = match &lock.client {
-            Some(client) => {
-                async {
-                    let stmt = client.prepare_cached("SELECT pg_advisory_lock($1, $2)").await?;
-                    client.execute(&stmt, &[&STUDY_LOCK_CLASS, &key]).await
-                }
-                .await
-            }
-            None => Ok(0),
+            Some(client) => advisory(client, "SELECT pg_advisory_lock($1, $2)", key).await,
+            None => Ok(()),
         };
         match granted {
             Ok(_) => Ok(lock),
@@ -568,14 +562,20 @@ impl Drop for StudyWriteLock {
     }
 }
 
+/// Runs a study-lock statement (`sql` takes the class and the key) on `client`.
+async fn advisory(
+    client: &deadpool_postgres::Object,
+    sql: &str,
+    key: i32,
+) -> Result<(), tokio_postgres::Error> {
+    let stmt = client.prepare_cached(sql).await?;
+    client.execute(&stmt, &[&STUDY_LOCK_CLASS, &key]).await.map(drop)
+}
+
 /// Frees a study lock; if that fails, closes the connection (which frees it too) rather
 /// than pool a connection that may still hold it.
 async fn unlock(client: deadpool_postgres::Object, key: i32) {
-    let freed = async {
-        let stmt = client.prepare_cached("SELECT pg_advisory_unlock($1, $2)").await?;
-        client.execute(&stmt, &[&STUDY_LOCK_CLASS, &key]).await
-    };
-    if let Err(err) = freed.await {
+    if let Err(err) = advisory(&client, "SELECT pg_advisory_unlock($1, $2)", key).await {
         tracing::warn!(%err, "could not free a study lock; closing its connection instead");
         drop(deadpool_postgres::Object::take(client));
     }
