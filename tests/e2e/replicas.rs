@@ -46,8 +46,11 @@ async fn wait_for(mut worker: Child) {
 
 /// What both tests check at the end: the study's trial ids are 1..=n, each once; every
 /// report a worker saw acknowledged is a COMPLETED trial, and nothing else is; the budget
-/// was reached, overshot at most by the other process's loops (each worker process stops at
-/// the budget counting only its own trials in flight).
+/// was reached, overshot at most by both processes' loops: each worker process stops at the
+/// budget counting the study's COMPLETED trials as it last read them (missing the other's
+/// newest reports) plus only its own trials in flight, so each can take up to its 8 loops'
+/// worth past it (409 seen, 2 runs in 22, once the study lock let both processes reach the
+/// end together; the old bound of one process's 8 was too tight).
 fn check_study(trials: &[pb::Trial], logs: &[String]) {
     let ids: Vec<u64> = trials.iter().map(|t| t.id).collect();
     assert_eq!(ids, (1..=ids.len() as u64).collect::<Vec<_>>(), "trial ids are dense, each once");
@@ -60,7 +63,7 @@ fn check_study(trials: &[pb::Trial], logs: &[String]) {
         trials.iter().filter(|t| t.state == pb::TrialState::Completed as i32).map(|t| t.id).collect();
     assert_eq!(completed, acknowledged, "every acknowledged report is kept, and only those");
     assert!(
-        (BUDGET..=BUDGET + 8).contains(&(completed.len() as u64)),
+        (BUDGET..=BUDGET + 16).contains(&(completed.len() as u64)),
         "{} completed for a budget of {BUDGET}",
         completed.len()
     );
