@@ -139,6 +139,12 @@ pub fn state_name(state: i32) -> String {
     enum_name(state, pb::TrialState::as_str_name)
 }
 
+/// Where the study's model placed a trial: `executed`, `intended`, or empty (not COMPLETED,
+/// or no model).
+pub fn model_input_name(trial: &pb::Trial) -> String {
+    pb::ModelInput::label_of(trial.model_input).to_string()
+}
+
 /// Parameter columns in the study's order, then any other names found in `maps`, sorted
 /// (a trial added by an older spec, or when the study could not be fetched).
 pub fn parameter_order<'a>(
@@ -244,16 +250,21 @@ pub fn study_details(study: &pb::Study) -> String {
 
 /// `trials`, `suggest`, `report`: one row per trial with a column per parameter (in
 /// `order`). The lease column appears when a trial is PENDING, the failure column when one
-/// FAILED, so a plain listing of finished trials stays narrow.
+/// FAILED, and where the model placed each trial (MODELLED_AT) when one reported executed
+/// parameters, so a plain listing of finished trials stays narrow.
 pub fn trials_table(trials: &[pb::Trial], order: &[String]) -> String {
     let any_pending = trials.iter().any(|t| t.state == pb::TrialState::Pending as i32);
     let any_failed = trials.iter().any(|t| !t.failure_reason.is_empty());
+    let any_executed = trials.iter().any(|t| !t.executed_parameters.is_empty());
     let mut columns =
         vec![("ID".to_string(), true), ("STATE".to_string(), false), ("VALUE".to_string(), true)];
     columns.extend(order.iter().map(|name| (name.clone(), true)));
     columns.push(("WORKER".to_string(), false));
     if any_pending {
         columns.push(("LEASE_EXPIRES".to_string(), false));
+    }
+    if any_executed {
+        columns.push(("MODELLED_AT".to_string(), false));
     }
     if any_failed {
         columns.push(("FAILURE".to_string(), false));
@@ -277,6 +288,9 @@ pub fn trials_table(trials: &[pb::Trial], order: &[String]) -> String {
                 String::new()
             });
         }
+        if any_executed {
+            row.push(model_input_name(trial));
+        }
         if any_failed {
             row.push(trial.failure_reason.clone());
         }
@@ -299,6 +313,7 @@ pub fn trials_csv(trials: &[pb::Trial], order: &[String]) -> anyhow::Result<Stri
         "create_time",
         "complete_time",
         "lease_expire_time",
+        "model_input",
     ]
     .map(String::from)
     .to_vec();
@@ -315,6 +330,7 @@ pub fn trials_csv(trials: &[pb::Trial], order: &[String]) -> anyhow::Result<Stri
             timestamp(trial.create_time.as_ref(), true),
             timestamp(trial.complete_time.as_ref(), true),
             timestamp(trial.lease_expire_time.as_ref(), true),
+            model_input_name(trial),
         ];
         record.extend(
             order
@@ -423,6 +439,7 @@ mod tests {
                 create_time: ts(1_700_000_000, 0),
                 complete_time: ts(1_700_000_010, 250_000_000),
                 executed_parameters: HashMap::from([("x".into(), 0.512_345_678_9)]),
+                model_input: pb::ModelInput::Executed as i32,
                 ..Default::default()
             },
             pb::Trial {
@@ -482,26 +499,26 @@ mod tests {
     #[test]
     fn trials_table_has_a_column_per_parameter_and_shows_lease_and_failure_only_when_needed() {
         let expected = "\
-ID  STATE         VALUE      x   n  WORKER  LEASE_EXPIRES         FAILURE
- 1  COMPLETED  -1.23457    0.5   3  w1
- 2  FAILED               0.125  10  w2                            robot fell over, twice
+ID  STATE         VALUE      x   n  WORKER  LEASE_EXPIRES         MODELLED_AT  FAILURE
+ 1  COMPLETED  -1.23457    0.5   3  w1                            executed
+ 2  FAILED               0.125  10  w2                                         robot fell over, twice
 10  PENDING               1e-7   1  w1      2023-11-14T23:13:20Z
 ";
         assert_eq!(trials_table(&trials(), &order()), expected);
-        let completed_only = trials_table(&trials()[..1], &order());
+        let without_executed = trials_table(&trials()[1..2], &order());
         assert_eq!(
-            completed_only,
-            "ID  STATE         VALUE    x  n  WORKER\n 1  COMPLETED  -1.23457  0.5  3  w1\n"
+            without_executed,
+            "ID  STATE   VALUE      x   n  WORKER  FAILURE\n 2  FAILED         0.125  10  w2      robot fell over, twice\n"
         );
     }
 
     #[test]
     fn trials_csv_has_full_precision_quoting_and_executed_columns() {
         let expected = "\
-id,state,value,failure_reason,worker_id,create_time,complete_time,lease_expire_time,x,n,executed.x
-1,COMPLETED,-1.23456789,,w1,2023-11-14T22:13:20Z,2023-11-14T22:13:30.250Z,,0.5,3,0.5123456789
-2,FAILED,,\"robot fell over, twice\",w2,,,,0.125,10,
-10,PENDING,,,w1,,,2023-11-14T23:13:20.000000005Z,0.0000001,1,
+id,state,value,failure_reason,worker_id,create_time,complete_time,lease_expire_time,model_input,x,n,executed.x
+1,COMPLETED,-1.23456789,,w1,2023-11-14T22:13:20Z,2023-11-14T22:13:30.250Z,,executed,0.5,3,0.5123456789
+2,FAILED,,\"robot fell over, twice\",w2,,,,,0.125,10,
+10,PENDING,,,w1,,,2023-11-14T23:13:20.000000005Z,,0.0000001,1,
 ";
         assert_eq!(trials_csv(&trials(), &order()).unwrap(), expected);
     }
@@ -513,7 +530,7 @@ id,state,value,failure_reason,worker_id,create_time,complete_time,lease_expire_t
         let rows: Vec<csv::StringRecord> = reader.records().map(Result::unwrap).collect();
         assert_eq!(rows.len(), 3);
         assert_eq!(rows[0][2].parse::<f64>().unwrap(), -1.234_567_89);
-        assert_eq!(rows[2][8].parse::<f64>().unwrap(), 1e-7);
+        assert_eq!(rows[2][9].parse::<f64>().unwrap(), 1e-7);
         assert_eq!(&rows[1][3], "robot fell over, twice");
     }
 
@@ -533,6 +550,7 @@ id,state,value,failure_reason,worker_id,create_time,complete_time,lease_expire_t
                 "categories": {},
                 "executedParameters": {},
                 "metadata": {},
+                "modelInput": "MODEL_INPUT_UNSPECIFIED",
             }])
         );
         assert_eq!(json_list::<pb::Trial>(&[]).unwrap(), "[]\n");

@@ -240,6 +240,7 @@ mod tests {
             worker_id: "w1".into(),
             complete_time: Some(robopt_proto::Timestamp { seconds: 1_700_000_000, nanos: 0 }),
             executed_parameters: HashMap::from([("x".to_string(), 0.26)]),
+            model_input: v1::ModelInput::Executed as i32,
             ..Default::default()
         };
         assert_eq!(
@@ -256,6 +257,7 @@ mod tests {
                 "executedParameters": {"x": 0.26},
                 "metadata": {},
                 "categories": {},
+                "modelInput": "MODEL_INPUT_EXECUTED",
             })
         );
     }

@@ -17,6 +17,23 @@ pub const FILE_DESCRIPTOR_SET: &[u8] = tonic::include_file_descriptor_set!("robo
 
 pub use prost_types::Timestamp;
 
+impl v1::ModelInput {
+    /// The word people read for where a trial was modelled (`executed`, `intended`, or empty
+    /// for UNSPECIFIED): one spelling for the CLI's table and CSV and the dashboard.
+    pub fn label(self) -> &'static str {
+        match self {
+            v1::ModelInput::Executed => "executed",
+            v1::ModelInput::Intended => "intended",
+            v1::ModelInput::Unspecified => "",
+        }
+    }
+
+    /// [`label`](Self::label) of a raw field value (empty when unknown).
+    pub fn label_of(value: i32) -> &'static str {
+        v1::ModelInput::try_from(value).map_or("", v1::ModelInput::label)
+    }
+}
+
 pub mod validate;
 
 #[cfg(test)]

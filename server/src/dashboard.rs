@@ -136,6 +136,7 @@ fn trial_json(trial: &pb::Trial) -> Value {
         "params": params,
         "worker": trial.worker_id,
         "failure": trial.failure_reason,
+        "modelled_at": pb::ModelInput::label_of(trial.model_input),
         "create_time": seconds(trial.create_time.as_ref()),
         "complete_time": seconds(trial.complete_time.as_ref()),
         "lease_expire_time": seconds(trial.lease_expire_time.as_ref()),

@@ -146,6 +146,29 @@ pub fn executed_point(
     unit.0.iter().all(|v| v.is_finite()).then_some(unit)
 }
 
+/// Where a study's model places `trial` ([`pb::ModelInput`]), by the rule the data the engine
+/// gets follows ([`dataset`]): at the executed point when the study models executed points
+/// and the report gave one that has a place in the cube, at the parameters otherwise.
+/// UNSPECIFIED for trials that are not COMPLETED and for model-free studies.
+pub fn model_input(
+    space: &SearchSpace,
+    models_executed_points: bool,
+    model_free: bool,
+    trial: &pb::Trial,
+) -> pb::ModelInput {
+    if model_free || trial.state != pb::TrialState::Completed as i32 {
+        return pb::ModelInput::Unspecified;
+    }
+    let Ok(x) = user_point(space, &trial.parameters, &trial.categories) else {
+        return pb::ModelInput::Unspecified;
+    };
+    if models_executed_points && executed_point(space, &x, &trial.executed_parameters).is_some() {
+        pb::ModelInput::Executed
+    } else {
+        pb::ModelInput::Intended
+    }
+}
+
 /// Names in a stable order, for messages.
 pub fn sorted<'a>(names: &HashSet<&'a str>) -> Vec<&'a str> {
     let mut names: Vec<_> = names.iter().copied().collect();

@@ -603,8 +603,8 @@ impl OptimizerService {
         }
         check_metadata(&request.metadata)?;
         let record = self.load(&request.study).await?;
-        let space = EngineParts::of(&record)?.space;
-        check_executed(&space, &request.executed_parameters, "executed_parameters")?;
+        let parts = EngineParts::of(&record)?;
+        check_executed(&parts.space, &request.executed_parameters, "executed_parameters")?;
         let state = self.state(record.id);
         let guard = self.lock_mutation(&state, record.id).await?;
         let mut record = self.reload(&request.study, record.id).await?;
@@ -625,14 +625,14 @@ impl OptimizerService {
                     record.data_version += 1;
                 }
                 self.commit_and_flush(&record, std::slice::from_ref(&trial), guard).await?;
-                Ok(trial)
+                Ok(parts.marked(trial))
             }
             Ok(ReportEffect::Retry(trial)) => {
                 guard.release().await;
                 // The first call's write may still be on its way to disk: this reply, too,
                 // promises durability.
                 self.store.flush().await?;
-                Ok(trial)
+                Ok(parts.marked(trial))
             }
             Err(conflict) => Err(conflict),
         }
@@ -640,10 +640,11 @@ impl OptimizerService {
 
     async fn add_trials(&self, request: pb::AddTrialsRequest) -> Result<Vec<pb::Trial>, ServiceError> {
         let record = self.load(&request.study).await?;
-        let space = EngineParts::of(&record)?.space;
+        let parts = EngineParts::of(&record)?;
+        let space = &parts.space;
         let mut points = Vec::with_capacity(request.trials.len());
         for (idx, trial) in request.trials.iter().enumerate() {
-            let point = user_point(&space, &trial.parameters, &trial.categories)
+            let point = user_point(space, &trial.parameters, &trial.categories)
                 .and_then(|x| space.check_in_bounds(&x).map(|()| x))
                 .map_err(|msg| ServiceError::InvalidArgument(format!("trials[{idx}]: {msg}")))?;
             if !trial.value.is_finite() {
@@ -654,11 +655,7 @@ impl OptimizerService {
             }
             check_magnitude(trial.value, &format!("trials[{idx}].value"))?;
             check_metadata(&trial.metadata)?;
-            check_executed(
-                &space,
-                &trial.executed_parameters,
-                &format!("trials[{idx}].executed_parameters"),
-            )?;
+            check_executed(space, &trial.executed_parameters, &format!("trials[{idx}].executed_parameters"))?;
             points.push(point);
         }
         let state = self.state(record.id);
@@ -674,7 +671,7 @@ impl OptimizerService {
         let now = Some(timestamp(SystemTime::now()));
         let mut stored = Vec::with_capacity(points.len());
         for (input, point) in request.trials.iter().zip(&points) {
-            let values = trial_values(&space, point);
+            let values = trial_values(space, point);
             stored.push(pb::Trial {
                 id: record.next_trial_id,
                 study: record.name.clone(),
@@ -695,7 +692,7 @@ impl OptimizerService {
             record.data_version += 1;
         }
         self.commit_and_flush(&record, &stored, guard).await?;
-        Ok(stored)
+        Ok(stored.into_iter().map(|trial| parts.marked(trial)).collect())
     }
 
     async fn list_trials(
@@ -703,6 +700,7 @@ impl OptimizerService {
         request: pb::ListTrialsRequest,
     ) -> Result<pb::ListTrialsResponse, ServiceError> {
         let record = self.load(&request.study).await?;
+        let parts = EngineParts::of(&record)?;
         let size = page_size(request.page_size, &self.limits)?;
         let wanted = state_filter(&request.states)?;
         let from_id = decode_numbered_page_token(&request.page_token, 1)?;
@@ -725,7 +723,7 @@ impl OptimizerService {
                     next_page_token = encode_page_token(&trial.id.to_string());
                     break 'scan;
                 }
-                trials.push(trial);
+                trials.push(parts.marked(trial));
             }
             if exhausted {
                 break;
@@ -740,7 +738,7 @@ impl OptimizerService {
             ServiceError::TrialNotFound { study: record.name.clone(), trial_id: request.trial_id }
         })?;
         expire(&mut trial, SystemTime::now());
-        Ok(trial)
+        Ok(EngineParts::of(&record)?.marked(trial))
     }
 
     async fn recommendation(&self, name: &str) -> Result<pb::Recommendation, ServiceError> {
@@ -1018,6 +1016,93 @@ mod tests {
             let mut names: Vec<&str> = trial.parameters.keys().map(String::as_str).collect();
             names.sort_unstable();
             assert_eq!(names, ["a", "b"], "the new study holds only its own kind of trial");
+        }
+    }
+
+    /// `Trial.model_input` says where each study's model put each trial: at the executed point
+    /// only when the study models executed points and the report gave one.
+    #[tokio::test]
+    async fn every_reply_says_where_the_model_placed_the_trial() {
+        use pb::ModelInput::{Executed, Intended, Unspecified};
+        let dir = tempfile::tempdir().expect("tempdir");
+        let service = OptimizerService::new(Store::open(dir.path()).expect("store"), Limits::default(), 2);
+        let with = |name: &str, strategy: pb::Strategy, preset: pb::Preset| {
+            let mut spec = spec(name, &["x", "y"]);
+            spec.algorithm = Some(pb::AlgorithmConfig {
+                strategy: strategy as i32,
+                preset: preset as i32,
+                ..Default::default()
+            });
+            spec
+        };
+        let studies = [
+            ("robust", with("robust", pb::Strategy::UboBoltz, pb::Preset::Robust), [Executed, Intended]),
+            ("paper", with("paper", pb::Strategy::UboBoltz, pb::Preset::Paper), [Intended, Intended]),
+            ("sobol", with("sobol", pb::Strategy::Sobol, pb::Preset::Robust), [Unspecified, Unspecified]),
+        ];
+        let inputs = |trials: &[pb::Trial]| trials.iter().map(|t| t.model_input).collect::<Vec<_>>();
+        for (name, spec, [with_executed, without]) in studies {
+            service.create_study(pb::CreateStudyRequest { spec: Some(spec) }).await.expect("create");
+            // AddTrials: one with a partial executed point (the rest is the intended value), one without.
+            let completed = |x: f64, executed: &[(&str, f64)]| pb::CompletedTrial {
+                parameters: [("x".to_string(), x), ("y".to_string(), 0.5)].into(),
+                value: x,
+                executed_parameters: executed.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
+                ..Default::default()
+            };
+            let added = service
+                .add_trials(pb::AddTrialsRequest {
+                    study: name.into(),
+                    trials: vec![completed(0.2, &[("x", 0.21)]), completed(0.4, &[])],
+                })
+                .await
+                .expect("add trials");
+            assert_eq!(inputs(&added), [with_executed as i32, without as i32], "{name}: AddTrials");
+            // Suggest (PENDING: no model input), then Report with the executed point.
+            let suggested = service
+                .suggest(pb::SuggestRequest { study: name.into(), worker_id: "w".into(), count: 2 })
+                .await
+                .expect("suggest");
+            assert_eq!(inputs(&suggested), [Unspecified as i32; 2], "{name}: PENDING trials");
+            let report = |trial: &pb::Trial, outcome, executed: &[(&str, f64)]| pb::ReportRequest {
+                study: name.into(),
+                trial_id: trial.id,
+                outcome: Some(outcome),
+                executed_parameters: executed.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
+                ..Default::default()
+            };
+            let value = pb::report_request::Outcome::Value(1.0);
+            let reported = service
+                .report(report(&suggested[0], value.clone(), &[("x", 0.3), ("y", 0.6)]))
+                .await
+                .expect("report");
+            assert_eq!(reported.model_input, with_executed as i32, "{name}: Report");
+            let retried =
+                service.report(report(&suggested[0], value, &[("x", 0.3), ("y", 0.6)])).await.expect("retry");
+            assert_eq!(retried.model_input, with_executed as i32, "{name}: a retried Report");
+            let failure = pb::report_request::Outcome::Failure(pb::Failure { reason: "broke".into() });
+            let failed =
+                service.report(report(&suggested[1], failure, &[("x", 0.3)])).await.expect("failure");
+            assert_eq!(failed.model_input, Unspecified as i32, "{name}: a FAILED trial is in no model");
+            // The reads say the same, and nothing of it is stored.
+            let listed = service
+                .list_trials(pb::ListTrialsRequest { study: name.into(), ..Default::default() })
+                .await
+                .expect("list")
+                .trials;
+            assert_eq!(
+                inputs(&listed),
+                [with_executed as i32, without as i32, with_executed as i32, Unspecified as i32],
+                "{name}: ListTrials"
+            );
+            let got = service
+                .get_trial(pb::GetTrialRequest { study: name.into(), trial_id: added[1].id })
+                .await
+                .expect("get");
+            assert_eq!(got.model_input, without as i32, "{name}: GetTrial");
+            let record = service.load(name).await.expect("record");
+            let stored = service.store.trial(record.id, reported.id).await.expect("read").expect("stored");
+            assert_eq!(stored.model_input, Unspecified as i32, "{name}: stored trials carry no model input");
         }
     }
 }

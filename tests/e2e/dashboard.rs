@@ -258,6 +258,12 @@ async fn one_open_page_follows_new_reports_and_the_servers_recommendation_histor
     browser.wait_until("the page to show the new trials", &format!("{rows} === 13"), rows);
     browser.wait_until("a ĝ point for the new data", &format!("{ghat_points} > {first_points}"), ghat_points);
     assert_eq!(browser.eval("window.robopt_test_mark"), json!("still the same page"), "no reload");
+    // These workers report no executed parameters: the model places every trial as suggested.
+    let intended =
+        "[...document.querySelectorAll('#trials td')].filter(td => td.textContent === 'intended').length";
+    assert_eq!(browser.eval(intended), json!(13), "a 'modelled at' cell per trial");
+    let header = "[...document.querySelectorAll('#trials th')].some(th => th.textContent === 'modelled at')";
+    assert_eq!(browser.eval(header), json!(true));
     assert!(browser.eval(refreshes).as_u64().expect("a refresh count") > first_refreshes);
     assert_eq!(
         browser.eval("document.getElementById('status').className"),
@@ -265,12 +271,20 @@ async fn one_open_page_follows_new_reports_and_the_servers_recommendation_histor
         "no error shown"
     );
 
-    // The page's ĝ line is the server's history: the last snapshot saw all 13 trials.
-    let (status, body) = http_get(&dashboard, "/api/studies/live", None);
-    assert_eq!(status, 200, "{body}");
-    let data: Value = serde_json::from_str(&body).expect("JSON");
-    let history = data["history"].as_array().expect("a history");
-    assert_eq!(history.last().map(|h| h[0].clone()), Some(json!(13)), "{history:?}");
+    // The page's ĝ line is the server's history: its last snapshot comes to see all 13
+    // trials (a fit's entry lands just after its answer search, so it may trail a moment).
+    let start = Instant::now();
+    let history = loop {
+        let (status, body) = http_get(&dashboard, "/api/studies/live", None);
+        assert_eq!(status, 200, "{body}");
+        let data: Value = serde_json::from_str(&body).expect("JSON");
+        let history = data["history"].as_array().expect("a history").clone();
+        if history.last().map(|h| h[0].clone()) == Some(json!(13)) {
+            break history;
+        }
+        assert!(start.elapsed() < Duration::from_secs(60), "no snapshot of 13 trials: {history:?}");
+        std::thread::sleep(Duration::from_millis(100));
+    };
     let completed: Vec<u64> = history.iter().filter_map(|h| h[0].as_u64()).collect();
     assert!(completed.windows(2).all(|w| w[0] < w[1]), "one snapshot per fit, in order: {completed:?}");
 

@@ -67,8 +67,8 @@ pub fn completed_trials(trials: &[pb::Trial]) -> (Vec<pb::CompletedTrial>, usize
 
 /// Columns `trials --csv` writes that describe a trial rather than its point: accepted and
 /// ignored, so its output can be added back.
-const BOOKKEEPING_COLUMNS: [&str; 6] =
-    ["id", "failure_reason", "worker_id", "create_time", "complete_time", "lease_expire_time"];
+const BOOKKEEPING_COLUMNS: [&str; 7] =
+    ["id", "failure_reason", "worker_id", "create_time", "complete_time", "lease_expire_time", "model_input"];
 
 /// The trials of a CSV for a study with `spec`: a header row naming `value`, every
 /// parameter (numbers, or a categorical's value by name), optionally `executed.NAME`
@@ -230,9 +230,9 @@ mod tests {
         assert_eq!(trials[1].parameters["x"], 0.75);
         assert_eq!(trials[1].categories["gait"], "trot");
         assert_eq!(trials[1].value, -2.0);
-        let exported = "id,state,value,failure_reason,worker_id,create_time,complete_time,lease_expire_time,x,gait,executed.x\n\
-                        1,COMPLETED,0.5,,w1,,,,0.1,walk,0.11\n\
-                        2,FAILED,,boom,w1,,,,0.2,trot,\n";
+        let exported = "id,state,value,failure_reason,worker_id,create_time,complete_time,lease_expire_time,model_input,x,gait,executed.x\n\
+                        1,COMPLETED,0.5,,w1,,,,executed,0.1,walk,0.11\n\
+                        2,FAILED,,boom,w1,,,,,0.2,trot,\n";
         let (trials, skipped) = csv_trials(exported, &spec()).unwrap();
         assert_eq!((trials.len(), skipped), (1, 1));
         assert_eq!(trials[0].executed_parameters["x"], 0.11);

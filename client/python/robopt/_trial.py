@@ -16,6 +16,11 @@ _STATE_NAMES = {
     pb.STALE: "STALE",
 }
 
+_MODEL_INPUT_NAMES = {
+    pb.MODEL_INPUT_INTENDED: "intended",
+    pb.MODEL_INPUT_EXECUTED: "executed",
+}
+
 
 def _params(parameters, categories, integer_names) -> Dict[str, ParamValue]:
     out: Dict[str, ParamValue] = {}
@@ -33,7 +38,10 @@ def _time(timestamp) -> Optional[datetime]:
 
 @dataclass
 class Trial:
-    """One evaluation: what to run (`params`) and, once told, how it went."""
+    """One evaluation: what to run (`params`) and, once told, how it went. `model_input` says
+    where the study's model placed a COMPLETED trial: "executed" (at `executed_params`, where
+    the value is exact), "intended" (at `params`, where the value is a noisy sample of the
+    outcome under the input noise), or "" (not COMPLETED, or no model)."""
 
     id: int
     study: str
@@ -47,6 +55,7 @@ class Trial:
     lease_expire_time: Optional[datetime] = None
     executed_params: Dict[str, float] = field(default_factory=dict)
     metadata: Dict[str, str] = field(default_factory=dict)
+    model_input: str = ""
 
     @classmethod
     def from_proto(cls, trial: pb.Trial, integer_names=frozenset()) -> "Trial":
@@ -63,6 +72,7 @@ class Trial:
             lease_expire_time=_time(trial.lease_expire_time if trial.HasField("lease_expire_time") else None),
             executed_params=dict(trial.executed_parameters),
             metadata=dict(trial.metadata),
+            model_input=_MODEL_INPUT_NAMES.get(trial.model_input, ""),
         )
 
 

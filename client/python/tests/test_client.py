@@ -4,6 +4,7 @@ exactly as written."""
 
 import re
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -45,6 +46,18 @@ def test_ask_and_tell_store_the_outcome_once(server):
         client.create_study("ask-tell", [robopt.Float("x", 0, 1)], strategy="sobol")
 
 
+def test_trials_say_where_the_model_placed_them(server):
+    client = robopt.Client(server)
+    study = client.create_study("placed", [robopt.Float("x", -1, 1), robopt.Float("y", -1, 1)])
+    ran = study.ask(worker_id="w1")
+    assert ran.model_input == ""
+    executed = {"x": ran.params["x"] + 0.01, "y": ran.params["y"]}
+    assert study.tell(ran, value=bowl(executed), executed=executed).model_input == "executed"
+    blind = study.ask(worker_id="w1")
+    assert study.tell(blind, value=bowl(blind.params)).model_input == "intended"
+    assert [t.model_input for t in study.trials()] == ["executed", "intended"]
+
+
 def test_optimize_runs_concurrent_workers_and_recommends(server):
     client = robopt.Client(server)
     study = client.create_study(
@@ -75,13 +88,18 @@ def test_optimize_runs_concurrent_workers_and_recommends(server):
     assert rec.observed_value <= best + 0.5
     assert isinstance(rec.params["n"], int)
     # The server kept the answer of every fit: completed counts grow, the last is the
-    # current answer.
+    # current answer. A fit's entry lands just after its answer search, so the newest may
+    # trail the answer above for a moment.
+    deadline = time.monotonic() + 60
     history = study.recommendation_history()
+    while (not history or history[-1][1] != rec) and time.monotonic() < deadline:
+        time.sleep(0.05)
+        history = study.recommendation_history()
     assert history, "fits ran, so the history has snapshots"
     counts = [completed for completed, _ in history]
     assert counts == sorted(counts) and counts[-1] <= 24
     assert all(r.robust_value is not None for _, r in history)
-    assert history[-1][1] == study.recommendation()
+    assert history[-1][1] == rec == study.recommendation()
 
 
 def test_trials_dataframe_has_a_column_per_parameter(server):

@@ -187,7 +187,9 @@ class OptimizerServicer:
     def ListRecommendations(self, request, context):
         """The recommendation as it was after each model fit, oldest first: how the
         answer and its ĝ moved as trials completed. The server records one per
-        fit, whether or not anyone asked for a recommendation then.
+        fit, whether or not anyone asked for a recommendation then. A fit's entry
+        is written just after its answer search, so right after a fit the newest
+        entry may trail GetRecommendation for a moment.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
