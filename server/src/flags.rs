@@ -23,7 +23,8 @@ pub struct ServerFlags {
     pub data_dir: PathBuf,
     /// Keep studies in this PostgreSQL database instead of --data-dir
     /// (`postgres://user:password@host:port/db`), so several replicas can share them; the
-    /// schema is created or migrated on start. See docs/deployment.md.
+    /// schema is created or migrated on start. TLS: add `?sslmode=verify-full&sslrootcert=CA.pem`
+    /// (the certificate is always checked). See docs/deployment.md.
     #[arg(long, env = "ROBOPT_DATABASE")]
     pub database: Option<String>,
     /// Most connections to --database this server opens at once (at least 2): a third of them

@@ -29,6 +29,28 @@ pub fn test_postgres(test: &str) -> Option<String> {
     }
 }
 
+/// The environment variable naming the directory of the test server's TLS material
+/// (`ca.pem`, the CA of its certificate for `localhost`; `other-ca.pem`, an unrelated CA).
+pub const TEST_POSTGRES_TLS_VAR: &str = "ROBOPT_TEST_POSTGRES_TLS";
+
+/// That directory, or `None` (after saying so) outside CI; panics under CI without it.
+pub fn test_postgres_tls(test: &str) -> Option<std::path::PathBuf> {
+    match std::env::var(TEST_POSTGRES_TLS_VAR) {
+        Ok(dir) if !dir.is_empty() => Some(dir.into()),
+        _ if std::env::var_os("CI").is_some() => {
+            panic!(
+                "{test}: CI must test TLS to PostgreSQL: set {TEST_POSTGRES_TLS_VAR} (scripts/test.sh does)"
+            )
+        }
+        _ => {
+            eprintln!(
+                "{test}: SKIPPED, no TLS test server: set {TEST_POSTGRES_TLS_VAR} or run scripts/test.sh"
+            );
+            None
+        }
+    }
+}
+
 /// Creates an empty database on the server at `admin_url` and returns its URL. Names are
 /// `robopt_test_<pid>_<n>`, unique per process and call.
 pub async fn fresh_database(admin_url: &str) -> Result<String, tokio_postgres::Error> {
