@@ -24,7 +24,9 @@
 //! the fit's candidate set). "Recommendation" is GetRecommendation's extra work on that
 //! model once the proposal has computed the incumbent: the robust preset's untried-point
 //! search and quadrature error, which no Suggest waits for (the server computes it once per
-//! fit, off the request path).
+//! fit, off the request path). "Cold fit" is a fit on the same data with no warm start:
+//! what a study's first fit costs (and, before fits kept their warm start in the store, its
+//! first fit after every restart); "refit" starts from the fit at n − 1.
 
 mod common;
 
@@ -76,9 +78,9 @@ fn main() {
     let (ns, dims): (Vec<usize>, Vec<usize>) =
         if grid == "quick" { (vec![100], vec![4]) } else { (vec![25, 50, 100, 200], vec![1, 2, 4]) };
     println!(
-        "| strategy | hyperparameters | n | d | Suggest p50 ms wall (CPU) | later Suggest | refit | BACKGROUND Suggest after a report | recommendation |"
+        "| strategy | hyperparameters | n | d | Suggest p50 ms wall (CPU) | later Suggest | refit | cold fit | BACKGROUND Suggest after a report | recommendation |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
     let mut cases = Vec::new();
     for kind in [StrategyKind::Bo, StrategyKind::Ubo, StrategyKind::UboBoltz] {
         for method in [HyperparameterMethod::Map, HyperparameterMethod::Mcmc] {
@@ -132,7 +134,8 @@ fn main() {
                 continue;
             }
         };
-        let (mut first, mut later, mut refits) = (Samples::default(), Samples::default(), Samples::default());
+        let (mut first, mut later) = (Samples::default(), Samples::default());
+        let (mut refits, mut cold) = (Samples::default(), Samples::default());
         let (mut background, mut recommendation) = (Samples::default(), Samples::default());
         for rep in 0..reps {
             // A BACKGROUND server's Suggest right after a report: the prepared fit at n − 1
@@ -151,11 +154,12 @@ fn main() {
                 refits.push(timed(|| {
                     refit(&prepared.strategy, &prepared.data, prepared.warm.as_ref()).expect("refit")
                 }));
+                cold.push(timed(|| refit(&prepared.strategy, &prepared.data, None).expect("cold fit")));
             }
         }
         let method_name = if case.method == HyperparameterMethod::Mcmc { "MCMC" } else { "MAP" };
         println!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             case.label().split('/').next().unwrap_or_default(),
             method_name,
             n,
@@ -163,6 +167,7 @@ fn main() {
             first.cell(),
             later.cell(),
             refits.cell(),
+            cold.cell(),
             background.cell(),
             recommendation.cell()
         );

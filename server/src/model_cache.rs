@@ -21,10 +21,18 @@
 //! - **Memory.** Models are evicted least recently used when their total size passes a
 //!   budget. The warm start (the hyperparameter samples, a few hundred bytes) stays, so a
 //!   study that comes back refits from where its chain was.
+//! - **Warm after a restart.** Each fit also leaves its warm start in the store, so the
+//!   first fit of a study in a new process (after a restart, or on another replica) starts
+//!   where the study's last fit ended and burns in as a refit does, not from the prior with
+//!   a cold start's budget. A SYNCHRONOUS study then proposes what it would have proposed
+//!   had the server never stopped, provided its last fit's warm start was written (just
+//!   after that fit, beside its answer) before the stop and that fit was on older data than
+//!   the next one. A stop right after a fit on the current data makes the restarted server
+//!   refit that data from where the fit ended: warm, but another chain than reusing the fit.
 
 use crate::error::ServiceError;
 use crate::points::dataset;
-use crate::store::{Store, StudyRecord};
+use crate::store::{HyperparameterSample, Store, StoredWarmStart, StudyRecord};
 use robopt_engine::config::StrategyKind;
 use robopt_engine::rng::{stage_rng, Stage};
 use robopt_engine::space::SearchSpace;
@@ -32,6 +40,8 @@ use robopt_engine::strategy::MODEL_MAX_OBSERVATIONS;
 use robopt_engine::strategy::{build_strategy, FittedModel, Strategy, WarmStart};
 use robopt_proto::v1 as pb;
 use std::collections::HashMap;
+use std::future::Future;
+use std::pin::Pin;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use tokio::sync::{Notify, Semaphore};
@@ -84,6 +94,8 @@ pub struct EngineParts {
     pub synchronous: bool,
     /// SOBOL or RANDOM: proposals need no data, so a Suggest needs no model.
     pub model_free: bool,
+    /// Whether the model places a trial at its reported executed parameters.
+    pub models_executed_points: bool,
 }
 
 impl EngineParts {
@@ -104,7 +116,17 @@ impl EngineParts {
             maximize: spec.goal == pb::Goal::Maximize as i32,
             synchronous: model_free || crate::spec::synchronous_refit(spec),
             model_free,
+            models_executed_points: !model_free && settings.use_executed_parameters,
         })
+    }
+
+    /// `trial` as a reply carries it: with where this study's model places it
+    /// (`Trial.model_input`, never stored).
+    pub fn marked(&self, mut trial: pb::Trial) -> pb::Trial {
+        trial.model_input =
+            crate::points::model_input(&self.space, self.models_executed_points, self.model_free, &trial)
+                as i32;
+        trial
     }
 }
 
@@ -171,6 +193,9 @@ pub struct CacheStats {
     pub evictions: AtomicU64,
     /// Fits whose answer was computed and appended to the study's history.
     pub answers_recorded: AtomicU64,
+    /// Fits that started from a warm start read from the store (none of the study's fits
+    /// had run in this process).
+    pub warm_starts_read: AtomicU64,
 }
 
 #[derive(Default)]
@@ -225,6 +250,9 @@ struct Slot {
     state: Mutex<SlotState>,
     /// Woken when a fit lands or fails.
     changed: Notify,
+    /// Woken (one permit) when a caller asks for newer data than it asked before, so a fit
+    /// loop recording an answer goes on to the next fit.
+    wanted_raised: Notify,
     /// One conditioning at a time per study; later callers take its result.
     conditioning: tokio::sync::Mutex<()>,
 }
@@ -328,7 +356,10 @@ impl ModelCache {
             let condition_from = {
                 let mut state = slot.lock();
                 state.last_used = self.clock.fetch_add(1, Ordering::Relaxed);
-                state.wanted = state.wanted.max(wanted);
+                if wanted > state.wanted {
+                    state.wanted = wanted;
+                    slot.wanted_raised.notify_one();
+                }
                 let fitted_version = state.fitted.as_ref().map(|f| f.data_version);
                 let fresh_enough = fitted_version
                     .is_some_and(|v| wanted.saturating_sub(v) <= max_staleness(record.completed_count));
@@ -411,41 +442,41 @@ impl ModelCache {
 
     /// Fits until the fit is on the study's newest data, installing each fit as it lands.
     /// Detached from any request (see the module docs).
+    ///
+    /// Each fit's answer is recorded beside the next fit rather than before it, so a
+    /// SYNCHRONOUS Suggest on newer data waits for its own fit only. Answers still land in
+    /// fit order, one at a time (the next starts when the last is recorded), and the loop
+    /// holds the study's single flight until the last one is recorded.
     async fn fit_loop(self: Arc<Self>, slot: Arc<Slot>, study_id: u64, name: String) {
+        let mut answer: Option<Pin<Box<dyn Future<Output = ()> + Send + '_>>> = None;
         loop {
-            match self.fit_once(&slot, study_id, &name).await {
-                Ok(Some(landed)) => {
-                    self.stats.fits_completed.fetch_add(1, Ordering::Relaxed);
-                    slot.lock().install(landed.fitted.clone(), true);
-                    // Its waiters (a SYNCHRONOUS Suggest) go on now; the answer follows.
-                    slot.changed.notify_waiters();
-                    self.record_answer(landed).await;
-                }
-                Ok(None) => {}
-                Err((version, err)) => {
-                    tracing::warn!(study = %name, data_version = version, error = %err, "refit failed");
-                    slot.lock().failure = Some((version, err.to_string()));
-                }
-            }
-            // Read before the slot lock (a store read may wait on I/O); a caller that
-            // committed newer data since has raised `wanted` by then, or will find this loop
-            // stopped and start its own.
-            let current = self.store.study(&name).await.ok().flatten().filter(|r| r.id == study_id);
-            let mut state = slot.lock();
-            // Decided under the slot lock, so a caller that saw newer data either finds
-            // this loop still running or starts its own.
-            let behind = match (&current, &state.fitted, &state.failure) {
-                (None, ..) => false,
-                (Some(_), _, Some(_)) => false,
-                (Some(record), Some(fitted), None) => {
-                    fitted.data_version < record.data_version.max(state.wanted)
-                }
-                (Some(_), None, None) => true,
+            let fitting = async {
+                let landed = self.fit_once(&slot, study_id, &name).await;
+                self.install(&slot, &name, landed)
             };
-            if !behind {
-                state.fit_running = false;
-            }
-            drop(state);
+            let landed = match answer.take() {
+                Some(previous) => tokio::join!(fitting, previous).0,
+                None => fitting.await,
+            };
+            answer = landed.map(|landed| Box::pin(self.record_answer(landed)) as Pin<Box<_>>);
+            // Stop only with no answer left to record; with one, record it and look again
+            // (a caller may have committed newer data meanwhile).
+            let behind = loop {
+                let behind = self.still_behind(&slot, study_id, &name, answer.is_none()).await;
+                match answer.take() {
+                    Some(mut pending) if !behind => {
+                        tokio::select! {
+                            () = &mut pending => {}
+                            // Newer data wanted: fit it beside this answer.
+                            () = slot.wanted_raised.notified() => answer = Some(pending),
+                        }
+                    }
+                    pending => {
+                        answer = pending;
+                        break behind;
+                    }
+                }
+            };
             slot.changed.notify_waiters();
             self.enforce_budget(study_id);
             if !behind {
@@ -453,6 +484,52 @@ impl ModelCache {
             }
             self.stats.fits_started.fetch_add(1, Ordering::Relaxed);
         }
+    }
+
+    /// Puts a fit that landed into the slot and lets its waiters go on; a failure is kept
+    /// for them instead. Returns what the fit's answer needs.
+    fn install(
+        &self,
+        slot: &Slot,
+        name: &str,
+        landed: Result<Option<LandedFit>, (u64, ServiceError)>,
+    ) -> Option<LandedFit> {
+        match landed {
+            Ok(Some(landed)) => {
+                self.stats.fits_completed.fetch_add(1, Ordering::Relaxed);
+                slot.lock().install(landed.fitted.clone(), true);
+                // Its waiters (a SYNCHRONOUS Suggest) go on now; the answer follows.
+                slot.changed.notify_waiters();
+                Some(landed)
+            }
+            Ok(None) => None,
+            Err((version, err)) => {
+                tracing::warn!(study = %name, data_version = version, error = %err, "refit failed");
+                slot.lock().failure = Some((version, err.to_string()));
+                None
+            }
+        }
+    }
+
+    /// Whether the slot's fit is behind the study's data (or the study is gone: not behind).
+    /// With `may_stop`, a loop that is not behind ends its single flight here, decided under
+    /// the slot lock, so a caller that saw newer data either finds the loop still running or
+    /// starts its own.
+    async fn still_behind(&self, slot: &Slot, study_id: u64, name: &str, may_stop: bool) -> bool {
+        // Read before the slot lock (a store read may wait on I/O); a caller that committed
+        // newer data since has raised `wanted` by then.
+        let current = self.store.study(name).await.ok().flatten().filter(|r| r.id == study_id);
+        let mut state = slot.lock();
+        let behind = match (&current, &state.fitted, &state.failure) {
+            (None, ..) => false,
+            (Some(_), _, Some(_)) => false,
+            (Some(record), Some(fitted), None) => fitted.data_version < record.data_version.max(state.wanted),
+            (Some(_), None, None) => true,
+        };
+        if !behind && may_stop {
+            state.fit_running = false;
+        }
+        behind
     }
 
     /// Appends a fit's answer to the study's history (a few store reads and a write; the
@@ -467,6 +544,20 @@ impl ModelCache {
             let _permit = gate.acquire().await;
         }
         let LandedFit { fitted, record, parts } = landed;
+        if let Some(warm) = fitted.model.warm_start() {
+            let stored = StoredWarmStart {
+                data_version: fitted.data_version,
+                fitted_observations: warm.fitted_observations as u64,
+                samples: warm
+                    .hyperparameter_samples
+                    .into_iter()
+                    .map(|values| HyperparameterSample { values })
+                    .collect(),
+            };
+            if let Err(error) = self.store.record_warm_start(&record, &stored).await {
+                tracing::warn!(study = %record.name, %error, "the fit's warm start was not kept");
+            }
+        }
         let model = fitted.model.clone();
         match self.cpu.run(move || model.recommend().map(drop)).await {
             Ok(_) => {
@@ -495,7 +586,14 @@ impl ModelCache {
         let fail = |err: ServiceError| (version, err);
         let parts = EngineParts::of(&record).map_err(fail)?;
         let (data, trial_ids) = read_dataset(&self.store, study_id, &parts).await.map_err(fail)?;
-        let warm_start = slot.lock().warm_start.clone();
+        let kept = slot.lock().warm_start.clone();
+        let warm_start = match kept {
+            Some(warm) => Some(warm),
+            // No fit of this study in this process yet (a restart, or another replica fitted
+            // it): start where the study's last fit anywhere ended.
+            None if !parts.model_free => self.stored_warm_start(study_id, name).await,
+            None => None,
+        };
         let n_observations = data.observations.len() as u64;
         let span = tracing::info_span!("fit", study = %name, n_observations);
         let (strategy, seed) = (parts.strategy.clone(), parts.seed);
@@ -527,6 +625,27 @@ impl ModelCache {
             .map_err(|err| fail(err.into()))?;
         let fitted = CachedModel { data_version: version, model, trial_ids, fit_generation: 0 };
         Ok(Some(LandedFit { fitted, record, parts }))
+    }
+
+    /// The warm start the study's last fit left in the store, if any. A read failure only
+    /// costs a cold start, so it is logged, not raised.
+    async fn stored_warm_start(&self, study_id: u64, name: &str) -> Option<WarmStart> {
+        match self.store.warm_start(study_id).await {
+            Ok(stored) => {
+                let warm = stored.map(|stored| WarmStart {
+                    hyperparameter_samples: stored.samples.into_iter().map(|s| s.values).collect(),
+                    fitted_observations: usize::try_from(stored.fitted_observations).unwrap_or(usize::MAX),
+                });
+                if warm.is_some() {
+                    self.stats.warm_starts_read.fetch_add(1, Ordering::Relaxed);
+                }
+                warm
+            }
+            Err(error) => {
+                tracing::warn!(study = %name, %error, "the stored warm start was not read; fitting cold");
+                None
+            }
+        }
     }
 
     /// Evicts least recently used models (never `keep`'s) until the cache fits its budget.

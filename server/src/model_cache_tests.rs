@@ -62,6 +62,18 @@ async fn suggest(service: &OptimizerService, study: &str, worker: &str) -> Resul
     service.suggest(Request::new(request)).await.map(|r| r.into_inner().trials.remove(0))
 }
 
+/// Reports the objective's value at `trial`'s parameters.
+async fn report_its_value(service: &OptimizerService, study: &str, trial: &pb::Trial) {
+    let x: Vec<f64> = (0..DIM).map(|i| trial.parameters[&format!("x{i}")]).collect();
+    let report = pb::ReportRequest {
+        study: study.into(),
+        trial_id: trial.id,
+        outcome: Some(pb::report_request::Outcome::Value(objective(&x))),
+        ..Default::default()
+    };
+    service.report(Request::new(report)).await.expect("report");
+}
+
 fn service() -> (tempfile::TempDir, OptimizerService) {
     let dir = tempfile::tempdir().expect("tempdir");
     let store = Store::open(dir.path()).expect("store");
@@ -108,14 +120,7 @@ async fn a_background_suggest_on_new_data_is_conditioned_and_a_synchronous_one_w
         let stats = service.cache_stats();
         let trial = suggest(&service, &name, "w/0").await.expect("first suggest");
         assert_eq!(stats.fits_completed.load(Ordering::Relaxed), 1);
-        let x: Vec<f64> = (0..DIM).map(|i| trial.parameters[&format!("x{i}")]).collect();
-        let report = pb::ReportRequest {
-            study: name.clone(),
-            trial_id: trial.id,
-            outcome: Some(pb::report_request::Outcome::Value(objective(&x))),
-            ..Default::default()
-        };
-        service.report(Request::new(report)).await.expect("report");
+        report_its_value(&service, &name, &trial).await;
         suggest(&service, &name, "w/0").await.expect("suggest on new data");
         assert_eq!(stats.fits_started.load(Ordering::Relaxed), 2, "{mode:?}: the new data starts one refit");
         match mode {
@@ -144,20 +149,29 @@ async fn a_synchronous_suggest_waits_for_its_fit_but_not_for_the_fits_answer() {
     seeded_study(&service, name, 40, pb::RefitMode::Synchronous).await;
     let stats = service.cache_stats();
     // Were the answer on the Suggest's path, this would wait for the gate forever.
-    tokio::time::timeout(Duration::from_secs(120), suggest(&service, name, "w/0"))
+    let trial = tokio::time::timeout(Duration::from_secs(120), suggest(&service, name, "w/0"))
         .await
         .expect("the Suggest waited for the fit's answer")
         .expect("suggest");
     assert_eq!(stats.fits_completed.load(Ordering::Relaxed), 1, "the Suggest waited for its fit");
     assert_eq!(stats.answers_recorded.load(Ordering::Relaxed), 0, "the answer is held");
+    // New data while that answer is still held: the next SYNCHRONOUS Suggest waits for its
+    // own fit only, which runs beside the held answer.
+    report_its_value(&service, name, &trial).await;
+    tokio::time::timeout(Duration::from_secs(120), suggest(&service, name, "w/0"))
+        .await
+        .expect("the Suggest on new data waited for the previous fit's answer")
+        .expect("suggest on new data");
+    assert_eq!(stats.fits_completed.load(Ordering::Relaxed), 2, "the second Suggest waited for its fit");
+    assert_eq!(stats.answers_recorded.load(Ordering::Relaxed), 0, "both answers are held");
     // GetRecommendation needs no gate: it computes the answer itself, off the reactor.
     let asked = service
         .get_recommendation(Request::new(pb::GetRecommendationRequest { study: name.into() }))
         .await
         .expect("recommendation while the fit's answer is held")
         .into_inner();
-    gate.add_permits(1);
-    eventually("the fit's answer in the history", || stats.answers_recorded.load(Ordering::Relaxed) == 1)
+    gate.add_permits(2);
+    eventually("both fits' answers in the history", || stats.answers_recorded.load(Ordering::Relaxed) == 2)
         .await;
     let history = service
         .list_recommendations(Request::new(pb::ListRecommendationsRequest {
@@ -167,9 +181,10 @@ async fn a_synchronous_suggest_waits_for_its_fit_but_not_for_the_fits_answer() {
         .await
         .expect("history")
         .into_inner();
-    assert_eq!(history.snapshots.len(), 1, "one entry for the one fit");
-    assert_eq!(history.snapshots[0].recommendation.as_ref(), Some(&asked), "the same answer, computed once");
-    assert_eq!(stats.fits_started.load(Ordering::Relaxed), 1);
+    let seen: Vec<u64> = history.snapshots.iter().map(|s| s.completed_trials).collect();
+    assert_eq!(seen, [40, 41], "one entry per fit, in fit order");
+    assert_eq!(history.snapshots[1].recommendation.as_ref(), Some(&asked), "the same answer, computed once");
+    assert_eq!(stats.fits_started.load(Ordering::Relaxed), 2);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -233,6 +248,10 @@ async fn every_fit_appends_its_recommendation_to_the_history_which_dies_with_the
         };
         service.report(Request::new(report)).await.expect("report");
     }
+    // Each fit's entry lands after its answer search, beside the next fit: the last one may
+    // still be on its way when the loop above ends.
+    let stats = service.cache_stats();
+    eventually("the third fit's entry", || stats.answers_recorded.load(Ordering::Relaxed) == 3).await;
     let snapshots = history(&service, name, 1).await;
     let completed: Vec<u64> = snapshots.iter().map(|s| s.completed_trials).collect();
     assert_eq!(completed, [20, 21, 22], "one snapshot per fit, oldest first, over pages of one");
@@ -251,4 +270,52 @@ async fn every_fit_appends_its_recommendation_to_the_history_which_dies_with_the
     let missing = pb::ListRecommendationsRequest { study: "nope".into(), ..Default::default() };
     let error = service.list_recommendations(Request::new(missing)).await.expect_err("no such study");
     assert_eq!(error.code(), tonic::Code::NotFound);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_restarted_server_fits_warm_and_proposes_what_an_uninterrupted_one_would() {
+    /// Suggest, Report, Suggest on a SYNCHRONOUS study: two fits, each keeping its warm start.
+    /// Returns the second trial, still PENDING: with nothing reported after the second fit,
+    /// no fit on newer data can follow it before a stop (that one would be the newest warm
+    /// start, and a restarted server would refit its data from its end, another chain).
+    async fn two_fits(service: &OptimizerService) -> pb::Trial {
+        seeded_study(service, "warm", 20, pb::RefitMode::Synchronous).await;
+        let trial = suggest(service, "warm", "w").await.expect("suggest");
+        report_its_value(service, "warm", &trial).await;
+        let pending = suggest(service, "warm", "w").await.expect("suggest");
+        let stats = service.cache_stats();
+        // The warm start is written with the fit's answer, just after the fit.
+        eventually("both fits recorded", || stats.answers_recorded.load(Ordering::Relaxed) == 2).await;
+        pending
+    }
+    let (_dir, uninterrupted) = service();
+    let pending = two_fits(&uninterrupted).await;
+    report_its_value(&uninterrupted, "warm", &pending).await;
+    let expected = suggest(&uninterrupted, "warm", "w").await.expect("third suggest");
+    assert_eq!(uninterrupted.cache_stats().warm_starts_read.load(Ordering::Relaxed), 0, "its own fits");
+
+    let dir = tempfile::tempdir().expect("tempdir");
+    let store = Store::open(dir.path()).expect("store");
+    let first = OptimizerService::new(store.clone(), Limits::default(), 2);
+    let pending = two_fits(&first).await;
+    // A graceful stop, as the server's: the store is flushed on the way out (the warm start
+    // is derived data, written without a flush of its own).
+    store.flush().await.expect("flush");
+    drop((first, store));
+    let restarted = OptimizerService::new(Store::open(dir.path()).expect("reopen"), Limits::default(), 2);
+    report_its_value(&restarted, "warm", &pending).await;
+    let third = suggest(&restarted, "warm", "w").await.expect("third suggest after the restart");
+    assert_eq!(restarted.cache_stats().warm_starts_read.load(Ordering::Relaxed), 1, "started from the store");
+    assert_eq!(third.parameters, expected.parameters, "the same chain, so the same proposal");
+
+    // A deleted study's warm start goes with it: a namesake starts cold.
+    restarted
+        .delete_study(Request::new(pb::DeleteStudyRequest { name: "warm".into() }))
+        .await
+        .expect("delete");
+    drop(restarted);
+    let again = OptimizerService::new(Store::open(dir.path()).expect("reopen"), Limits::default(), 2);
+    seeded_study(&again, "warm", 20, pb::RefitMode::Synchronous).await;
+    suggest(&again, "warm", "w").await.expect("suggest on the namesake");
+    assert_eq!(again.cache_stats().warm_starts_read.load(Ordering::Relaxed), 0, "nothing of the old study");
 }

@@ -21,6 +21,7 @@
 //!   starves (sled has one process, whose per-study lock already does this).
 
 mod pg_store;
+mod pg_tls;
 mod sled_store;
 
 pub use pg_store::{PgStore, StudyWriteLock};
@@ -80,6 +81,31 @@ pub struct TrialRecord {
     /// when it is read).
     #[prost(message, optional, tag = "2")]
     pub trial: Option<pb::Trial>,
+}
+
+/// Where a study's newest model fit ended: its hyperparameter samples. A study's first fit
+/// in a new process (after a restart) or on another replica starts its chain there and
+/// burns in as a refit does, instead of from the prior with a cold start's budget. Derived data, like the recommendation history: kept one per study, the
+/// newest data version winning, never flushed on its own, and gone with the study.
+#[derive(Clone, PartialEq, prost::Message)]
+pub struct StoredWarmStart {
+    /// The study's data version the fit read.
+    #[prost(uint64, tag = "1")]
+    pub data_version: u64,
+    /// How many observations the fit saw (the next fit burns in per report since).
+    #[prost(uint64, tag = "2")]
+    pub fitted_observations: u64,
+    /// The kept hyperparameter vectors, last sample last.
+    #[prost(message, repeated, tag = "3")]
+    pub samples: Vec<HyperparameterSample>,
+}
+
+/// One hyperparameter vector of a [`StoredWarmStart`].
+#[derive(Clone, PartialEq, prost::Message)]
+pub struct HyperparameterSample {
+    /// The vector, in the engine's layout for the study's settings.
+    #[prost(double, repeated, tag = "1")]
+    pub values: Vec<f64>,
 }
 
 /// What can go wrong in the store.
@@ -334,6 +360,28 @@ impl Store {
         }
     }
 
+    /// Keeps `warm` as the study's warm start unless one of a newer data version is kept
+    /// (two replicas' fits may land in either order). Derived data, not flushed on its own; a
+    /// study deleted meanwhile gets nothing.
+    pub async fn record_warm_start(
+        &self,
+        study: &StudyRecord,
+        warm: &StoredWarmStart,
+    ) -> Result<(), StoreError> {
+        match self {
+            Self::Sled(store) => store.record_warm_start(study, warm),
+            Self::Postgres(store) => store.record_warm_start(study, warm).await,
+        }
+    }
+
+    /// The study's kept warm start, if any fit has left one.
+    pub async fn warm_start(&self, study_id: u64) -> Result<Option<StoredWarmStart>, StoreError> {
+        match self {
+            Self::Sled(store) => store.warm_start(study_id),
+            Self::Postgres(store) => store.warm_start(study_id).await,
+        }
+    }
+
     /// Up to `limit` of a study's recommendation snapshots from data version `from_version`
     /// on, oldest first, each with its data version.
     pub async fn recommendations_from(
@@ -443,6 +491,37 @@ mod contract {
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_study_keeps_its_newest_warm_start_which_goes_with_it() {
+        for (store, _guard) in backends("store contract: warm starts").await {
+            let name = backend(&store);
+            let a = store.insert_study(study("a")).await.expect("insert");
+            let b = store.insert_study(study("b")).await.expect("insert");
+            let warm = |data_version, values: &[f64]| StoredWarmStart {
+                data_version,
+                fitted_observations: data_version * 10,
+                samples: vec![HyperparameterSample { values: values.to_vec() }; 2],
+            };
+            assert_eq!(store.warm_start(a.id).await.expect("read"), None, "{name}: no fit yet");
+            store.record_warm_start(&a, &warm(2, &[0.5, -1.25])).await.expect("record");
+            // A fit on older data landing later (another replica's) does not replace it.
+            store.record_warm_start(&a, &warm(1, &[9.0])).await.expect("record");
+            assert_eq!(store.warm_start(a.id).await.expect("read"), Some(warm(2, &[0.5, -1.25])), "{name}");
+            store.record_warm_start(&a, &warm(3, &[f64::MIN_POSITIVE, 1e300])).await.expect("record");
+            let kept = store.warm_start(a.id).await.expect("read");
+            assert_eq!(kept, Some(warm(3, &[f64::MIN_POSITIVE, 1e300])), "{name}: bit for bit");
+            store.record_warm_start(&b, &warm(7, &[1.0])).await.expect("record");
+
+            let a = store.study("a").await.expect("read").expect("exists");
+            store.delete_study(&a).await.expect("delete");
+            assert_eq!(store.warm_start(a.id).await.expect("read"), None, "{name}: gone with the study");
+            // A fit that lands after the deletion leaves no orphan.
+            store.record_warm_start(&a, &warm(4, &[1.0])).await.expect("record");
+            assert_eq!(store.warm_start(a.id).await.expect("read"), None, "{name}");
+            assert_eq!(store.warm_start(b.id).await.expect("read"), Some(warm(7, &[1.0])), "{name}");
+        }
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn the_pending_trials_follow_every_state_change() {
         use pb::TrialState::{Completed, Failed, Pending, Stale};
         for (store, _guard) in backends("store contract: pending trials").await {
@@ -539,6 +618,35 @@ mod contract {
     async fn a_database_url_that_does_not_parse_names_the_flag() {
         let err = Store::open_postgres("postgres://robopt@[bad/db", 1).await.err().expect("refused");
         assert!(err.to_string().contains("--database is not a PostgreSQL URL"), "{err}");
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_schema_1_postgres_database_is_migrated_and_keeps_its_studies() {
+        let Some(admin) = crate::testing::test_postgres("store contract: schema 1 → 2") else { return };
+        let url = crate::testing::fresh_database(&admin).await.expect("create a test database");
+        // A database as the first release left it: schema 1 and a study.
+        let (client, connection) =
+            tokio_postgres::connect(&url, tokio_postgres::NoTls).await.expect("connect");
+        tokio::spawn(connection);
+        client.batch_execute(include_str!("../migrations/0001_studies_trials.sql")).await.expect("schema 1");
+        client
+            .batch_execute(
+                "CREATE TABLE robopt_schema (version INTEGER NOT NULL); \
+                 INSERT INTO robopt_schema (version) VALUES (1)",
+            )
+            .await
+            .expect("version 1");
+        let store = Store::open_postgres(&url, 2).await.expect("schema 1 opens");
+        let a = store.insert_study(study("a")).await.expect("insert");
+        drop(store);
+        let version: i32 =
+            client.query_one("SELECT version FROM robopt_schema", &[]).await.expect("read").get(0);
+        assert_eq!(version as u32, pg_store::PG_SCHEMA_VERSION);
+        let store = Store::open_postgres(&url, 2).await.expect("reopen");
+        assert_eq!(store.study("a").await.expect("read").map(|s| s.id), Some(a.id));
+        let warm = StoredWarmStart { data_version: 1, fitted_observations: 3, samples: Vec::new() };
+        store.record_warm_start(&a, &warm).await.expect("the new table");
+        assert_eq!(store.warm_start(a.id).await.expect("read"), Some(warm));
     }
 
     #[tokio::test]

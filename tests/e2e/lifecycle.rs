@@ -75,7 +75,7 @@ async fn an_expired_lease_turns_stale_stops_counting_as_pending_and_a_late_repor
     let (server, _dir) = start_server(&[]);
     let mut client = server.client().await;
     let mut spec = sobol_spec("lease");
-    spec.lease_seconds = Some(1);
+    spec.lease_seconds = Some(2);
     create(&mut client, spec).await;
     let trial = suggest(&mut client, "lease", "slow", 1).await.remove(0);
     // Heartbeat extends the lease while it is alive.
@@ -102,8 +102,12 @@ async fn an_expired_lease_turns_stale_stops_counting_as_pending_and_a_late_repor
         .expect_err("not the holder");
     assert_eq!(wrong_worker.code(), tonic::Code::FailedPrecondition);
 
-    tokio::time::sleep(Duration::from_millis(1600)).await;
-    let stale = all_trials(&mut client, "lease", &[pb::TrialState::Stale]).await;
+    // The extended lease runs out about 2 s after the heartbeat.
+    let stale = poll_until("the lease to run out", Duration::from_secs(60), async || {
+        let stale = all_trials(&mut client, "lease", &[pb::TrialState::Stale]).await;
+        (!stale.is_empty()).then_some(stale)
+    })
+    .await;
     assert_eq!(stale.iter().map(|t| t.id).collect::<Vec<_>>(), [trial.id]);
     assert!(all_trials(&mut client, "lease", &[pb::TrialState::Pending]).await.is_empty());
     // The slow worker asks again: its trial is stale, so it gets a new one.

@@ -50,7 +50,7 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
         admin.create_study(pb::CreateStudyRequest { spec: Some(spec) }).await?;
         let initial = (0..trials)
             .map(|i| {
-                let x = halton(i + s * 1000);
+                let x = halton(i + s * 1000, DIM);
                 pb::CompletedTrial { value: objective(&x), parameters: parameters(&x), ..Default::default() }
             })
             .collect();

@@ -7,10 +7,13 @@
 //! ```text
 //! cargo build --release --workspace --bins
 //! cargo run --release -p robopt-tests --example suggest_latency -- [n=100,200] [rounds=20] \
-//!     [mode=background|synchronous|both] [server=PATH-to-robopt-server] [preset=paper|robust]
+//!     [mode=background|synchronous|both] [server=PATH-to-robopt-server] [preset=paper|robust] \
+//!     [dim=4]
 //! ```
 //! `server=` runs another build side by side (e.g. an older commit's binary; its mode option
-//! is ignored if it predates it).
+//! is ignored if it predates it). `restart=1` then stops the server (SIGTERM), starts it again
+//! on the same data and times each study's first Suggest after one more Report: the fit a
+//! restart costs (cold before fits kept their warm start in the store).
 
 mod common;
 
@@ -18,8 +21,6 @@ use common::{halton, objective, parameters, percentile, start_server, unit_cube}
 use robopt_proto::v1 as pb;
 use robopt_proto::v1::optimizer_client::OptimizerClient;
 use std::time::Instant;
-
-const DIM: usize = 4;
 
 /// A smooth multimodal 4-D objective (minimized).
 #[tokio::main]
@@ -43,13 +44,22 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
         "robust" => pb::Preset::Robust,
         other => return Err(format!("preset must be paper or robust, got {other:?}").into()),
     };
+    let restart = options.get("restart").is_some_and(|v| v == "1");
+    let dim: usize = options.get("dim").map_or(Ok(4), |v| v.parse())?;
+    if !(1..=common::HALTON_BASES.len()).contains(&dim) {
+        return Err(format!("dim must be 1 to {}, got {dim}", common::HALTON_BASES.len()).into());
+    }
     let binary = common::server_binary(&options)?;
     let data = tempfile::tempdir()?;
     let (mut server, url) = start_server(&binary, data.path())?;
     let mut client = OptimizerClient::connect(url).await?;
-    println!("server {} · {rounds} Suggests after a Report per cell · preset {preset:?}", binary.display());
+    println!(
+        "server {} · {rounds} Suggests after a Report per cell · preset {preset:?} · d = {dim}",
+        binary.display()
+    );
     println!("| mode | n | Suggest p50 ms | p90 | max | first Suggest ms |");
     println!("|---|---|---|---|---|---|");
+    let mut left_pending = Vec::new();
     for mode in &modes {
         for &n in &sizes {
             let name = format!("latency-{mode}-{n}");
@@ -57,12 +67,12 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
                 if *mode == "synchronous" { pb::RefitMode::Synchronous } else { pb::RefitMode::Background };
             let spec = pb::StudySpec {
                 name: name.clone(),
-                parameters: unit_cube(DIM),
+                parameters: unit_cube(dim),
                 algorithm: Some(pb::AlgorithmConfig {
                     strategy: pb::Strategy::UboBoltz as i32,
                     preset: preset as i32,
                     boltzmann_sampler: pb::BoltzmannSampler::ImportanceResampling as i32,
-                    input_noise: vec![0.02; DIM],
+                    input_noise: vec![0.02; dim],
                     refit_mode: refit_mode as i32,
                     ..Default::default()
                 }),
@@ -71,7 +81,7 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
             client.create_study(pb::CreateStudyRequest { spec: Some(spec) }).await?;
             let trials = (0..n)
                 .map(|i| {
-                    let x = halton(i);
+                    let x = halton(i, dim);
                     pb::CompletedTrial {
                         value: objective(&x),
                         parameters: parameters(&x),
@@ -91,15 +101,7 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
             let first = start.elapsed().as_secs_f64() * 1e3;
             let mut timings = Vec::with_capacity(rounds);
             for _ in 0..rounds {
-                let x: Vec<f64> = (0..DIM).map(|i| trial.parameters[&format!("x{i}")]).collect();
-                client
-                    .report(pb::ReportRequest {
-                        study: name.clone(),
-                        trial_id: trial.id,
-                        outcome: Some(pb::report_request::Outcome::Value(objective(&x))),
-                        ..Default::default()
-                    })
-                    .await?;
+                report(&mut client, &name, &trial, dim).await?;
                 let start = Instant::now();
                 trial = suggest(&mut client).await?.remove(0);
                 timings.push(start.elapsed().as_secs_f64() * 1e3);
@@ -111,8 +113,44 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
                 percentile(&timings, 0.9),
                 percentile(&timings, 1.0)
             );
+            left_pending.push((mode, n, name, trial));
+        }
+    }
+    if restart {
+        // A graceful stop, as a deploy does: the server flushes the store on its way out.
+        std::process::Command::new("kill").arg("-TERM").arg(server.id().to_string()).status()?;
+        server.wait()?;
+        let (restarted, url) = start_server(&binary, data.path())?;
+        server = restarted;
+        let mut client = OptimizerClient::connect(url).await?;
+        println!();
+        println!("| mode | n | first Suggest after a restart and a Report, ms |");
+        println!("|---|---|---|");
+        for (mode, n, name, trial) in left_pending {
+            report(&mut client, &name, &trial, dim).await?;
+            let request = pb::SuggestRequest { study: name.clone(), worker_id: "bench/0".into(), count: 1 };
+            let start = Instant::now();
+            client.suggest(request).await?;
+            println!("| {mode} | {n} | {:.0} |", start.elapsed().as_secs_f64() * 1e3);
         }
     }
     let _ = server.kill();
     Ok(())
+}
+
+/// Reports the objective at `trial`'s parameters.
+async fn report(
+    client: &mut OptimizerClient<tonic::transport::Channel>,
+    study: &str,
+    trial: &pb::Trial,
+    dim: usize,
+) -> Result<(), tonic::Status> {
+    let x: Vec<f64> = (0..dim).map(|i| trial.parameters[&format!("x{i}")]).collect();
+    let request = pb::ReportRequest {
+        study: study.into(),
+        trial_id: trial.id,
+        outcome: Some(pb::report_request::Outcome::Value(objective(&x))),
+        ..Default::default()
+    };
+    client.report(request).await.map(drop)
 }

@@ -25,7 +25,8 @@
 //! compare-and-set is left to catch only what the lock cannot (a lock lost with its
 //! connection, or passed over after [`STUDY_LOCK_WAIT`] because its holder hangs).
 
-use super::{StoreError, StudyRecord, TrialRecord};
+use super::pg_tls::DatabaseTls;
+use super::{StoreError, StoredWarmStart, StudyRecord, TrialRecord};
 use deadpool_postgres::{Manager, ManagerConfig, Pool, RecyclingMethod, Runtime};
 use robopt_proto::v1 as pb;
 use std::sync::Arc;
@@ -34,7 +35,10 @@ use tokio_postgres::error::SqlState;
 use tokio_postgres::NoTls;
 
 /// The migrations, in order: migration `i` takes the schema from version `i` to `i + 1`.
-const MIGRATIONS: &[&str] = &[include_str!("../../migrations/0001_studies_trials.sql")];
+const MIGRATIONS: &[&str] = &[
+    include_str!("../../migrations/0001_studies_trials.sql"),
+    include_str!("../../migrations/0002_warm_starts.sql"),
+];
 
 /// The schema version this build writes: one per migration.
 pub const PG_SCHEMA_VERSION: u32 = MIGRATIONS.len() as u32;
@@ -72,7 +76,16 @@ impl From<tokio_postgres::Error> for StoreError {
         // The server's message, with its SQLSTATE, says more than the client's summary.
         let detail = match err.as_db_error() {
             Some(db) => format!("{} ({})", db.message(), db.code().code()),
-            None => err.to_string(),
+            // The cause too: "error performing TLS handshake" alone does not say what to fix.
+            None => {
+                let mut detail = err.to_string();
+                let mut source = std::error::Error::source(&err);
+                while let Some(cause) = source {
+                    detail = format!("{detail}: {cause}");
+                    source = cause.source();
+                }
+                detail
+            }
         };
         StoreError::Database(detail)
     }
@@ -114,15 +127,13 @@ impl PgStore {
     /// libpq's `key=value` form), with at most `connections` open at once (two at least),
     /// and brings its schema up to date; a schema newer than this build's is refused.
     pub async fn open(url: &str, connections: usize) -> Result<Self, StoreError> {
-        let config: tokio_postgres::Config = url
-            .parse()
-            .map_err(|err| StoreError::Database(format!("--database is not a PostgreSQL URL: {err}")))?;
+        let (config, tls) = super::pg_tls::database_config(url)?;
         let pool = |size: usize, config: tokio_postgres::Config| {
-            let manager = Manager::from_config(
-                config,
-                NoTls,
-                ManagerConfig { recycling_method: RecyclingMethod::Fast },
-            );
+            let settings = ManagerConfig { recycling_method: RecyclingMethod::Fast };
+            let manager = match &tls {
+                DatabaseTls::Off => Manager::from_config(config, NoTls, settings),
+                DatabaseTls::On(connector) => Manager::from_config(config, connector.clone(), settings),
+            };
             Pool::builder(manager)
                 .max_size(size.max(1))
                 .runtime(Runtime::Tokio1)
@@ -146,7 +157,15 @@ impl PgStore {
             lock_pool: pool(locks, lock_config)?,
             failing: Arc::new(tokio::sync::watch::channel(None).0),
         };
-        store.migrate().await?;
+        store.migrate().await.map_err(|err| match err {
+            StoreError::Database(message) if message.contains("invalid peer certificate") => {
+                StoreError::Database(format!(
+                    "{message} (sslrootcert must hold the CA that signed the database's certificate; \
+                     under verify-full the URL's host must be a name the certificate holds)"
+                ))
+            }
+            other => other,
+        })?;
         Ok(store)
     }
 
@@ -318,14 +337,26 @@ impl PgStore {
     /// Waits for the write lock of study `study_id` across every replica on this database,
     /// and holds it until the returned lock is released or dropped. Waiters are served in
     /// arrival order; a replica that dies frees its locks with its connections. After
-    /// [`STUDY_LOCK_WAIT`] the answer is a lock that holds nothing (a warning is logged).
+    /// [`STUDY_LOCK_WAIT`] the answer is a lock that holds nothing (a warning is logged),
+    /// whether the wait was for another holder or for one of this replica's lock connections
+    /// (all busy holding other studies' locks).
     pub async fn lock_study(&self, study_id: u64) -> Result<StudyWriteLock, StoreError> {
         // Ids beyond 32 bits wrap: two studies sharing a key only take turns needlessly.
         let key = study_id as i32;
+        let Ok(client) = tokio::time::timeout(STUDY_LOCK_WAIT, self.lock_pool.get()).await else {
+            tracing::warn!(
+                study_id,
+                wait_s = STUDY_LOCK_WAIT.as_secs_f64(),
+                "every lock connection of this replica is holding another study's write lock; \
+                 writing without it (the compare-and-set still guards the write; more \
+                 --database-connections give more studies a lock at once)"
+            );
+            return Ok(StudyWriteLock { client: None, key });
+        };
         // The guard owns the connection before the request goes out: a call cancelled while
         // it waits here drops the guard, whose unlock queues behind the lock request, so the
         // connection never goes back to the pool holding the lock.
-        let mut lock = StudyWriteLock { client: Some(self.lock_pool.get().await?), key };
+        let mut lock = StudyWriteLock { client: Some(client?), key };
         let granted = match &lock.client {
             Some(client) => advisory(client, "SELECT pg_advisory_lock($1, $2)", key).await,
             None => Ok(()),
@@ -481,16 +512,40 @@ impl PgStore {
         data_version: u64,
         snapshot: &pb::RecommendationSnapshot,
     ) -> Result<(), StoreError> {
-        let bytes = prost::Message::encode_to_vec(snapshot);
+        let sql = "INSERT INTO recommendations (study_id, data_version, snapshot) \
+                   SELECT id, $2::bigint, $3::bytea FROM studies WHERE id = $1 \
+                   ON CONFLICT (study_id, data_version) DO UPDATE SET snapshot = EXCLUDED.snapshot";
+        self.record_derived(sql, study, data_version, &prost::Message::encode_to_vec(snapshot)).await
+    }
+
+    /// Keeps a fit's warm start unless one of a newer data version is kept (replicas' fits
+    /// land in any order). A study deleted meanwhile gets nothing, as with the history.
+    pub async fn record_warm_start(
+        &self,
+        study: &StudyRecord,
+        warm: &StoredWarmStart,
+    ) -> Result<(), StoreError> {
+        let sql = "INSERT INTO warm_starts (study_id, data_version, state) \
+                   SELECT id, $2::bigint, $3::bytea FROM studies WHERE id = $1 \
+                   ON CONFLICT (study_id) DO UPDATE SET data_version = EXCLUDED.data_version, \
+                   state = EXCLUDED.state WHERE warm_starts.data_version <= EXCLUDED.data_version";
+        self.record_derived(sql, study, warm.data_version, &prost::Message::encode_to_vec(warm)).await
+    }
+
+    /// Runs `sql`, an insert of a fit's derived data taking the study id, the data version
+    /// and the encoded record as `$1`–`$3` that selects the study's row, so a study deleted
+    /// before it gets nothing and one deleted during it trips the foreign key: either way
+    /// no orphan outlives the study.
+    async fn record_derived(
+        &self,
+        sql: &str,
+        study: &StudyRecord,
+        data_version: u64,
+        bytes: &[u8],
+    ) -> Result<(), StoreError> {
         let result = async {
             let client = self.pool.get().await?;
-            let stmt = client
-                .prepare_cached(
-                    "INSERT INTO recommendations (study_id, data_version, snapshot) \
-                     SELECT id, $2::bigint, $3::bytea FROM studies WHERE id = $1 \
-                     ON CONFLICT (study_id, data_version) DO UPDATE SET snapshot = EXCLUDED.snapshot",
-                )
-                .await?;
+            let stmt = client.prepare_cached(sql).await?;
             match client.execute(&stmt, &[&bigint(study.id), &bigint(data_version), &bytes]).await {
                 // The study was deleted between the select and the insert: nothing to keep.
                 Err(err) if err.code() == Some(&SqlState::FOREIGN_KEY_VIOLATION) => Ok(()),
@@ -499,6 +554,14 @@ impl PgStore {
         }
         .await;
         self.track(result)
+    }
+
+    /// The study's kept warm start, if any.
+    pub async fn warm_start(&self, study_id: u64) -> Result<Option<StoredWarmStart>, StoreError> {
+        let client = self.pool.get().await?;
+        let stmt = client.prepare_cached("SELECT state FROM warm_starts WHERE study_id = $1").await?;
+        let row = client.query_opt(&stmt, &[&bigint(study_id)]).await?;
+        row.map(|row| decode(&format!("warm start {study_id}"), row.get(0))).transpose()
     }
 
     /// Up to `limit` of a study's recommendation snapshots from data version `from_version`
@@ -595,6 +658,57 @@ mod tests {
         Some((PgStore::open(&url, 2).await.expect("open"), PgStore::open(&url, 2).await.expect("open")))
     }
 
+    /// Every sslmode against the test cluster, whose certificate names `localhost` only: the
+    /// chain is always checked, the name only under verify-full, and a connection that
+    /// opens is encrypted.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn tls_connections_check_the_chain_always_and_the_name_under_verify_full() {
+        let test = "tls_connections_check_the_chain_always_and_the_name_under_verify_full";
+        let (Some(admin), Some(tls)) =
+            (crate::testing::test_postgres(test), crate::testing::test_postgres_tls(test))
+        else {
+            return;
+        };
+        let url = crate::testing::fresh_database(&admin).await.expect("create a test database");
+        let (ca, other_ca) = (tls.join("ca.pem"), tls.join("other-ca.pem"));
+        assert!(url.contains("@127.0.0.1:"), "the test cluster listens on 127.0.0.1: {url}");
+        let by_name = url.replace("@127.0.0.1:", "@localhost:");
+        let open = |url: String| async move { PgStore::open(&url, 2).await };
+        let encrypted = |store: PgStore| async move {
+            let client = store.pool.get().await.expect("connection");
+            let row = client
+                .query_one("SELECT ssl FROM pg_stat_ssl WHERE pid = pg_backend_pid()", &[])
+                .await
+                .expect("pg_stat_ssl");
+            row.get::<_, bool>(0)
+        };
+        let full = format!("{by_name}?hostaddr=127.0.0.1&sslmode=verify-full&sslrootcert={}", ca.display());
+        assert!(encrypted(open(full).await.expect("verify-full by name")).await, "verify-full is TLS");
+        let chain_only = format!("{url}?sslmode=verify-ca&sslrootcert={}", ca.display());
+        assert!(encrypted(open(chain_only).await.expect("verify-ca by address")).await, "verify-ca is TLS");
+        let require = format!("{url}?sslmode=require&sslrootcert={}", ca.display());
+        assert!(encrypted(open(require).await.expect("require by address")).await, "require is TLS");
+        assert!(!encrypted(open(url.clone()).await.expect("no sslmode")).await, "the default is plain");
+        let refused = |url: String, why: &'static str| async move {
+            match open(url).await {
+                Ok(_) => panic!("{why}: connected"),
+                Err(err) => err.to_string(),
+            }
+        };
+        let wrong_name = refused(
+            format!("{url}?sslmode=verify-full&sslrootcert={}", ca.display()),
+            "verify-full to an address the certificate does not name",
+        )
+        .await;
+        assert!(wrong_name.to_lowercase().contains("certificate"), "{wrong_name}");
+        let wrong_ca = refused(
+            format!("{by_name}?hostaddr=127.0.0.1&sslmode=verify-full&sslrootcert={}", other_ca.display()),
+            "a certificate another CA signed",
+        )
+        .await;
+        assert!(wrong_ca.to_lowercase().contains("certificate"), "{wrong_ca}");
+    }
+
     /// Whether `lock` is still waiting after a while (it cannot finish while another holds
     /// the lock; a pass here proves the wait, never a speed).
     async fn still_waiting<T>(lock: &tokio::task::JoinHandle<T>) -> bool {
@@ -635,6 +749,21 @@ mod tests {
         held.release().await;
         let next = promptly("the lock once freed", b.lock_study(3)).await.expect("lock");
         assert!(next.is_held(), "a lock free again is taken, not passed over");
+        next.release().await;
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_replica_with_every_lock_connection_busy_writes_without_the_lock_instead_of_failing() {
+        let Some((a, _b)) = two_replicas("study lock: lock pool busy").await else { return };
+        // a has one lock connection; study 1's lock holds it.
+        let held = a.lock_study(1).await.expect("lock");
+        let other = promptly("the wait's end", a.lock_study(2)).await.expect("not an error");
+        assert!(!other.is_held(), "no connection was free to hold study 2's lock");
+        assert!(held.is_held());
+        other.release().await;
+        held.release().await;
+        let next = promptly("a lock connection free again", a.lock_study(2)).await.expect("lock");
+        assert!(next.is_held(), "with a connection free the lock is taken");
         next.release().await;
     }
 

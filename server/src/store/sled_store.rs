@@ -6,7 +6,9 @@
 //! worker makes — Suggest's expiry and affinity, the pending points — read those few trials
 //! instead of decoding the whole study), `recommendations` (study id BE ‖ data version BE →
 //! `pb::RecommendationSnapshot`, one per model fit: derived data, written without a flush of
-//! its own and rebuilt by the next fit if a crash loses it), `in_flight` (study id BE →
+//! its own and rebuilt by the next fit if a crash loses it), `warm_starts` (study id BE →
+//! [`StoredWarmStart`], the newest fit's hyperparameter samples: derived the same way),
+//! `in_flight` (study id BE →
 //! [`InFlight`]: a commit or deletion being applied, see below), `meta` (schema version and
 //! the study-id counter). Records are versioned protobuf. Callers flush ([`Store::flush`])
 //! before acknowledging a mutation, because sled only guarantees durability after a flush.
@@ -37,7 +39,7 @@
 //! process commits never race; [`SledStore::commit`] still checks the study's revision, as
 //! every backend must (a study deleted, or re-created, meanwhile is a conflict).
 
-use super::{StoreError, StudyRecord, TrialRecord};
+use super::{StoreError, StoredWarmStart, StudyRecord, TrialRecord};
 use crate::group_commit::GroupCommit;
 use robopt_proto::v1 as pb;
 use std::hash::{Hash, Hasher};
@@ -81,6 +83,7 @@ pub struct SledStore {
     trials: sled::Tree,
     pending: sled::Tree,
     recommendations: sled::Tree,
+    warm_starts: sled::Tree,
     in_flight: sled::Tree,
     meta: sled::Tree,
     /// Write locks striped by study name: a commit's compare-and-set and its writes, a
@@ -169,6 +172,7 @@ impl SledStore {
             trials: db.open_tree("trials")?,
             pending: db.open_tree("pending")?,
             recommendations: db.open_tree("recommendations")?,
+            warm_starts: db.open_tree("warm_starts")?,
             in_flight: db.open_tree("in_flight")?,
             meta: db.open_tree("meta")?,
             locks: Arc::new(std::array::from_fn(|_| Mutex::new(()))),
@@ -261,6 +265,7 @@ impl SledStore {
             for key in self.recommendations.scan_prefix(prefix).keys() {
                 self.recommendations.remove(key?)?;
             }
+            self.warm_starts.remove(prefix)?;
         }
         Ok(removed)
     }
@@ -465,6 +470,28 @@ impl SledStore {
                 .insert(scoped_key(study.id, data_version), prost::Message::encode_to_vec(snapshot))?;
         }
         Ok(())
+    }
+
+    /// Keeps a fit's warm start unless a newer one is kept; derived data, not flushed here,
+    /// and refused quietly for a deleted study, under the study's lock as
+    /// [`SledStore::record_recommendation`] is.
+    pub fn record_warm_start(&self, study: &StudyRecord, warm: &StoredWarmStart) -> Result<(), StoreError> {
+        let _lock = self.lock(&study.name);
+        if self.stored_id(&study.name)? != Some(study.id) {
+            return Ok(());
+        }
+        let key = study.id.to_be_bytes();
+        let kept = self.warm_start(study.id)?;
+        if kept.is_none_or(|kept| kept.data_version <= warm.data_version) {
+            self.warm_starts.insert(key, prost::Message::encode_to_vec(warm))?;
+        }
+        Ok(())
+    }
+
+    /// The study's kept warm start, if any.
+    pub fn warm_start(&self, study_id: u64) -> Result<Option<StoredWarmStart>, StoreError> {
+        let key = study_id.to_be_bytes();
+        self.warm_starts.get(key)?.map(|bytes| decode(&key, &bytes)).transpose()
     }
 
     /// Up to `limit` of a study's recommendation snapshots from data version `from_version`

@@ -153,9 +153,13 @@ pub fn unit_cube(dim: usize) -> Vec<pb::ParameterSpec> {
         .collect()
 }
 
-/// Point `index` of the 4-D Halton sequence (bases 2, 3, 5, 7).
-pub fn halton(index: u64) -> Vec<f64> {
-    [2u64, 3, 5, 7]
+/// The first primes: the Halton bases, one per dimension.
+pub const HALTON_BASES: [u64; 16] = [2, 3, 5, 7, 11, 13, 17, 19, 23, 29, 31, 37, 41, 43, 47, 53];
+
+/// Point `index` of the `dim`-D Halton sequence (the first `dim` primes as bases; at most
+/// [`HALTON_BASES`]`.len()` dimensions).
+pub fn halton(index: u64, dim: usize) -> Vec<f64> {
+    HALTON_BASES[..dim]
         .iter()
         .map(|&base| {
             let (mut i, mut f, mut r) = (index + 1, 1.0, 0.0);
