@@ -73,7 +73,9 @@ mod tests {
     }
 
     async fn wait_for(health: &HealthService, wanted: health_check_response::ServingStatus) {
-        for _ in 0..200 {
+        // A deadline, not a count of polls: a loaded machine must not turn a wait into a failure.
+        let deadline = std::time::Instant::now() + Duration::from_secs(60);
+        while std::time::Instant::now() < deadline {
             if status(health, "").await == wanted as i32 && status(health, names()[1]).await == wanted as i32
             {
                 return;

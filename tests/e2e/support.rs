@@ -272,17 +272,32 @@ pub fn start_server_process(extra: &[&str]) -> (ServerProcess, tempfile::TempDir
     (ServerProcess::start_in(dir.path(), extra), dir)
 }
 
+/// Polls `check` until it gives a value, failing the test with `what` after `timeout`: waits
+/// for a server's background work (a lease running out, a study getting going) without
+/// sleeping a guessed time, which a loaded machine would turn into a failure.
+pub async fn poll_until<T>(what: &str, timeout: Duration, mut check: impl AsyncFnMut() -> Option<T>) -> T {
+    let deadline = std::time::Instant::now() + timeout;
+    loop {
+        if let Some(value) = check().await {
+            return value;
+        }
+        assert!(std::time::Instant::now() < deadline, "timed out after {timeout:?} waiting for {what}");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
 /// Connects, retrying briefly while the server finishes starting.
 pub async fn connect(url: &str) -> OptimizerClient<Channel> {
-    let mut last_err = None;
-    for _ in 0..50 {
-        match OptimizerClient::connect(url.to_string()).await {
+    // A deadline rather than a count of tries: a loaded CI machine may start a server slowly.
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    loop {
+        let err = match OptimizerClient::connect(url.to_string()).await {
             Ok(client) => return client,
-            Err(err) => last_err = Some(err),
-        }
+            Err(err) => err,
+        };
+        assert!(std::time::Instant::now() < deadline, "cannot connect to {url}: {err:?}");
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
-    panic!("cannot connect to {url}: {last_err:?}");
 }
 
 /// A double parameter in [min, max].

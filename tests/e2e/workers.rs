@@ -188,15 +188,11 @@ async fn a_killed_workers_trial_stays_pending_until_its_lease_expires_and_anothe
     )
     .spawn()
     .expect("spawn worker");
-    let deadline = Instant::now() + Duration::from_secs(60);
-    let held = loop {
+    let held = poll_until("the worker to take a trial", Duration::from_secs(60), async || {
         let pending = all_trials(&mut client, "orphan", &[pb::TrialState::Pending]).await;
-        if !pending.is_empty() {
-            break pending;
-        }
-        assert!(Instant::now() < deadline, "the worker never took a trial");
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    };
+        (!pending.is_empty()).then_some(pending)
+    })
+    .await;
     let status = Command::new("kill").arg("-KILL").arg(stuck.id().to_string()).status().expect("kill");
     assert!(status.success());
     let _ = stuck.wait();
@@ -206,9 +202,12 @@ async fn a_killed_workers_trial_stays_pending_until_its_lease_expires_and_anothe
         pending.iter().map(|t| t.id).collect::<Vec<_>>(),
         held.iter().map(|t| t.id).collect::<Vec<_>>()
     );
-    tokio::time::sleep(Duration::from_millis(3500)).await;
-    let stale = all_trials(&mut client, "orphan", &[pb::TrialState::Stale]).await;
-    assert_eq!(stale.len(), held.len());
+    // Stale once the lease (3 s from the last heartbeat before the kill) runs out.
+    poll_until("the lease to run out", Duration::from_secs(60), async || {
+        let stale = all_trials(&mut client, "orphan", &[pb::TrialState::Stale]).await;
+        (stale.len() == held.len()).then_some(())
+    })
+    .await;
 
     let command = worker(
         &server.url(),

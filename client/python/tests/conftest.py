@@ -40,14 +40,17 @@ def _start(extra):
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
     )
-    deadline = time.time() + 30
-    while time.time() < deadline:
+    deadline = time.time() + 60
+    while True:
         try:
             with socket.create_connection(("127.0.0.1", port), 0.2):
                 break
         except OSError:
             if process.poll() is not None:
                 raise RuntimeError(f"robopt-server exited: {process.stderr.read().decode()}")
+            if time.time() > deadline:
+                process.kill()
+                raise RuntimeError(f"robopt-server did not listen on {address} within 60 s")
             time.sleep(0.05)
     return process, data, address
 
