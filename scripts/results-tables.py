@@ -24,16 +24,24 @@ def body(match):
     return f"<!-- summary {directory} -->\n{table}\n<!-- /summary -->"
 
 
-updated = re.sub(r"<!-- summary ([\w.-]+) -->.*?<!-- /summary -->", body, text, flags=re.S)
-# The robust preset's target table, from its own script.
-targets = subprocess.run(
-    [sys.executable, str(root / "scripts" / "robust-targets.py")], check=True, capture_output=True, text=True
-).stdout.strip()
+updated = re.sub(r"<!-- summary ([\w./-]+) -->.*?<!-- /summary -->", body, text, flags=re.S)
+# The robust preset's target tables, from their own script: `<!-- robust-targets -->` takes the
+# `robust` runs of docs/results/*, `<!-- robust-targets DIR -->` those of docs/results/DIR/*.
+def targets(match):
+    directory = match.group(1)
+    arguments = [str(root / "docs" / "results" / directory)] if directory else []
+    table = subprocess.run(
+        [sys.executable, str(root / "scripts" / "robust-targets.py"), *arguments],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
+    opening = f"robust-targets {directory}" if directory else "robust-targets"
+    return f"<!-- {opening} -->\n{table}\n<!-- /robust-targets{' ' + directory if directory else ''} -->"
+
+
 updated = re.sub(
-    r"<!-- robust-targets -->.*?<!-- /robust-targets -->",
-    lambda _: f"<!-- robust-targets -->\n{targets}\n<!-- /robust-targets -->",
-    updated,
-    flags=re.S,
+    r"<!-- robust-targets ?([\w./-]*) -->.*?<!-- /robust-targets ?[\w./-]* -->", targets, updated, flags=re.S
 )
 results.write_text(updated)
 print(f"refreshed {len(re.findall(r'<!-- summary ', updated))} tables in {results.relative_to(root)}")
