@@ -196,6 +196,9 @@ pub struct WarmStart {
     /// Observations the previous fit saw (0: unknown, taken as one report before this fit),
     /// so a refit after a burst of reports burns in for each of them.
     pub fitted_observations: usize,
+    /// The seed of the previous fit's lazily built state (candidate set, answer search), so
+    /// [`Strategy::adopt`] rebuilds that fit exactly, proposals and all (`None`: unknown).
+    pub model_seed: Option<u64>,
 }
 
 /// A way of choosing trials. Stateless: everything it needs is in its arguments.
@@ -211,6 +214,21 @@ pub trait Strategy: Send + Sync {
         warm_start: Option<&WarmStart>,
         rng: &mut EngineRng,
     ) -> Result<Arc<dyn FittedModel>, EngineError>;
+
+    /// The model of a previous fit rebuilt on `data` from its `warm` state, with no sampling
+    /// (a factorization per hyperparameter sample, no MCMC): after a restart, the fit a
+    /// stopped process left in its store. On the data that fit saw, and with its
+    /// `model_seed`, it is that fit, proposals and answer included; on newer data it is that
+    /// fit conditioned on them. `None` when there is nothing to rebuild (a model-free
+    /// strategy, no data, or samples that do not fit this strategy's settings): fit instead.
+    fn adopt(
+        &self,
+        _data: &Dataset,
+        _warm: &WarmStart,
+        _rng: &mut EngineRng,
+    ) -> Result<Option<Arc<dyn FittedModel>>, EngineError> {
+        Ok(None)
+    }
 }
 
 /// A model fitted to one dataset. Proposing and recommending never change it, so one

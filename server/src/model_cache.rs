@@ -21,14 +21,17 @@
 //! - **Memory.** Models are evicted least recently used when their total size passes a
 //!   budget. The warm start (the hyperparameter samples, a few hundred bytes) stays, so a
 //!   study that comes back refits from where its chain was.
-//! - **Warm after a restart.** Each fit also leaves its warm start in the store, so the
-//!   first fit of a study in a new process (after a restart, or on another replica) starts
-//!   where the study's last fit ended and burns in as a refit does, not from the prior with
-//!   a cold start's budget. A SYNCHRONOUS study then proposes what it would have proposed
-//!   had the server never stopped, provided its last fit's warm start was written (just
-//!   after that fit, beside its answer) before the stop and that fit was on older data than
-//!   the next one. A stop right after a fit on the current data makes the restarted server
-//!   refit that data from where the fit ended: warm, but another chain than reusing the fit.
+//! - **Warm after a restart.** Each fit also leaves its warm start in the store (its
+//!   hyperparameter samples and the seed of its lazy state), so the first fit of a study in
+//!   a new process (after a restart, or on another replica) starts where the study's last
+//!   fit ended and burns in as a refit does, not from the prior with a cold start's budget.
+//!   When that stored fit read the study's current data, it is rebuilt instead of refitted
+//!   (a factorization per sample, no MCMC), and is the same model: a SYNCHRONOUS study
+//!   proposes after a restart what it would have proposed had the server never stopped,
+//!   wherever the stop fell, provided the fit's warm start was written (just after the fit,
+//!   beside its answer). A BACKGROUND study whose stored fit is older, but no staler than
+//!   [`max_staleness`] allows, gets that fit rebuilt on the current data as a stand-in,
+//!   which serves Suggests at once while the loop fits the current data.
 
 use crate::error::ServiceError;
 use crate::points::dataset;
@@ -51,6 +54,19 @@ struct LandedFit {
     fitted: CachedModel,
     record: StudyRecord,
     parts: EngineParts,
+    /// Rebuilt from the store's warm start, not sampled: on older data than the study's (a
+    /// stand-in until the fit that follows it) or on the very data its fit saw.
+    adopted: Option<Adopted>,
+}
+
+/// How a [`LandedFit`] rebuilt from the store relates to the study's data.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Adopted {
+    /// The stored fit read the study's current data: it is that fit, answer included.
+    Current,
+    /// The stored fit is older: its samples conditioned on the current data serve
+    /// BACKGROUND Suggests while the loop fits the current data.
+    Older,
 }
 
 /// A model and the data it stands for.
@@ -196,6 +212,8 @@ pub struct CacheStats {
     /// Fits that started from a warm start read from the store (none of the study's fits
     /// had run in this process).
     pub warm_starts_read: AtomicU64,
+    /// Stored fits rebuilt from their warm start instead of sampled (see the module docs).
+    pub fits_adopted: AtomicU64,
 }
 
 #[derive(Default)]
@@ -496,11 +514,16 @@ impl ModelCache {
     ) -> Option<LandedFit> {
         match landed {
             Ok(Some(landed)) => {
-                self.stats.fits_completed.fetch_add(1, Ordering::Relaxed);
+                let counter = match landed.adopted {
+                    None => &self.stats.fits_completed,
+                    Some(_) => &self.stats.fits_adopted,
+                };
+                counter.fetch_add(1, Ordering::Relaxed);
                 slot.lock().install(landed.fitted.clone(), true);
-                // Its waiters (a SYNCHRONOUS Suggest) go on now; the answer follows.
+                // Its waiters (a SYNCHRONOUS Suggest) go on now; the answer follows. A
+                // stand-in on older data has no answer of its own: the next fit's follows.
                 slot.changed.notify_waiters();
-                Some(landed)
+                (landed.adopted != Some(Adopted::Older)).then_some(landed)
             }
             Ok(None) => None,
             Err((version, err)) => {
@@ -543,8 +566,9 @@ impl ModelCache {
         if let Some(gate) = gate {
             let _permit = gate.acquire().await;
         }
-        let LandedFit { fitted, record, parts } = landed;
-        if let Some(warm) = fitted.model.warm_start() {
+        let LandedFit { fitted, record, parts, adopted } = landed;
+        // An adopted fit's warm start is the stored one already.
+        if let Some(warm) = fitted.model.warm_start().filter(|_| adopted.is_none()) {
             let stored = StoredWarmStart {
                 data_version: fitted.data_version,
                 fitted_observations: warm.fitted_observations as u64,
@@ -553,6 +577,7 @@ impl ModelCache {
                     .into_iter()
                     .map(|values| HyperparameterSample { values })
                     .collect(),
+                model_seed: warm.model_seed,
             };
             if let Err(error) = self.store.record_warm_start(&record, &stored).await {
                 tracing::warn!(study = %record.name, %error, "the fit's warm start was not kept");
@@ -587,13 +612,27 @@ impl ModelCache {
         let parts = EngineParts::of(&record).map_err(fail)?;
         let (data, trial_ids) = read_dataset(&self.store, study_id, &parts).await.map_err(fail)?;
         let kept = slot.lock().warm_start.clone();
-        let warm_start = match kept {
-            Some(warm) => Some(warm),
+        let (warm_start, stored_version) = match kept {
+            Some(warm) => (Some(warm), None),
             // No fit of this study in this process yet (a restart, or another replica fitted
             // it): start where the study's last fit anywhere ended.
-            None if !parts.model_free => self.stored_warm_start(study_id, name).await,
-            None => None,
+            None if !parts.model_free => match self.stored_warm_start(study_id, name).await {
+                Some((stored_version, warm)) => (Some(warm), Some(stored_version)),
+                None => (None, None),
+            },
+            None => (None, None),
         };
+        // The stored fit itself, rebuilt without sampling, when it read the current data, or
+        // for a BACKGROUND study when it is recent enough that a conditioned model of it
+        // would serve a Suggest anyway: a restart then costs no study its MCMC on the first
+        // Suggest. A fit on the current data follows an older stand-in as usual.
+        let adopt = stored_version.and_then(|stored| match version.checked_sub(stored) {
+            Some(0) => Some((stored, Adopted::Current)),
+            Some(behind) if !parts.synchronous && behind <= max_staleness(record.completed_count) => {
+                Some((stored, Adopted::Older))
+            }
+            _ => None,
+        });
         let n_observations = data.observations.len() as u64;
         let span = tracing::info_span!("fit", study = %name, n_observations);
         let (strategy, seed) = (parts.strategy.clone(), parts.seed);
@@ -601,40 +640,67 @@ impl ModelCache {
         // path, so models conditioned on it re-score its candidates instead of building
         // their own. SYNCHRONOUS fits leave that to their first Suggest, as before.
         let prepare = !parts.synchronous;
-        let model = self
+        let (model, adopted) = self
             .cpu
             .run(move || {
                 let _enter = span.enter();
                 let started = std::time::Instant::now();
                 let mut rng = stage_rng(seed, n_observations, Stage::Fit, 0);
-                let model = strategy.fit(&data, warm_start.as_ref(), &mut rng);
-                if let Ok(model) = &model {
-                    if prepare {
-                        model.prepare();
+                let rebuilt = match (adopt, warm_start.as_ref()) {
+                    (Some((_, how)), Some(warm)) => match strategy.adopt(&data, warm, &mut rng) {
+                        Ok(Some(model)) => Some((model, how)),
+                        Ok(None) => None,
+                        Err(error) => {
+                            tracing::warn!(%error, "the stored fit could not be rebuilt; fitting");
+                            None
+                        }
+                    },
+                    _ => None,
+                };
+                let (model, adopted) = match rebuilt {
+                    Some((model, how)) => (Ok(model), Some(how)),
+                    None => {
+                        let model = strategy.fit(&data, warm_start.as_ref(), &mut rng);
+                        crate::metrics::observe_fit(
+                            strategy.kind().name(),
+                            started.elapsed().as_secs_f64(),
+                            model.is_ok(),
+                        );
+                        (model, None)
                     }
+                };
+                if let (Ok(model), true) = (&model, prepare) {
+                    model.prepare();
                 }
-                crate::metrics::observe_fit(
-                    strategy.kind().name(),
-                    started.elapsed().as_secs_f64(),
-                    model.is_ok(),
-                );
-                model
+                model.map(|model| (model, adopted))
             })
             .await
             .map_err(fail)?
             .map_err(|err| fail(err.into()))?;
-        let fitted = CachedModel { data_version: version, model, trial_ids, fit_generation: 0 };
-        Ok(Some(LandedFit { fitted, record, parts }))
+        // A stand-in is labelled with the data version its hyperparameters were sampled on,
+        // so the loop goes on to fit the current data and SYNCHRONOUS callers wait for that.
+        let data_version = match (adopted, adopt) {
+            (Some(Adopted::Older), Some((stored, _))) => stored,
+            _ => version,
+        };
+        let fitted = CachedModel { data_version, model, trial_ids, fit_generation: 0 };
+        Ok(Some(LandedFit { fitted, record, parts, adopted }))
     }
 
     /// The warm start the study's last fit left in the store, if any. A read failure only
     /// costs a cold start, so it is logged, not raised.
-    async fn stored_warm_start(&self, study_id: u64, name: &str) -> Option<WarmStart> {
+    /// With it, the data version that fit read.
+    async fn stored_warm_start(&self, study_id: u64, name: &str) -> Option<(u64, WarmStart)> {
         match self.store.warm_start(study_id).await {
             Ok(stored) => {
-                let warm = stored.map(|stored| WarmStart {
-                    hyperparameter_samples: stored.samples.into_iter().map(|s| s.values).collect(),
-                    fitted_observations: usize::try_from(stored.fitted_observations).unwrap_or(usize::MAX),
+                let warm = stored.map(|stored| {
+                    let warm = WarmStart {
+                        hyperparameter_samples: stored.samples.into_iter().map(|s| s.values).collect(),
+                        fitted_observations: usize::try_from(stored.fitted_observations)
+                            .unwrap_or(usize::MAX),
+                        model_seed: stored.model_seed,
+                    };
+                    (stored.data_version, warm)
                 });
                 if warm.is_some() {
                     self.stats.warm_starts_read.fetch_add(1, Ordering::Relaxed);

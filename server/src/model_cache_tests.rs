@@ -294,6 +294,29 @@ async fn a_restarted_server_fits_warm_and_proposes_what_an_uninterrupted_one_wou
     let expected = suggest(&uninterrupted, "warm", "w").await.expect("third suggest");
     assert_eq!(uninterrupted.cache_stats().warm_starts_read.load(Ordering::Relaxed), 0, "its own fits");
 
+    // A stop right after a fit on the current data (here the answer's): the restarted
+    // server rebuilds that fit from the store instead of sampling, so it is the same model.
+    let dir = tempfile::tempdir().expect("tempdir");
+    let store = Store::open(dir.path()).expect("store");
+    let first = OptimizerService::new(store.clone(), Limits::default(), 2);
+    let pending = two_fits(&first).await;
+    report_its_value(&first, "warm", &pending).await;
+    first
+        .get_recommendation(Request::new(pb::GetRecommendationRequest { study: "warm".into() }))
+        .await
+        .expect("the third fit's answer");
+    let stats = first.cache_stats();
+    eventually("the third fit recorded", || stats.answers_recorded.load(Ordering::Relaxed) == 3).await;
+    store.flush().await.expect("flush");
+    drop((first, store));
+    let restarted = OptimizerService::new(Store::open(dir.path()).expect("reopen"), Limits::default(), 2);
+    let third = suggest(&restarted, "warm", "w").await.expect("third suggest after the restart");
+    let stats = restarted.cache_stats();
+    assert_eq!(stats.fits_adopted.load(Ordering::Relaxed), 1, "the stored fit, rebuilt");
+    assert_eq!(stats.fits_completed.load(Ordering::Relaxed), 0, "no sampling");
+    assert_eq!(third.parameters, expected.parameters, "the same model, so the same proposal");
+    drop(restarted);
+
     let dir = tempfile::tempdir().expect("tempdir");
     let store = Store::open(dir.path()).expect("store");
     let first = OptimizerService::new(store.clone(), Limits::default(), 2);
@@ -305,7 +328,9 @@ async fn a_restarted_server_fits_warm_and_proposes_what_an_uninterrupted_one_wou
     let restarted = OptimizerService::new(Store::open(dir.path()).expect("reopen"), Limits::default(), 2);
     report_its_value(&restarted, "warm", &pending).await;
     let third = suggest(&restarted, "warm", "w").await.expect("third suggest after the restart");
-    assert_eq!(restarted.cache_stats().warm_starts_read.load(Ordering::Relaxed), 1, "started from the store");
+    let stats = restarted.cache_stats();
+    assert_eq!(stats.warm_starts_read.load(Ordering::Relaxed), 1, "started from the store");
+    assert_eq!(stats.fits_adopted.load(Ordering::Relaxed), 0, "on older data a SYNCHRONOUS study fits");
     assert_eq!(third.parameters, expected.parameters, "the same chain, so the same proposal");
 
     // A deleted study's warm start goes with it: a namesake starts cold.
@@ -318,4 +343,40 @@ async fn a_restarted_server_fits_warm_and_proposes_what_an_uninterrupted_one_wou
     seeded_study(&again, "warm", 20, pb::RefitMode::Synchronous).await;
     suggest(&again, "warm", "w").await.expect("suggest on the namesake");
     assert_eq!(again.cache_stats().warm_starts_read.load(Ordering::Relaxed), 0, "nothing of the old study");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_restarted_background_study_is_served_by_its_stored_fit_while_the_current_data_is_fitted() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let store = Store::open(dir.path()).expect("store");
+    let first = OptimizerService::new(store.clone(), Limits::default(), 2);
+    seeded_study(&first, "standin", 20, pb::RefitMode::Background).await;
+    let trial = suggest(&first, "standin", "w").await.expect("suggest");
+    let stats = first.cache_stats();
+    eventually("the first fit recorded", || stats.answers_recorded.load(Ordering::Relaxed) == 1).await;
+    store.flush().await.expect("flush");
+    drop((first, store));
+
+    let restarted = OptimizerService::new(Store::open(dir.path()).expect("reopen"), Limits::default(), 2);
+    // One report newer than the stored fit: within what a BACKGROUND Suggest may lag.
+    report_its_value(&restarted, "standin", &trial).await;
+    let next = suggest(&restarted, "standin", "w").await.expect("suggest after the restart");
+    assert_ne!(next.id, trial.id);
+    let stats = restarted.cache_stats();
+    assert_eq!(stats.fits_adopted.load(Ordering::Relaxed), 1, "the stored fit served first");
+    assert!(stats.conditionings.load(Ordering::Relaxed) >= 1, "conditioned on the new report");
+    // The loop goes on to sample the current data, warm from the stand-in, and records
+    // that fit's answer only (the stand-in's data has none of its own).
+    eventually("the fit on the current data", || stats.answers_recorded.load(Ordering::Relaxed) == 1).await;
+    assert_eq!(stats.fits_completed.load(Ordering::Relaxed), 1);
+    let history = restarted
+        .list_recommendations(Request::new(pb::ListRecommendationsRequest {
+            study: "standin".into(),
+            ..Default::default()
+        }))
+        .await
+        .expect("history")
+        .into_inner();
+    let completed: Vec<u64> = history.snapshots.iter().map(|s| s.completed_trials).collect();
+    assert_eq!(completed, [20, 21], "one entry per sampled fit");
 }

@@ -98,6 +98,10 @@ pub struct StoredWarmStart {
     /// The kept hyperparameter vectors, last sample last.
     #[prost(message, repeated, tag = "3")]
     pub samples: Vec<HyperparameterSample>,
+    /// The seed of the fit's lazily built state, so a restarted process rebuilds that very
+    /// fit (absent in records written before it was kept).
+    #[prost(uint64, optional, tag = "4")]
+    pub model_seed: Option<u64>,
 }
 
 /// One hyperparameter vector of a [`StoredWarmStart`].
@@ -500,6 +504,7 @@ mod contract {
                 data_version,
                 fitted_observations: data_version * 10,
                 samples: vec![HyperparameterSample { values: values.to_vec() }; 2],
+                model_seed: (data_version != 2).then_some(u64::MAX - data_version),
             };
             assert_eq!(store.warm_start(a.id).await.expect("read"), None, "{name}: no fit yet");
             store.record_warm_start(&a, &warm(2, &[0.5, -1.25])).await.expect("record");
@@ -644,7 +649,12 @@ mod contract {
         assert_eq!(version as u32, pg_store::PG_SCHEMA_VERSION);
         let store = Store::open_postgres(&url, 2).await.expect("reopen");
         assert_eq!(store.study("a").await.expect("read").map(|s| s.id), Some(a.id));
-        let warm = StoredWarmStart { data_version: 1, fitted_observations: 3, samples: Vec::new() };
+        let warm = StoredWarmStart {
+            data_version: 1,
+            fitted_observations: 3,
+            samples: Vec::new(),
+            model_seed: Some(7),
+        };
         store.record_warm_start(&a, &warm).await.expect("the new table");
         assert_eq!(store.warm_start(a.id).await.expect("read"), Some(warm));
     }

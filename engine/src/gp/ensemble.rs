@@ -325,11 +325,38 @@ impl GpEnsemble {
         })
     }
 
+    /// The ensemble of a previous fit rebuilt on `data` from its warm start, with no
+    /// sampling: [`GpEnsemble::from_samples`] at `warm`'s samples, remembering how many
+    /// observations they were sampled on, so the next fit from it burns in for every report
+    /// since. `None` when `warm` has no samples or they do not fit `settings` (another
+    /// layout after an upgrade, say): the caller fits instead.
+    pub fn from_warm_start(
+        data: &Dataset,
+        dim: usize,
+        settings: &ModelSettings,
+        warm: &WarmStart,
+    ) -> Result<Option<GpEnsemble>, EngineError> {
+        settings.validate(dim)?;
+        let n_values = settings.layout(dim).len();
+        let samples = &warm.hyperparameter_samples;
+        if samples.is_empty()
+            || samples.iter().any(|s| s.len() != n_values || s.iter().any(|v| !v.is_finite()))
+        {
+            return Ok(None);
+        }
+        let mut ensemble = Self::from_samples(data, dim, settings, samples.clone())?;
+        if warm.fitted_observations > 0 {
+            ensemble.sampled_observations = warm.fitted_observations;
+        }
+        Ok(Some(ensemble))
+    }
+
     /// The state that warm-starts the next fit: every kept sample, last sample last.
     pub fn warm_start(&self) -> WarmStart {
         WarmStart {
             hyperparameter_samples: self.samples.clone(),
             fitted_observations: self.sampled_observations,
+            model_seed: None,
         }
     }
 
@@ -940,7 +967,7 @@ mod tests {
         let model =
             ModelSettings { burn_in_sweeps: 100, warm_burn_in_sweeps: 10, ..small_mcmc(KernelKind::Spartan) };
         let after = |fitted_observations, observations| {
-            let warm = WarmStart { hyperparameter_samples: vec![], fitted_observations };
+            let warm = WarmStart { hyperparameter_samples: vec![], fitted_observations, model_seed: None };
             warm_burn_in(&model, &warm, observations)
         };
         assert_eq!(after(40, 41), 10, "one report: the configured budget, as before");
@@ -950,7 +977,7 @@ mod tests {
         assert_eq!(after(40, 90), 100, "never more than a cold start");
         assert_eq!(after(250, 200), 100, "a replaced (smaller) dataset gets the cold count");
         let paper = ModelSettings { warm_burn_in_sweeps: 100, ..model.clone() };
-        let warm = WarmStart { hyperparameter_samples: vec![], fitted_observations: 40 };
+        let warm = WarmStart { hyperparameter_samples: vec![], fitted_observations: 40, model_seed: None };
         assert_eq!(warm_burn_in(&paper, &warm, 45), 100, "the paper's budget is unchanged");
         let long = ModelSettings { warm_burn_in_sweeps: 300, ..model };
         assert_eq!(warm_burn_in(&long, &warm, 41), 300, "a warm budget above the cold one stands");

@@ -238,6 +238,26 @@ impl Strategy for ModelStrategy {
         let lazy_seed = rng.random();
         Ok(Arc::new(ModelFit::new(Arc::clone(&self.config), data.clone(), ensemble, lazy_seed)))
     }
+
+    fn adopt(
+        &self,
+        data: &Dataset,
+        warm: &WarmStart,
+        rng: &mut EngineRng,
+    ) -> Result<Option<Arc<dyn FittedModel>>, EngineError> {
+        let dim = self.config.dim;
+        if data.observations.is_empty() {
+            return Ok(None);
+        }
+        if let Some(bad) = data.observations.iter().find(|o| o.x.0.len() != dim) {
+            return Err(EngineError::DimensionMismatch { expected: dim, got: bad.x.0.len() });
+        }
+        let Some(ensemble) = GpEnsemble::from_warm_start(data, dim, &self.config.model, warm)? else {
+            return Ok(None);
+        };
+        let lazy_seed = warm.model_seed.unwrap_or_else(|| rng.random());
+        Ok(Some(Arc::new(ModelFit::new(Arc::clone(&self.config), data.clone(), Some(ensemble), lazy_seed))))
+    }
 }
 
 /// A fitted BO/UBO/UBO_BOLTZ model: the ensemble plus lazily computed shared state.
@@ -900,7 +920,8 @@ impl FittedModel for ModelFit {
     }
 
     fn warm_start(&self) -> Option<WarmStart> {
-        self.ensemble.as_ref().map(GpEnsemble::warm_start)
+        let warm = self.ensemble.as_ref().map(GpEnsemble::warm_start)?;
+        Some(WarmStart { model_seed: Some(self.lazy_seed), ..warm })
     }
 
     fn prepare(&self) {
@@ -1131,20 +1152,25 @@ mod tests {
         ModelFit::new(Arc::clone(&strategy.config), data.clone(), Some(ensemble), 7)
     }
 
+    /// `kind` under the paper's settings or the robust preset's, σ = 0.02 in 1-D, with a
+    /// short MCMC chain (10 burn-in sweeps, 3 samples).
+    fn short_chain_strategy(kind: StrategyKind, robust: bool) -> ModelStrategy {
+        let mut settings = settings(kind, 0.02);
+        if robust {
+            settings = AlgorithmSettings::robust_defaults(kind, 1);
+            settings.input_noise = vec![0.02];
+            settings.initial_trials = 5;
+        }
+        let mut model = ModelSettings::from_algorithm(&settings);
+        (model.burn_in_sweeps, model.n_samples) = (10, 3);
+        ModelStrategy::with_model(&settings, 1, model, SelectionSettings::default()).unwrap()
+    }
+
     #[test]
     fn a_child_of_a_prepared_model_rescores_its_parents_candidates_exactly() {
         for kind in [StrategyKind::UboBoltz] {
             for robust in [false, true] {
-                let mut settings = settings(kind, 0.02);
-                if robust {
-                    settings = AlgorithmSettings::robust_defaults(kind, 1);
-                    settings.input_noise = vec![0.02];
-                    settings.initial_trials = 5;
-                }
-                let mut model = ModelSettings::from_algorithm(&settings);
-                (model.burn_in_sweeps, model.n_samples) = (10, 3);
-                let strategy =
-                    ModelStrategy::with_model(&settings, 1, model, SelectionSettings::default()).unwrap();
+                let strategy = short_chain_strategy(kind, robust);
                 let data = dataset(15);
                 let parent = fit_concrete(&strategy, &data, 1);
                 let unprepared_child = parent.conditioned(&data).unwrap();
@@ -1535,7 +1561,53 @@ mod tests {
         assert_eq!(refit.n_observations(), 6);
         let conditioned = model.condition_on(&dataset(7)).unwrap();
         assert_eq!(conditioned.n_observations(), 7);
-        assert_eq!(conditioned.warm_start().unwrap(), warm, "conditioning keeps the hyperparameters");
+        let kept = conditioned.warm_start().unwrap();
+        assert_eq!(kept.hyperparameter_samples, warm.hyperparameter_samples, "conditioning keeps them");
+        assert_eq!(kept.fitted_observations, 6, "and the count they were sampled on");
+    }
+
+    #[test]
+    fn an_adopted_warm_start_is_its_fit_proposals_and_answer_included() {
+        for robust in [false, true] {
+            let strategy = short_chain_strategy(StrategyKind::UboBoltz, robust);
+            let data = dataset(12);
+            let fitted = fit(&strategy, &data, 4);
+            let warm = fitted.warm_start().unwrap();
+            assert!(warm.model_seed.is_some(), "a fit names the seed of its lazy state");
+            let adopt = |warm: &WarmStart, data: &Dataset| {
+                strategy.adopt(data, warm, &mut stage_rng(9, 0, Stage::Fit, 0)).unwrap().expect("adopted")
+            };
+            let adopted = adopt(&warm, &data);
+            let pending = [UnitPoint(vec![0.3])];
+            assert_eq!(
+                propose(adopted.as_ref(), 12, &pending, 3, 5),
+                propose(fitted.as_ref(), 12, &pending, 3, 5),
+                "robust {robust}: the same proposals"
+            );
+            assert_eq!(adopted.recommend(), fitted.recommend(), "robust {robust}: the same answer");
+            assert_eq!(adopted.warm_start(), Some(warm.clone()));
+            // Without the seed the model is the same but its lazy state is drawn anew.
+            let unseeded = adopt(&WarmStart { model_seed: None, ..warm.clone() }, &data);
+            assert_eq!(unseeded.recommend().map(|r| r.index), fitted.recommend().map(|r| r.index));
+            // On newer data it is the fit conditioned on them, and the next fit from it burns
+            // in for every report since the samples were drawn.
+            let grown = dataset(15);
+            let later = adopt(&warm, &grown);
+            assert_eq!(later.n_observations(), 15);
+            assert_eq!(later.warm_start().unwrap().fitted_observations, 12);
+            if !robust {
+                // The paper's answer is a function of the ensemble alone (no seeded search).
+                let conditioned = fitted.condition_on(&grown).unwrap();
+                assert_eq!(later.recommend(), conditioned.recommend());
+            }
+            // Nothing to rebuild: no samples, samples of another layout, no data.
+            let mut rng = stage_rng(9, 0, Stage::Fit, 0);
+            let empty = WarmStart { hyperparameter_samples: vec![], ..warm.clone() };
+            assert!(strategy.adopt(&data, &empty, &mut rng).unwrap().is_none());
+            let other = WarmStart { hyperparameter_samples: vec![vec![0.1; 2]], ..warm.clone() };
+            assert!(strategy.adopt(&data, &other, &mut rng).unwrap().is_none());
+            assert!(strategy.adopt(&Dataset::default(), &warm, &mut rng).unwrap().is_none());
+        }
     }
 
     #[test]
