@@ -20,12 +20,15 @@
 //!   recorded, so answers never pile up behind fits.
 //! - **Memory.** Models are evicted least recently used when their total size passes a
 //!   budget. The warm start (the hyperparameter samples, a few hundred bytes) stays, so a
-//!   study that comes back refits from where its chain was.
-//! - **Warm after a restart.** Each fit also leaves its warm start in the store (its
-//!   hyperparameter samples and the seed of its lazy state), so the first fit of a study in
-//!   a new process (after a restart, or on another replica) starts where the study's last
-//!   fit ended and burns in as a refit does, not from the prior with a cold start's budget.
-//!   When that stored fit read the study's current data, it is rebuilt instead of refitted
+//!   study that comes back refits from where its chain was, or, with no reports since, has
+//!   its fit rebuilt from the store (below).
+//! - **Warm across processes.** Each fit also leaves its warm start in the store (its
+//!   hyperparameter samples and the seed of its lazy state), and each fit starts from the
+//!   store's when that is newer than any model of the study the process holds: the first
+//!   fit in a new process (after a restart or an eviction) and a replica's fit after another
+//!   replica fitted the study start where the study's newest fit ended and burn in as a
+//!   refit does, not from the prior with a cold start's budget. When that stored fit read
+//!   the study's current data, it is rebuilt instead of refitted
 //!   (a factorization per sample, no MCMC), and is the same model: a SYNCHRONOUS study
 //!   proposes after a restart what it would have proposed had the server never stopped,
 //!   wherever the stop fell, provided the fit's warm start was written (just after the fit,
@@ -209,8 +212,8 @@ pub struct CacheStats {
     pub evictions: AtomicU64,
     /// Fits whose answer was computed and appended to the study's history.
     pub answers_recorded: AtomicU64,
-    /// Fits that started from a warm start read from the store (none of the study's fits
-    /// had run in this process).
+    /// Fits that started from a warm start read from the store: newer than any model of the
+    /// study this process held (none after a restart or an eviction, or another replica's).
     pub warm_starts_read: AtomicU64,
     /// Stored fits rebuilt from their warm start instead of sampled (see the module docs).
     pub fits_adopted: AtomicU64,
@@ -611,17 +614,25 @@ impl ModelCache {
         let fail = |err: ServiceError| (version, err);
         let parts = EngineParts::of(&record).map_err(fail)?;
         let (data, trial_ids) = read_dataset(&self.store, study_id, &parts).await.map_err(fail)?;
-        let kept = slot.lock().warm_start.clone();
-        let (warm_start, stored_version) = match kept {
-            Some(warm) => (Some(warm), None),
-            // No fit of this study in this process yet (a restart, or another replica fitted
-            // it): start where the study's last fit anywhere ended.
-            None if !parts.model_free => match self.stored_warm_start(study_id, name).await {
-                Some((stored_version, warm)) => (Some(warm), Some(stored_version)),
-                None => (None, None),
-            },
-            None => (None, None),
+        let (kept, own_version) = {
+            let state = slot.lock();
+            (state.warm_start.clone(), state.fitted.as_ref().map(|f| f.data_version))
         };
+        // The study's newest fit anywhere: this process's own, or the store's when that is
+        // newer than the model this process holds (none yet after a restart or an eviction;
+        // an older one when another replica fitted since). One small read per fit.
+        let stored = match parts.model_free {
+            true => None,
+            false => self.stored_warm_start(study_id, name).await,
+        };
+        let (warm_start, stored_version) =
+            match stored.filter(|(stored, _)| own_version.is_none_or(|own| *stored > own)) {
+                Some((stored, warm)) => {
+                    self.stats.warm_starts_read.fetch_add(1, Ordering::Relaxed);
+                    (Some(warm), Some(stored))
+                }
+                None => (kept, None),
+            };
         // The stored fit itself, rebuilt without sampling, when it read the current data, or
         // for a BACKGROUND study when it is recent enough that a conditioned model of it
         // would serve a Suggest anyway: a restart then costs no study its MCMC on the first
@@ -687,26 +698,19 @@ impl ModelCache {
         Ok(Some(LandedFit { fitted, record, parts, adopted }))
     }
 
-    /// The warm start the study's last fit left in the store, if any. A read failure only
-    /// costs a cold start, so it is logged, not raised.
-    /// With it, the data version that fit read.
+    /// The warm start the study's newest fit left in the store, if any, with the data
+    /// version that fit read. A read failure only costs a cold start, so it is logged, not
+    /// raised.
     async fn stored_warm_start(&self, study_id: u64, name: &str) -> Option<(u64, WarmStart)> {
         match self.store.warm_start(study_id).await {
-            Ok(stored) => {
-                let warm = stored.map(|stored| {
-                    let warm = WarmStart {
-                        hyperparameter_samples: stored.samples.into_iter().map(|s| s.values).collect(),
-                        fitted_observations: usize::try_from(stored.fitted_observations)
-                            .unwrap_or(usize::MAX),
-                        model_seed: stored.model_seed,
-                    };
-                    (stored.data_version, warm)
-                });
-                if warm.is_some() {
-                    self.stats.warm_starts_read.fetch_add(1, Ordering::Relaxed);
-                }
-                warm
-            }
+            Ok(stored) => stored.map(|stored| {
+                let warm = WarmStart {
+                    hyperparameter_samples: stored.samples.into_iter().map(|s| s.values).collect(),
+                    fitted_observations: usize::try_from(stored.fitted_observations).unwrap_or(usize::MAX),
+                    model_seed: stored.model_seed,
+                };
+                (stored.data_version, warm)
+            }),
             Err(error) => {
                 tracing::warn!(study = %name, %error, "the stored warm start was not read; fitting cold");
                 None

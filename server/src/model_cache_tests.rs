@@ -188,7 +188,7 @@ async fn a_synchronous_suggest_waits_for_its_fit_but_not_for_the_fits_answer() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn models_beyond_the_memory_budget_are_evicted_and_refit_when_used_again() {
+async fn models_beyond_the_memory_budget_are_evicted_and_rebuilt_from_the_store_when_used_again() {
     let dir = tempfile::tempdir().expect("tempdir");
     let store = Store::open(dir.path()).expect("store");
     // Room for about one 30-observation model (10 GPs × 30² doubles ≈ 72 kB).
@@ -201,11 +201,59 @@ async fn models_beyond_the_memory_budget_are_evicted_and_refit_when_used_again()
     suggest(&service, "second", "w/0").await.expect("second");
     assert_eq!(stats.evictions.load(Ordering::Relaxed), 1, "the older study's model made room");
     assert_eq!(stats.fits_started.load(Ordering::Relaxed), 2);
-    // Evicted: the first study's next Suggest refits (warm-started), the second's does not.
+    // Evicted: the first study's next Suggest needs its model again, the second's does not.
+    // No data came since its fit, so the fit its warm start stands for is rebuilt from the
+    // store (written with the fit's answer), not sampled again.
+    eventually("both fits recorded", || stats.answers_recorded.load(Ordering::Relaxed) == 2).await;
     suggest(&service, "second", "w/1").await.expect("second again");
     assert_eq!(stats.fits_started.load(Ordering::Relaxed), 2);
     suggest(&service, "first", "w/1").await.expect("first again");
     assert_eq!(stats.fits_started.load(Ordering::Relaxed), 3);
+    assert_eq!(stats.fits_adopted.load(Ordering::Relaxed), 1, "rebuilt");
+    assert_eq!(stats.fits_completed.load(Ordering::Relaxed), 2, "not sampled");
+}
+
+async fn recommendation(service: &OptimizerService, study: &str) -> pb::Recommendation {
+    let request = pb::GetRecommendationRequest { study: study.into() };
+    service.get_recommendation(Request::new(request)).await.expect("recommendation").into_inner()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_replica_takes_the_fit_another_made_of_the_current_data_instead_of_sampling_its_own() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let store = Store::open(dir.path()).expect("store");
+    // Two replicas on one store: each has its own model cache.
+    let a = OptimizerService::new(store.clone(), Limits::default(), 2);
+    let b = OptimizerService::new(store, Limits::default(), 2);
+    seeded_study(&a, "shared", 20, pb::RefitMode::Synchronous).await;
+    let trial = suggest(&a, "shared", "w/a").await.expect("suggest on a");
+    eventually("a's first fit recorded", || a.cache_stats().answers_recorded.load(Ordering::Relaxed) == 1)
+        .await;
+    // b has no model: it takes a's fit of the same data.
+    assert_eq!(
+        recommendation(&b, "shared").await,
+        recommendation(&a, "shared").await,
+        "the same fit, the same answer"
+    );
+    // b's fit loop ends with its answer (a loop still running would fit the report below
+    // itself, before a's fit of it is in the store).
+    eventually("b's answer recorded", || b.cache_stats().answers_recorded.load(Ordering::Relaxed) == 1).await;
+    report_its_value(&a, "shared", &trial).await;
+    let newer = recommendation(&a, "shared").await;
+    eventually("a's second fit recorded", || a.cache_stats().answers_recorded.load(Ordering::Relaxed) == 2)
+        .await;
+    // b holds an older model of its own: the store's is newer and on the current data.
+    assert_eq!(recommendation(&b, "shared").await, newer);
+    let (a_stats, b_stats) = (a.cache_stats(), b.cache_stats());
+    assert_eq!(a_stats.fits_completed.load(Ordering::Relaxed), 2);
+    assert_eq!(b_stats.fits_completed.load(Ordering::Relaxed), 0, "b sampled nothing");
+    assert_eq!(b_stats.fits_adopted.load(Ordering::Relaxed), 2);
+    // With nothing newer in the store, b's own fit of new data starts from its own chain.
+    let trial = suggest(&b, "shared", "w/b").await.expect("suggest on b");
+    report_its_value(&b, "shared", &trial).await;
+    recommendation(&b, "shared").await;
+    assert_eq!(b_stats.fits_completed.load(Ordering::Relaxed), 1);
+    assert_eq!(b_stats.warm_starts_read.load(Ordering::Relaxed), 2, "only the two it took");
 }
 
 async fn history(service: &OptimizerService, study: &str, page_size: u32) -> Vec<pb::RecommendationSnapshot> {
