@@ -13,7 +13,9 @@
 //! `server=` runs another build side by side (e.g. an older commit's binary; its mode option
 //! is ignored if it predates it). `restart=1` then stops the server (SIGTERM), starts it again
 //! on the same data and times each study's first Suggest after one more Report: the fit a
-//! restart costs (cold before fits kept their warm start in the store).
+//! restart costs (cold before fits kept their warm start in the store); then, once that
+//! Report's fit is in the store, stops and starts it again and times a new worker's first
+//! Suggest with no report between (a stored fit of the current data to rebuild).
 
 mod common;
 
@@ -123,19 +125,57 @@ async fn main() -> Result<(), Box<dyn std::error::Error>> {
         let (restarted, url) = start_server(&binary, data.path())?;
         server = restarted;
         let mut client = OptimizerClient::connect(url).await?;
-        println!();
-        println!("| mode | n | first Suggest after a restart and a Report, ms |");
-        println!("|---|---|---|");
-        for (mode, n, name, trial) in left_pending {
-            report(&mut client, &name, &trial, dim).await?;
+        let mut after_report = Vec::new();
+        for (_, n, name, trial) in &left_pending {
+            report(&mut client, name, trial, dim).await?;
             let request = pb::SuggestRequest { study: name.clone(), worker_id: "bench/0".into(), count: 1 };
             let start = Instant::now();
             client.suggest(request).await?;
-            println!("| {mode} | {n} | {:.0} |", start.elapsed().as_secs_f64() * 1e3);
+            after_report.push(start.elapsed().as_secs_f64() * 1e3);
+            // The fit of this data, and its warm start, are in the store once its history
+            // entry is (the entry is written last).
+            let completed = n + rounds as u64 + 1;
+            while last_snapshot(&mut client, name).await? < completed {
+                tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+            }
+        }
+        // A second stop, right after each study's fit of its current data: a new worker's
+        // Suggest then needs a model of data the stored fit already read.
+        std::process::Command::new("kill").arg("-TERM").arg(server.id().to_string()).status()?;
+        server.wait()?;
+        let (restarted, url) = start_server(&binary, data.path())?;
+        server = restarted;
+        let mut client = OptimizerClient::connect(url).await?;
+        println!();
+        println!("| mode | n | first Suggest after a restart and a Report, ms | first Suggest after a restart right after a fit, ms |");
+        println!("|---|---|---|---|");
+        for ((mode, n, name, _), after_report) in left_pending.iter().zip(after_report) {
+            let request = pb::SuggestRequest { study: name.clone(), worker_id: "bench/1".into(), count: 1 };
+            let start = Instant::now();
+            client.suggest(request).await?;
+            println!("| {mode} | {n} | {after_report:.0} | {:.0} |", start.elapsed().as_secs_f64() * 1e3);
         }
     }
     let _ = server.kill();
     Ok(())
+}
+
+/// COMPLETED trials of the newest entry of `study`'s recommendation history (0: none yet).
+async fn last_snapshot(
+    client: &mut OptimizerClient<tonic::transport::Channel>,
+    study: &str,
+) -> Result<u64, tonic::Status> {
+    let mut newest = 0;
+    let mut page_token = String::new();
+    loop {
+        let request = pb::ListRecommendationsRequest { study: study.into(), page_size: 1000, page_token };
+        let page = client.list_recommendations(request).await?.into_inner();
+        newest = page.snapshots.last().map_or(newest, |s| s.completed_trials);
+        if page.next_page_token.is_empty() {
+            return Ok(newest);
+        }
+        page_token = page.next_page_token;
+    }
 }
 
 /// Reports the objective at `trial`'s parameters.
