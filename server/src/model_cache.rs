@@ -35,10 +35,14 @@
 //!   beside its answer). A BACKGROUND study whose stored fit is older, but no staler than
 //!   [`max_staleness`] allows, gets that fit rebuilt on the current data as a stand-in,
 //!   which serves Suggests at once while the loop fits the current data.
+//! - **One fit per data version across replicas.** Sampling takes the study's fit claim
+//!   ([`Store::claim_fit`]); a replica that finds another holding it waits for that fit's
+//!   warm start and rebuilds the fit from it, so replicas sharing a database sample each
+//!   data version of a study once.
 
 use crate::error::ServiceError;
 use crate::points::dataset;
-use crate::store::{HyperparameterSample, Store, StoredWarmStart, StudyRecord};
+use crate::store::{AdvisoryLock, FitClaim, HyperparameterSample, Store, StoredWarmStart, StudyRecord};
 use robopt_engine::config::StrategyKind;
 use robopt_engine::rng::{stage_rng, Stage};
 use robopt_engine::space::SearchSpace;
@@ -60,6 +64,18 @@ struct LandedFit {
     /// Rebuilt from the store's warm start, not sampled: on older data than the study's (a
     /// stand-in until the fit that follows it) or on the very data its fit saw.
     adopted: Option<Adopted>,
+    /// The study's fit claim among replicas, held until this fit's warm start is written.
+    claim: Option<Box<AdvisoryLock>>,
+}
+
+/// Where a fit starts ([`ModelCache::starting_point`]).
+struct StartingPoint {
+    /// The chain's start.
+    warm_start: Option<WarmStart>,
+    /// Rebuild the stored fit (of this data version) instead of sampling.
+    adopt: Option<(u64, Adopted)>,
+    /// `warm_start` is the store's, not this process's own.
+    from_store: bool,
 }
 
 /// How a [`LandedFit`] rebuilt from the store relates to the study's data.
@@ -85,6 +101,14 @@ pub struct CachedModel {
     /// fit's): models of one fit condition from each other, carrying their shared state.
     pub fit_generation: u64,
 }
+
+/// How long a fit waits for another replica's fit of the study (its claim) before it samples
+/// anyway: past any sane fit at high d. A replica that dies lets go at once; this bounds
+/// the wait on one that hangs with its connection open.
+const CLAIM_WAIT: std::time::Duration = std::time::Duration::from_secs(60);
+
+/// How often a fit waiting for another replica's looks for it in the store.
+const CLAIM_POLL: std::time::Duration = std::time::Duration::from_millis(20);
 
 /// How many reports a BACKGROUND study's hyperparameters may lag behind its data before a
 /// Suggest waits for the running refit: one per 20 observations, at least one. A fit lagging
@@ -217,6 +241,8 @@ pub struct CacheStats {
     pub warm_starts_read: AtomicU64,
     /// Stored fits rebuilt from their warm start instead of sampled (see the module docs).
     pub fits_adopted: AtomicU64,
+    /// Fits that found another process holding the study's fit claim and waited for it.
+    pub claims_waited: AtomicU64,
 }
 
 #[derive(Default)]
@@ -569,7 +595,7 @@ impl ModelCache {
         if let Some(gate) = gate {
             let _permit = gate.acquire().await;
         }
-        let LandedFit { fitted, record, parts, adopted } = landed;
+        let LandedFit { fitted, record, parts, adopted, claim } = landed;
         // An adopted fit's warm start is the stored one already.
         if let Some(warm) = fitted.model.warm_start().filter(|_| adopted.is_none()) {
             let stored = StoredWarmStart {
@@ -585,6 +611,10 @@ impl ModelCache {
             if let Err(error) = self.store.record_warm_start(&record, &stored).await {
                 tracing::warn!(study = %record.name, %error, "the fit's warm start was not kept");
             }
+        }
+        // The fit is in the store: a replica waiting for it takes it from there.
+        if let Some(claim) = claim {
+            (*claim).release().await;
         }
         let model = fitted.model.clone();
         match self.cpu.run(move || model.recommend().map(drop)).await {
@@ -614,36 +644,53 @@ impl ModelCache {
         let fail = |err: ServiceError| (version, err);
         let parts = EngineParts::of(&record).map_err(fail)?;
         let (data, trial_ids) = read_dataset(&self.store, study_id, &parts).await.map_err(fail)?;
-        let (kept, own_version) = {
-            let state = slot.lock();
-            (state.warm_start.clone(), state.fitted.as_ref().map(|f| f.data_version))
-        };
-        // The study's newest fit anywhere: this process's own, or the store's when that is
-        // newer than the model this process holds (none yet after a restart or an eviction;
-        // an older one when another replica fitted since). One small read per fit.
-        let stored = match parts.model_free {
-            true => None,
-            false => self.stored_warm_start(study_id, name).await,
-        };
-        let (warm_start, stored_version) =
-            match stored.filter(|(stored, _)| own_version.is_none_or(|own| *stored > own)) {
-                Some((stored, warm)) => {
-                    self.stats.warm_starts_read.fetch_add(1, Ordering::Relaxed);
-                    (Some(warm), Some(stored))
+        let mut start = self.starting_point(slot, study_id, name, &record, &parts).await;
+        // Sample only under the study's fit claim, so replicas sharing a database fit a study
+        // one at a time: while another holds it, wait for its fit to land in the store and
+        // take that (a replica that dies lets go with its connection; one that hangs is
+        // waited for up to CLAIM_WAIT). The claim is kept until this fit's warm start is
+        // written, just after the fit.
+        let mut claim = None;
+        if start.adopt.is_none() && !parts.model_free {
+            let deadline = std::time::Instant::now() + CLAIM_WAIT;
+            let mut waited = false;
+            loop {
+                match self.store.claim_fit(study_id).await {
+                    FitClaim::Granted(lock) => {
+                        // Another replica may have let go of it between the read above and
+                        // the claim: then its fit is in the store.
+                        if lock.as_ref().is_some_and(|lock| lock.is_held()) {
+                            start = self.starting_point(slot, study_id, name, &record, &parts).await;
+                        }
+                        claim = lock.filter(|_| start.adopt.is_none());
+                        break;
+                    }
+                    FitClaim::Busy => {
+                        if !waited {
+                            self.stats.claims_waited.fetch_add(1, Ordering::Relaxed);
+                            waited = true;
+                        }
+                        tokio::time::sleep(CLAIM_POLL).await;
+                        start = self.starting_point(slot, study_id, name, &record, &parts).await;
+                        if start.adopt.is_some() {
+                            break;
+                        }
+                        if std::time::Instant::now() > deadline {
+                            tracing::warn!(
+                                study = %name,
+                                wait_s = CLAIM_WAIT.as_secs_f64(),
+                                "another replica has held this study's fit claim too long; fitting here too"
+                            );
+                            break;
+                        }
+                    }
                 }
-                None => (kept, None),
-            };
-        // The stored fit itself, rebuilt without sampling, when it read the current data, or
-        // for a BACKGROUND study when it is recent enough that a conditioned model of it
-        // would serve a Suggest anyway: a restart then costs no study its MCMC on the first
-        // Suggest. A fit on the current data follows an older stand-in as usual.
-        let adopt = stored_version.and_then(|stored| match version.checked_sub(stored) {
-            Some(0) => Some((stored, Adopted::Current)),
-            Some(behind) if !parts.synchronous && behind <= max_staleness(record.completed_count) => {
-                Some((stored, Adopted::Older))
             }
-            _ => None,
-        });
+        }
+        if start.from_store {
+            self.stats.warm_starts_read.fetch_add(1, Ordering::Relaxed);
+        }
+        let StartingPoint { warm_start, adopt, .. } = start;
         let n_observations = data.observations.len() as u64;
         let span = tracing::info_span!("fit", study = %name, n_observations);
         let (strategy, seed) = (parts.strategy.clone(), parts.seed);
@@ -695,7 +742,44 @@ impl ModelCache {
             _ => version,
         };
         let fitted = CachedModel { data_version, model, trial_ids, fit_generation: 0 };
-        Ok(Some(LandedFit { fitted, record, parts, adopted }))
+        Ok(Some(LandedFit { fitted, record, parts, adopted, claim }))
+    }
+
+    /// Where a fit of `record`'s data starts: the warm start to sample from (this process's
+    /// own, or the store's when that is newer than the model this process holds: none yet
+    /// after a restart or an eviction, an older one when another replica fitted since), and
+    /// whether to rebuild the stored fit instead of sampling. That is done when the stored
+    /// fit read the current data, or for a BACKGROUND study when it is recent enough that a
+    /// conditioned model of it would serve a Suggest anyway (a stand-in: a fit on the current
+    /// data follows it). One small store read.
+    async fn starting_point(
+        &self,
+        slot: &Slot,
+        study_id: u64,
+        name: &str,
+        record: &StudyRecord,
+        parts: &EngineParts,
+    ) -> StartingPoint {
+        let (kept, own_version) = {
+            let state = slot.lock();
+            (state.warm_start.clone(), state.fitted.as_ref().map(|f| f.data_version))
+        };
+        let stored = match parts.model_free {
+            true => None,
+            false => self.stored_warm_start(study_id, name).await,
+        };
+        let Some((stored, warm)) = stored.filter(|(stored, _)| own_version.is_none_or(|own| *stored > own))
+        else {
+            return StartingPoint { warm_start: kept, adopt: None, from_store: false };
+        };
+        let adopt = match record.data_version.checked_sub(stored) {
+            Some(0) => Some((stored, Adopted::Current)),
+            Some(behind) if !parts.synchronous && behind <= max_staleness(record.completed_count) => {
+                Some((stored, Adopted::Older))
+            }
+            _ => None,
+        };
+        StartingPoint { warm_start: Some(warm), adopt, from_store: true }
     }
 
     /// The warm start the study's newest fit left in the store, if any, with the data

@@ -8,7 +8,7 @@ use crate::store::Store;
 use robopt_proto::v1 as pb;
 use robopt_proto::v1::optimizer_server::Optimizer;
 use std::collections::HashMap;
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 use tonic::Request;
 
@@ -427,4 +427,32 @@ async fn a_restarted_background_study_is_served_by_its_stored_fit_while_the_curr
         .into_inner();
     let completed: Vec<u64> = history.snapshots.iter().map(|s| s.completed_trials).collect();
     assert_eq!(completed, [20, 21], "one entry per sampled fit");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn replicas_on_one_database_sample_each_data_version_once_and_share_the_fit() {
+    let Some(admin) = crate::testing::test_postgres("model cache: fit claims") else { return };
+    let url = crate::testing::fresh_database(&admin).await.expect("create a test database");
+    let replica = async || {
+        let store = Store::open_postgres(&url, 6).await.expect("open");
+        OptimizerService::new(store, Limits::default(), 2)
+    };
+    let (a, b) = (replica().await, replica().await);
+    seeded_study(&a, "claimed", 20, pb::RefitMode::Synchronous).await;
+    for round in 0..3 {
+        // Both need a model of the same data at once: one samples it, the other waits for
+        // that fit and takes it from the database.
+        let (on_a, on_b) = tokio::join!(recommendation(&a, "claimed"), recommendation(&b, "claimed"));
+        assert_eq!(on_a, on_b, "round {round}: the same fit, the same answer");
+        if round < 2 {
+            let trial = suggest(&a, "claimed", "w").await.expect("suggest");
+            report_its_value(&b, "claimed", &trial).await;
+        }
+    }
+    let count = |service: &OptimizerService, counter: fn(&crate::model_cache::CacheStats) -> &AtomicU64| {
+        counter(service.cache_stats()).load(Ordering::Relaxed)
+    };
+    let sampled = count(&a, |s| &s.fits_completed) + count(&b, |s| &s.fits_completed);
+    let adopted = count(&a, |s| &s.fits_adopted) + count(&b, |s| &s.fits_adopted);
+    assert_eq!((sampled, adopted), (3, 3), "one sampled fit per data version, taken by the other replica");
 }

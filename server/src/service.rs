@@ -95,7 +95,7 @@ struct StudyState {
 /// per study and process waits on the database.
 struct MutationGuard<'a> {
     _local: tokio::sync::MutexGuard<'a, ()>,
-    shared: Option<crate::store::StudyWriteLock>,
+    shared: Option<crate::store::AdvisoryLock>,
 }
 
 impl MutationGuard<'_> {

@@ -24,7 +24,7 @@ mod pg_store;
 mod pg_tls;
 mod sled_store;
 
-pub use pg_store::{PgStore, StudyWriteLock};
+pub use pg_store::{AdvisoryLock, PgStore};
 pub use sled_store::SledStore;
 
 use robopt_proto::v1 as pb;
@@ -110,6 +110,16 @@ pub struct HyperparameterSample {
     /// The vector, in the engine's layout for the study's settings.
     #[prost(double, repeated, tag = "1")]
     pub values: Vec<f64>,
+}
+
+/// The answer of [`Store::claim_fit`].
+pub enum FitClaim {
+    /// Fit, and keep this until the fit's warm start is written (it may hold nothing: on
+    /// sled, or when the claim could not be asked for).
+    Granted(Option<Box<AdvisoryLock>>),
+    /// Another process is fitting the study now; its warm start lands in the store when it
+    /// lets go.
+    Busy,
 }
 
 /// What can go wrong in the store.
@@ -283,10 +293,24 @@ impl Store {
 
     /// Takes study `study_id`'s cross-process write lock: `None` where this process is the
     /// only writer (sled). Hold it from the read to the commit of a mutation.
-    pub async fn lock_study(&self, study_id: u64) -> Result<Option<StudyWriteLock>, StoreError> {
+    pub async fn lock_study(&self, study_id: u64) -> Result<Option<AdvisoryLock>, StoreError> {
         match self {
             Self::Sled(_) => Ok(None),
             Self::Postgres(store) => store.lock_study(study_id).await.map(Some),
+        }
+    }
+
+    /// Claims the right to sample `study_id`'s model among the processes sharing this store,
+    /// without waiting, so replicas fit a study one at a time and take each other's fits
+    /// instead of each sampling its own. One process owns a sled store: there the claim is
+    /// always granted and holds nothing.
+    pub async fn claim_fit(&self, study_id: u64) -> FitClaim {
+        match self {
+            Self::Sled(_) => FitClaim::Granted(None),
+            Self::Postgres(store) => match store.claim_fit(study_id).await {
+                Some(lock) => FitClaim::Granted(Some(Box::new(lock))),
+                None => FitClaim::Busy,
+            },
         }
     }
 

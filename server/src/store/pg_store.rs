@@ -50,6 +50,9 @@ const MIGRATION_LOCK: i64 = 0x726f_626f_7074; // "robopt"
 /// which is apart from [`MIGRATION_LOCK`]'s single-key one.
 const STUDY_LOCK_CLASS: i32 = 0x726f_626f; // "robo"
 
+/// Class of the per-study fit claims ([`PgStore::claim_fit`]), beside the write locks'.
+const FIT_CLAIM_CLASS: i32 = 0x6669_7473; // "fits"
+
 /// How long a mutation waits for its study's lock before it goes on without it, guarded by
 /// the compare-and-set alone: the lock is for fairness, not correctness, so a holder that
 /// hangs (a frozen replica whose connection stays open) slows the others' writes to the
@@ -334,13 +337,54 @@ impl PgStore {
         self.track(result)
     }
 
+    /// Claims the right to sample study `study_id`'s model among the replicas on this
+    /// database, without waiting: `None` while another replica holds the claim (it is
+    /// fitting the study; its fit will be in `warm_starts` when it lets go), else the claim,
+    /// held until released or dropped. The claim is an optimization, never a condition: when
+    /// no lock connection is free beyond one left for write locks (each claim holds one for
+    /// a whole fit), or the database fails, the answer is a claim that holds nothing, and
+    /// the caller fits anyway.
+    pub async fn claim_fit(&self, study_id: u64) -> Option<AdvisoryLock> {
+        let key = study_id as i32;
+        let nothing = AdvisoryLock { client: None, class: FIT_CLAIM_CLASS, key };
+        let status = self.lock_pool.status();
+        if status.max_size.saturating_sub(status.size) + status.available < 2 {
+            return Some(nothing);
+        }
+        let Ok(Ok(client)) = tokio::time::timeout(Duration::from_millis(100), self.lock_pool.get()).await
+        else {
+            return Some(nothing);
+        };
+        let mut lock = AdvisoryLock { client: Some(client), class: FIT_CLAIM_CLASS, key };
+        let granted = async {
+            let client = lock.client.as_ref()?;
+            let stmt = client.prepare_cached("SELECT pg_try_advisory_lock($1, $2)").await.ok()?;
+            client.query_one(&stmt, &[&FIT_CLAIM_CLASS, &key]).await.ok().map(|row| row.get::<_, bool>(0))
+        }
+        .await;
+        match granted {
+            Some(true) => Some(lock),
+            // Not taken: the connection goes back as it came.
+            Some(false) => {
+                lock.client = None;
+                None
+            }
+            None => {
+                tracing::debug!(study_id, "the fit claim could not be asked for; fitting without it");
+                // The statement's fate is unknown: close the connection rather than pool it.
+                lock.client.take().map(deadpool_postgres::Object::take);
+                Some(nothing)
+            }
+        }
+    }
+
     /// Waits for the write lock of study `study_id` across every replica on this database,
     /// and holds it until the returned lock is released or dropped. Waiters are served in
     /// arrival order; a replica that dies frees its locks with its connections. After
     /// [`STUDY_LOCK_WAIT`] the answer is a lock that holds nothing (a warning is logged),
     /// whether the wait was for another holder or for one of this replica's lock connections
     /// (all busy holding other studies' locks).
-    pub async fn lock_study(&self, study_id: u64) -> Result<StudyWriteLock, StoreError> {
+    pub async fn lock_study(&self, study_id: u64) -> Result<AdvisoryLock, StoreError> {
         // Ids beyond 32 bits wrap: two studies sharing a key only take turns needlessly.
         let key = study_id as i32;
         let Ok(client) = tokio::time::timeout(STUDY_LOCK_WAIT, self.lock_pool.get()).await else {
@@ -351,14 +395,14 @@ impl PgStore {
                  writing without it (the compare-and-set still guards the write; more \
                  --database-connections give more studies a lock at once)"
             );
-            return Ok(StudyWriteLock { client: None, key });
+            return Ok(AdvisoryLock { client: None, class: STUDY_LOCK_CLASS, key });
         };
         // The guard owns the connection before the request goes out: a call cancelled while
         // it waits here drops the guard, whose unlock queues behind the lock request, so the
         // connection never goes back to the pool holding the lock.
-        let mut lock = StudyWriteLock { client: Some(client?), key };
+        let mut lock = AdvisoryLock { client: Some(client?), class: STUDY_LOCK_CLASS, key };
         let granted = match &lock.client {
-            Some(client) => advisory(client, "SELECT pg_advisory_lock($1, $2)", key).await,
+            Some(client) => advisory(client, "SELECT pg_advisory_lock($1, $2)", STUDY_LOCK_CLASS, key).await,
             None => Ok(()),
         };
         match granted {
@@ -591,55 +635,60 @@ impl PgStore {
     }
 }
 
-/// A study's write lock held on a connection of its own ([`PgStore::lock_study`]).
-pub struct StudyWriteLock {
+/// A session advisory lock held on a connection of its own: a study's write lock
+/// ([`PgStore::lock_study`]) or its fit claim ([`PgStore::claim_fit`]). A replica that dies
+/// frees its locks with its connections.
+pub struct AdvisoryLock {
     client: Option<deadpool_postgres::Object>,
+    class: i32,
     key: i32,
 }
 
-impl StudyWriteLock {
-    /// Whether the lock is held (false after a wait past [`STUDY_LOCK_WAIT`]).
+impl AdvisoryLock {
+    /// Whether the lock is held (false after a wait past [`STUDY_LOCK_WAIT`], or when no
+    /// lock connection was free for a fit claim).
     pub fn is_held(&self) -> bool {
         self.client.is_some()
     }
 
-    /// Frees the lock now, so the next writer (on any replica) goes on at once.
+    /// Frees the lock now, so the next holder (on any replica) goes on at once.
     pub async fn release(mut self) {
         if let Some(client) = self.client.take() {
-            unlock(client, self.key).await;
+            unlock(client, self.class, self.key).await;
         }
     }
 }
 
-impl Drop for StudyWriteLock {
-    /// A lock not released (an error or a cancelled call left the mutation early) is freed
-    /// by a task of its own; without a runtime, closing the connection frees it.
+impl Drop for AdvisoryLock {
+    /// A lock not released (an error or a cancelled call left early) is freed by a task of
+    /// its own; without a runtime, closing the connection frees it.
     fn drop(&mut self) {
         let Some(client) = self.client.take() else { return };
         match tokio::runtime::Handle::try_current() {
             Ok(runtime) => {
-                runtime.spawn(unlock(client, self.key));
+                runtime.spawn(unlock(client, self.class, self.key));
             }
             Err(_) => drop(deadpool_postgres::Object::take(client)),
         }
     }
 }
 
-/// Runs a study-lock statement (`sql` takes the class and the key) on `client`.
+/// Runs an advisory-lock statement (`sql` takes the class and the key) on `client`.
 async fn advisory(
     client: &deadpool_postgres::Object,
     sql: &str,
+    class: i32,
     key: i32,
 ) -> Result<(), tokio_postgres::Error> {
     let stmt = client.prepare_cached(sql).await?;
-    client.execute(&stmt, &[&STUDY_LOCK_CLASS, &key]).await.map(drop)
+    client.execute(&stmt, &[&class, &key]).await.map(drop)
 }
 
-/// Frees a study lock; if that fails, closes the connection (which frees it too) rather
+/// Frees an advisory lock; if that fails, closes the connection (which frees it too) rather
 /// than pool a connection that may still hold it.
-async fn unlock(client: deadpool_postgres::Object, key: i32) {
-    if let Err(err) = advisory(&client, "SELECT pg_advisory_unlock($1, $2)", key).await {
-        tracing::warn!(%err, "could not free a study lock; closing its connection instead");
+async fn unlock(client: deadpool_postgres::Object, class: i32, key: i32) {
+    if let Err(err) = advisory(&client, "SELECT pg_advisory_unlock($1, $2)", class, key).await {
+        tracing::warn!(%err, "could not free an advisory lock; closing its connection instead");
         drop(deadpool_postgres::Object::take(client));
     }
 }
@@ -785,5 +834,48 @@ mod tests {
             a.lock_study(1).await.expect("lock").release().await
         })
         .await;
+    }
+
+    /// A replica's claim, however it lets go, as seen by the other: granted once free.
+    async fn claimed_after(what: &str, store: &PgStore, study: u64) {
+        promptly(what, async {
+            loop {
+                if let Some(claim) = store.claim_fit(study).await {
+                    assert!(claim.is_held(), "{what}");
+                    claim.release().await;
+                    return;
+                }
+                tokio::time::sleep(Duration::from_millis(10)).await;
+            }
+        })
+        .await;
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_fit_claim_is_one_replicas_at_a_time_and_goes_with_its_holder() {
+        let Some(admin) = crate::testing::test_postgres("fit claims") else { return };
+        let url = crate::testing::fresh_database(&admin).await.expect("create a test database");
+        // Six connections: two hold locks, so a claim may take one.
+        let a = PgStore::open(&url, 6).await.expect("open");
+        let b = PgStore::open(&url, 6).await.expect("open");
+        let held = a.claim_fit(1).await.expect("granted");
+        assert!(held.is_held());
+        assert!(b.claim_fit(1).await.is_none(), "a holds it");
+        let other = b.claim_fit(2).await.expect("another study's is free");
+        assert!(other.is_held());
+        other.release().await;
+        held.release().await;
+        claimed_after("a released claim", &b, 1).await;
+        // Dropped without a release (a fit that failed), and a holder that dies: its
+        // connection closes.
+        drop(a.claim_fit(1).await.expect("granted"));
+        claimed_after("a dropped claim", &b, 1).await;
+        let mut dead = a.claim_fit(1).await.expect("granted");
+        drop(dead.client.take().map(deadpool_postgres::Object::take));
+        claimed_after("a dead holder's claim", &b, 1).await;
+        // With one lock connection a claim never takes it from the write locks: it is
+        // granted holding nothing, and the caller fits without it.
+        let lean = PgStore::open(&url, 2).await.expect("open");
+        assert!(!lean.claim_fit(3).await.expect("granted").is_held());
     }
 }
