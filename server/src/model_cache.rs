@@ -241,7 +241,8 @@ pub struct CacheStats {
     pub warm_starts_read: AtomicU64,
     /// Stored fits rebuilt from their warm start instead of sampled (see the module docs).
     pub fits_adopted: AtomicU64,
-    /// Fits that found another process holding the study's fit claim and waited for it.
+    /// Fits that found the study's fit claim held and waited for it: by another replica, or
+    /// by this process's previous fit of the study until that fit's samples are stored.
     pub claims_waited: AtomicU64,
 }
 
