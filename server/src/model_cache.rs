@@ -636,58 +636,59 @@ impl ModelCache {
         study_id: u64,
         name: &str,
     ) -> Result<Option<LandedFit>, (u64, ServiceError)> {
-        let record = match self.store.study(name).await {
-            Ok(Some(record)) if record.id == study_id => record,
-            Ok(_) => return Ok(None),
-            Err(err) => return Err((0, err.into())),
-        };
-        let version = record.data_version;
-        let fail = |err: ServiceError| (version, err);
-        let parts = EngineParts::of(&record).map_err(fail)?;
-        let (data, trial_ids) = read_dataset(&self.store, study_id, &parts).await.map_err(fail)?;
-        let mut start = self.starting_point(slot, study_id, name, &record, &parts).await;
         // Sample only under the study's fit claim, so replicas sharing a database fit a study
-        // one at a time: while another holds it, wait for its fit to land in the store and
-        // take that (a replica that dies lets go with its connection; one that hangs is
-        // waited for up to CLAIM_WAIT). The claim is kept until this fit's warm start is
-        // written, just after the fit.
+        // one at a time: while another holds it, wait for it to let go and read the study
+        // again, taking the other's fit from the store when it covers the data (a replica
+        // that dies lets go with its connection; one that hangs is waited for up to
+        // CLAIM_WAIT). The claim is kept until this fit's warm start is written, just after
+        // the fit.
         let mut claim = None;
-        if start.adopt.is_none() && !parts.model_free {
-            let deadline = std::time::Instant::now() + CLAIM_WAIT;
-            let mut waited = false;
-            loop {
-                match self.store.claim_fit(study_id).await {
-                    FitClaim::Granted(lock) => {
-                        // Another replica may have let go of it between the read above and
-                        // the claim: then its fit is in the store.
-                        if lock.as_ref().is_some_and(|lock| lock.is_held()) {
-                            start = self.starting_point(slot, study_id, name, &record, &parts).await;
-                        }
-                        claim = lock.filter(|_| start.adopt.is_none());
-                        break;
+        let mut claimed = false;
+        let mut waited_since: Option<std::time::Instant> = None;
+        let (record, parts, start) = loop {
+            let record = match self.store.study(name).await {
+                Ok(Some(record)) if record.id == study_id => record,
+                Ok(_) => return Ok(None),
+                Err(err) => return Err((0, err.into())),
+            };
+            let parts = EngineParts::of(&record).map_err(|err| (record.data_version, err))?;
+            let start = self.starting_point(slot, study_id, name, &record, &parts).await;
+            if claimed || start.adopt.is_some() || parts.model_free {
+                // A claim taken for a fit that turned into a rebuild goes back at once.
+                claim = claim.filter(|_| start.adopt.is_none());
+                break (record, parts, start);
+            }
+            match self.store.claim_fit(study_id).await {
+                FitClaim::Granted(lock) => {
+                    claimed = true;
+                    // Held: read once more, as another replica may have let go of it (its
+                    // fit stored) between the read above and the claim.
+                    if !lock.as_ref().is_some_and(|lock| lock.is_held()) {
+                        break (record, parts, start);
                     }
-                    FitClaim::Busy => {
-                        if !waited {
-                            self.stats.claims_waited.fetch_add(1, Ordering::Relaxed);
-                            waited = true;
-                        }
+                    claim = lock;
+                }
+                FitClaim::Busy => {
+                    let since = *waited_since.get_or_insert_with(|| {
+                        self.stats.claims_waited.fetch_add(1, Ordering::Relaxed);
+                        std::time::Instant::now()
+                    });
+                    if since.elapsed() > CLAIM_WAIT {
+                        tracing::warn!(
+                            study = %name,
+                            wait_s = CLAIM_WAIT.as_secs_f64(),
+                            "another replica has held this study's fit claim too long; fitting here too"
+                        );
+                        claimed = true;
+                    } else {
                         tokio::time::sleep(CLAIM_POLL).await;
-                        start = self.starting_point(slot, study_id, name, &record, &parts).await;
-                        if start.adopt.is_some() {
-                            break;
-                        }
-                        if std::time::Instant::now() > deadline {
-                            tracing::warn!(
-                                study = %name,
-                                wait_s = CLAIM_WAIT.as_secs_f64(),
-                                "another replica has held this study's fit claim too long; fitting here too"
-                            );
-                            break;
-                        }
                     }
                 }
             }
-        }
+        };
+        let version = record.data_version;
+        let fail = |err: ServiceError| (version, err);
+        let (data, trial_ids) = read_dataset(&self.store, study_id, &parts).await.map_err(fail)?;
         if start.from_store {
             self.stats.warm_starts_read.fetch_add(1, Ordering::Relaxed);
         }
