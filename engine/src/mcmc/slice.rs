@@ -186,16 +186,29 @@ fn update_coordinate<T: CoordinateTarget + ?Sized>(
         right += width;
         steps += 1;
     }
+    // Which bracket ends are themselves rejected candidates. Once the bracket has shrunk to
+    // adjacent floats every draw rounds to one of its ends, and a proposal is a function of
+    // the value alone (the committed state does not move until one is accepted), so an end
+    // already rejected is rejected again without a density evaluation. The random draw is
+    // still made: the chain is the same, bit for bit. It matters where the density cannot
+    // be evaluated to within the slice's depth (a kernel matrix close to singular): then
+    // no point near the current one is on the slice, and every draw of `max_shrinks` would
+    // otherwise pay a factorization (measured: docs/performance.md, "Shrinkage that cannot
+    // succeed").
+    let (mut left_rejected, mut right_rejected) = (false, false);
     for _ in 0..settings.max_shrinks {
         let candidate = left + rng.random::<f64>() * (right - left);
-        if sanitize(target.propose(coord, candidate)) > level {
+        let known = (left_rejected && candidate == left) || (right_rejected && candidate == right);
+        if !known && sanitize(target.propose(coord, candidate)) > level {
             target.accept();
             return;
         }
         if candidate < x0 {
             left = candidate;
+            left_rejected = true;
         } else {
             right = candidate;
+            right_rejected = true;
         }
     }
 }
@@ -333,6 +346,36 @@ mod tests {
     // probability < 1e−4, while a sampler with the wrong stationary law (e.g. one that
     // accepts off-slice points, or forgets to shrink) misses them by far more.
     const N_DRAWS: usize = 20_000;
+
+    #[test]
+    fn a_shrinkage_that_cannot_succeed_stops_evaluating_once_the_bracket_is_two_floats() {
+        // A density that is never again as high as where the chain stands: the case of a
+        // kernel matrix too close to singular to evaluate to within the slice's depth.
+        let mut calls = 0_usize;
+        let density = |_: &[f64]| {
+            calls += 1;
+            if calls == 1 {
+                0.0
+            } else {
+                f64::NEG_INFINITY
+            }
+        };
+        let mut target = FnTarget::new(density, &[1.3]);
+        let settings = SliceSettings::default();
+        let mut chain = rng(4);
+        sweep(&mut target, &settings, &Brackets::fixed(1, &settings), &mut Vec::new(), &mut chain);
+        assert_eq!(target.state(), [1.3], "nothing was on the slice");
+        drop(target);
+        // Two bracket ends, then one evaluation per float the bracket shrinks through: about
+        // 55 halvings from w = 6 down to adjacent floats near 1.3, not all 200 draws.
+        assert!(calls - 1 < 100, "{} evaluations", calls - 1);
+        // Every draw of `max_shrinks` was still made: the chain after it is the same.
+        let mut reference = rng(4);
+        for _ in 0..2 + settings.max_shrinks {
+            let _: f64 = reference.random();
+        }
+        assert_eq!(chain.random::<u64>(), reference.random::<u64>());
+    }
 
     #[test]
     fn samples_a_one_dimensional_gaussian_with_the_right_moments_and_distribution() {
