@@ -681,7 +681,12 @@ impl ModelCache {
                         );
                         claimed = true;
                     } else {
-                        tokio::time::sleep(CLAIM_POLL).await;
+                        // Soon at first (the holder may be this process's previous fit,
+                        // which lets go as soon as its samples are written), then every
+                        // CLAIM_POLL.
+                        let polls = since.elapsed().as_millis() / CLAIM_POLL.as_millis().max(1);
+                        let wait = if polls == 0 { CLAIM_POLL / 8 } else { CLAIM_POLL };
+                        tokio::time::sleep(wait).await;
                     }
                 }
             }
