@@ -349,10 +349,7 @@ async fn a_restarted_server_fits_warm_and_proposes_what_an_uninterrupted_one_wou
     let first = OptimizerService::new(store.clone(), Limits::default(), 2);
     let pending = two_fits(&first).await;
     report_its_value(&first, "warm", &pending).await;
-    first
-        .get_recommendation(Request::new(pb::GetRecommendationRequest { study: "warm".into() }))
-        .await
-        .expect("the third fit's answer");
+    recommendation(&first, "warm").await;
     let stats = first.cache_stats();
     eventually("the third fit recorded", || stats.answers_recorded.load(Ordering::Relaxed) == 3).await;
     store.flush().await.expect("flush");
@@ -417,15 +414,8 @@ async fn a_restarted_background_study_is_served_by_its_stored_fit_while_the_curr
     // that fit's answer only (the stand-in's data has none of its own).
     eventually("the fit on the current data", || stats.answers_recorded.load(Ordering::Relaxed) == 1).await;
     assert_eq!(stats.fits_completed.load(Ordering::Relaxed), 1);
-    let history = restarted
-        .list_recommendations(Request::new(pb::ListRecommendationsRequest {
-            study: "standin".into(),
-            ..Default::default()
-        }))
-        .await
-        .expect("history")
-        .into_inner();
-    let completed: Vec<u64> = history.snapshots.iter().map(|s| s.completed_trials).collect();
+    let completed: Vec<u64> =
+        history(&restarted, "standin", 100).await.iter().map(|s| s.completed_trials).collect();
     assert_eq!(completed, [20, 21], "one entry per sampled fit");
 }
 
